@@ -1,0 +1,21 @@
+"""ctrljax: a JAX differentiable simulator of adaptive NN prescribed-performance control
+(observer-based DSC for nonstrict-feedback MIMO systems with backlash-like hysteresis)."""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from .basis import rbf_basis
+from .closed_loop import ClosedLoop, State
+from .config import Config, load_config, param_table
+from .controller import ControlTerms, control_law
+from .examples import EXAMPLES, Example, get_example, register_example
+from .funnel import error_transform, funnel_bounds, performance_mu
+from .gain import gain_C, gain_C_d, gain_C_f, gain_C_h_plus
+from .hysteresis import backlash_closed_form, backlash_rate
+from .observer import is_hurwitz, lyapunov_P, observer_matrix
+from .params import Options, ParameterError
+from .plant import NonstrictFeedbackPlant
+from .simulate import STATUS_NAMES, RawSolution, SimulationResult, make_loop, simulate, solve_closed_loop
+
+__version__ = "0.1.0"

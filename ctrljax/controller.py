@@ -1,0 +1,176 @@
+"""Observer-based adaptive NN dynamic-surface controller, eqs. (22)-(59).
+
+Consistent reading (docs/errata.md, NOTES section 7), per subsystem m (index dropped),
+e = y - y_d, x_hat_bar_j = [x_hat_1..x_hat_j], x_tilde_1 = y - x_hat_1:
+
+  s_1 = F/(1-F) (22);   s_j = x_hat_j - c_j (j >= 2);   varpi_j dc_j/dt + c_j = alpha_{j-1}  (32),(42),(52)
+  alpha_1 = -gamma_1 (C_f(s_1) phi + g s_1/m_1) + F dphi/dt - (2 + tau/2) C_f(s_1)/g
+            - W_1^T S(x_hat_bar_1) + dy_d/dt                                                  (29)
+  dW_1/dt = delta_1 C_f(s_1) S(x_hat_bar_1)/g - r_1 W_1                                        (30)
+  alpha_j = -gamma_j (C_f(s_j) + s_j/m_j) - (1 + tau/2) C_f(s_j) + dc_j/dt - l_j x_tilde_1
+            - W_j^T S(x_hat_bar_j) - X_j                                                     (39),(49)
+  dW_j/dt = delta_j C_f(s_j) S(x_hat_bar_j) - r_j W_j                                          (40),(50)
+  X_2 = C_f(s_1)/(g C_h+(s_2)),  X_j = C_f(s_{j-1})/C_h+(s_j) (j >= 3)
+  v = (1/c_hat)[-gamma_n (C_f(s_n) + s_n/m_n) - C_f(s_n)/2 - l_n x_tilde_1 + dc_n/dt
+                - W_n^T S(x_hat_m) - X_n]                                                   (57)
+  dW_n/dt = delta_n C_f(s_n) S(x_hat_m) - r_n W_n                                              (58)
+
+Printed readings kept selectable: ``step1_term="printed"`` uses C_f(s_1)/((1-F)^4 phi^2) in (29)
+(E1); ``last_step="printed"`` flips the signs of every term but the gamma term in (57) (E2).
+LF-PPC: C(i) = i. LF-DSC: C(i) = i and no PPC (s_1 = e, phi = g = 1, no F dphi/dt term).
+
+c_hat laws (E4):
+  printed (59):  dc_hat/dt = -eps q c_hat ||P||^2 v^2 - a_c c_hat, projected to c_hat >= c_hat_min
+  output-error:  dc_hat/dt = Proj_[c_hat_min, c_hat_max]( gamma_c x_tilde_1 v - sigma_c (c_hat - c_hat0) )
+  fixed:         dc_hat/dt = 0
+v always divides by max(c_hat, c_hat_min).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .basis import rbf_basis
+from .funnel import error_transform
+from .gain import gain_C_f, gain_C_h_plus
+from .observer import lyapunov_P
+
+__all__ = ["ControlTerms", "control_law", "c_hat_rate", "observer_nn_terms"]
+
+
+class ControlTerms(NamedTuple):
+    v: jax.Array             # (N,) control signals (hysteresis inputs)
+    e: jax.Array             # (N,) tracking errors
+    F: jax.Array             # (N,) e/phi (0 for LF-DSC)
+    s: jax.Array             # (N, n_max) surfaces s_1..s_n
+    alpha: jax.Array         # (N, n_max) virtual controls alpha_1..alpha_{n-1} (column j-1)
+    c_filter_dot: jax.Array  # (N, n_max) dc_j/dt in column j-1 (j >= 2)
+    W_dot: jax.Array         # (N, n_max, p) NN adaptive laws (30),(40),(50),(58)
+    bracket: jax.Array       # (N,) the bracket of (57), v = bracket / c_hat
+
+
+def _subsystem(t, m, n, y, params, options, yd, yd_dot, e0_sign):
+    """Steps 1..n of the design for subsystem m of order n."""
+    kind = options.gain_kind
+    o, m_bar, tau = params["o"], params["m_bar"], params["tau"]
+    Cf = lambda s: gain_C_f(s, o, m_bar, kind)
+    Ch = lambda s: gain_C_h_plus(s, o, m_bar, kind)
+    S = lambda Z: rbf_basis(Z, params["rbf_centres"], params["rbf_width"])
+    gamma, mg, delta, r = (params[k][m] for k in ("gamma", "m", "delta", "r"))
+    l, varpi = params["l"][m], params["varpi"][m]
+    x_hat, W = y.x_hat[m], y.W[m]
+    y_m = y.x[m, 0]
+    e = y_m - yd[m]
+    x_tilde_1 = y_m - x_hat[0]
+
+    if options.ppc:
+        tr = error_transform(e, t, e0_sign[m], params["mu0"], params["mu_inf"], params["a"], params["k"])
+        s1, g, phi, F_phi_dot, F = tr.s1, tr.g, tr.phi, tr.F * tr.phi_dot, tr.F
+    else:
+        s1, g, phi, F_phi_dot, F = e, jnp.ones_like(e), jnp.ones_like(e), jnp.zeros_like(e), jnp.zeros_like(e)
+
+    # step 1, (29)-(30)
+    S1 = S(x_hat[:1])
+    step1_den = g if options.step1_term == "consistent" else g**2  # E1
+    alpha_prev = (
+        -gamma[0] * (Cf(s1) * phi + g * s1 / mg[0])
+        + F_phi_dot
+        - (2.0 + tau / 2.0) * Cf(s1) / step1_den
+        - W[0] @ S1
+        + yd_dot[m]
+    )
+    s_list, alpha_list, cdot_list = [s1], [alpha_prev], [jnp.zeros_like(e)]
+    W_dot = [delta[0] * Cf(s1) * S1 / g - r[0] * W[0]]
+    s_prev = s1
+    bracket = None
+    for j in range(2, n + 1):  # paper's 1-based step index
+        c_j = y.c_filter[m, j - 1]
+        c_dot = (alpha_prev - c_j) / varpi[j - 1]             # (32),(42),(52)
+        s_j = x_hat[j - 1] - c_j
+        S_j = S(x_hat[:j])
+        X_j = Cf(s_prev) / (g * Ch(s_j)) if j == 2 else Cf(s_prev) / Ch(s_j)
+        nn_j = W[j - 1] @ S_j
+        if j < n:  # (39),(49)
+            alpha_j = (
+                -gamma[j - 1] * (Cf(s_j) + s_j / mg[j - 1])
+                - (1.0 + tau / 2.0) * Cf(s_j)
+                + c_dot
+                - l[j - 1] * x_tilde_1
+                - nn_j
+                - X_j
+            )
+            alpha_list.append(alpha_j)
+            alpha_prev = alpha_j
+        else:  # (57)
+            stab = -gamma[j - 1] * (Cf(s_j) + s_j / mg[j - 1])
+            rest = -0.5 * Cf(s_j) - l[j - 1] * x_tilde_1 + c_dot - nn_j - X_j
+            bracket = stab + rest if options.last_step == "consistent" else stab - rest  # E2
+        s_list.append(s_j)
+        cdot_list.append(c_dot)
+        W_dot.append(delta[j - 1] * Cf(s_j) * S_j - r[j - 1] * W[j - 1])  # (40),(50),(58)
+        s_prev = s_j
+    return e, F, s_list, alpha_list, cdot_list, W_dot, bracket
+
+
+def _pad(values, n_max, tail=()):
+    stacked = jnp.stack(values)
+    pad = [(0, n_max - stacked.shape[0])] + [(0, 0)] * len(tail)
+    return jnp.pad(stacked, pad)
+
+
+def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTerms:
+    """All controller signals at (t, y); pure, so it can be linearised for dv/dt."""
+    n_max = max(orders)
+    p = y.W.shape[-1]
+    out = {k: [] for k in ("e", "F", "s", "alpha", "cdot", "W_dot", "bracket")}
+    for m, n in enumerate(orders):
+        e, F, s_list, a_list, cdot_list, W_dot, bracket = _subsystem(
+            t, m, n, y, params, options, yd, yd_dot, e0_sign
+        )
+        out["e"].append(e)
+        out["F"].append(F)
+        out["s"].append(_pad(s_list, n_max))
+        out["alpha"].append(_pad(a_list, n_max))
+        out["cdot"].append(_pad(cdot_list, n_max))
+        out["W_dot"].append(_pad(W_dot, n_max, (p,)))
+        out["bracket"].append(bracket)
+    bracket = jnp.stack(out["bracket"])
+    c_eff = jnp.maximum(y.c_hat, params["c_hat_min"])
+    return ControlTerms(
+        v=bracket / c_eff,
+        e=jnp.stack(out["e"]),
+        F=jnp.stack(out["F"]),
+        s=jnp.stack(out["s"]),
+        alpha=jnp.stack(out["alpha"]),
+        c_filter_dot=jnp.stack(out["cdot"]),
+        W_dot=jnp.stack(out["W_dot"]),
+        bracket=bracket,
+    )
+
+
+def observer_nn_terms(y, params, orders):
+    """W_{m,j}^T S(X_hat) of the observer (7), X_hat = all observer states stacked."""
+    X_hat = jnp.concatenate([y.x_hat[m, :n] for m, n in enumerate(orders)])
+    S = rbf_basis(X_hat, params["rbf_centres"], params["rbf_width"])
+    return [y.W[m, :n] @ S for m, n in enumerate(orders)]
+
+
+def c_hat_rate(y, params, terms: ControlTerms, orders, options):
+    """d c_hat/dt under the chosen law (E4)."""
+    c_hat, v = y.c_hat, terms.v
+    lo, hi = params["c_hat_min"], params["c_hat_max"]
+    if options.c_hat_law == "fixed":
+        return jnp.zeros_like(c_hat)
+    if options.c_hat_law == "printed":  # (59)
+        P_norm2 = jnp.stack(
+            [jnp.linalg.norm(lyapunov_P(params["l"][m, :n], params["Q_scale"]), 2) ** 2 for m, n in enumerate(orders)]
+        )
+        raw = -params["eps"] * params["q"] * c_hat * P_norm2 * v**2 - params["a_c"] * c_hat
+        return jnp.where((c_hat <= lo) & (raw < 0), 0.0, raw)
+    x_tilde_1 = y.x[:, 0] - y.x_hat[:, 0]
+    raw = params["gamma_c"] * x_tilde_1 * v - params["sigma_c"] * (c_hat - params["c_hat0"])
+    blocked = ((c_hat <= lo) & (raw < 0)) | ((c_hat >= hi) & (raw > 0))
+    return jnp.where(blocked, 0.0, raw)

@@ -1,0 +1,62 @@
+"""Nonlinear gain function of the backstepping design, eqs. (19)-(21).
+
+    C(i)    = i                                               |i| <= m_bar
+            = [log_o(1 - ln(o) m_bar + ln(o) |i|) + m_bar] sign(i)   |i| > m_bar      (19)
+    C_d(i)  = dC/di = 1  (|i| <= m_bar),  1 / (1 - ln(o) m_bar + ln(o)|i|)  (|i| > m_bar)   (20)
+    C_f(i)  = C_d(i) i + C(i)        (Property 2: d/dt[C(i) i] = C_f(i) di/dt)
+    C_h+(i) = C_f(i)/i  (i != 0),  2  (i = 0)                                      (21)
+
+The printed (20) states the outer branch for |i| < m_bar and (21) divides C_d by i;
+both are errata (E3 in docs/errata). Every branch is written with ``jnp.where`` on
+arguments that are finite in both branches, so forward- and reverse-mode derivatives
+are finite at i = 0 and at |i| = m_bar.
+
+The linear variant (C(i) = i, so C_f = 2 i, C_h+ = 2) is the LF-PPC / LF-DSC baseline.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+__all__ = ["gain_C", "gain_C_d", "gain_C_f", "gain_C_h_plus", "GAIN_KINDS"]
+
+GAIN_KINDS = ("nonlinear", "linear")
+
+
+def _outer_argument(i, o, m_bar):
+    """1 - ln(o) m_bar + ln(o) |i| with |i| clamped to >= m_bar (so it is >= 1)."""
+    a = jnp.abs(i)
+    a_safe = jnp.where(a > m_bar, a, m_bar)
+    return 1.0 - jnp.log(o) * m_bar + jnp.log(o) * a_safe
+
+
+def gain_C(i, o, m_bar, kind: str = "nonlinear"):
+    """C(i), eq. (19)."""
+    if kind == "linear":
+        return i
+    outer = jnp.sign(i) * (jnp.log(_outer_argument(i, o, m_bar)) / jnp.log(o) + m_bar)
+    return jnp.where(jnp.abs(i) <= m_bar, i, outer)
+
+
+def gain_C_d(i, o, m_bar, kind: str = "nonlinear"):
+    """C_d(i) = dC/di, eq. (20) with the branch condition corrected (E3)."""
+    if kind == "linear":
+        return jnp.ones_like(i)
+    return jnp.where(jnp.abs(i) <= m_bar, 1.0, 1.0 / _outer_argument(i, o, m_bar))
+
+
+def gain_C_f(i, o, m_bar, kind: str = "nonlinear"):
+    """C_f(i) = C_d(i) i + C(i) (Property 2)."""
+    return gain_C_d(i, o, m_bar, kind) * i + gain_C(i, o, m_bar, kind)
+
+
+def gain_C_h_plus(i, o, m_bar, kind: str = "nonlinear"):
+    """C_h+(i) = C_f(i)/i for i != 0 and 2 at i = 0, eq. (21) (Property 3).
+
+    Inside |i| <= m_bar, C_f(i) = 2 i exactly, so C_h+ = 2 there; outside, i != 0.
+    """
+    if kind == "linear":
+        return 2.0 * jnp.ones_like(i)
+    inside = jnp.abs(i) <= m_bar
+    i_safe = jnp.where(inside, 1.0, i)
+    return jnp.where(inside, 2.0, gain_C_f(i_safe, o, m_bar, kind) / i_safe)

@@ -1,0 +1,31 @@
+"""Backlash-like hysteresis (Duhem form, Su et al. 2000), eqs. (2)-(3).
+
+    du/dt = rho |dv/dt| (c v - u) + D dv/dt,     rho > 0, c > D                 (2)
+
+On a segment where v is monotone (sign of dv/dt constant, s = +-1) eq. (2) has the
+closed-form solution (3):
+
+    u(v) = c v + d(v),
+    d(v) = (u0 - c v0) exp(-rho s (v - v0)) + (D - c)/(rho s) (1 - exp(-rho s (v - v0)))
+
+The controller never reads u, so dv/dt is the exact derivative of the control law along
+the closed-loop vector field (computed by forward-mode AD in ``closed_loop``).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+__all__ = ["backlash_rate", "backlash_closed_form"]
+
+
+def backlash_rate(v, v_dot, u, rho, c, D):
+    """du/dt of eq. (2)."""
+    return rho * jnp.abs(v_dot) * (c * v - u) + D * v_dot
+
+
+def backlash_closed_form(v, v0, u0, rho, c, D, direction):
+    """u(v) of eq. (3) on a monotone segment starting at (v0, u0); direction = sign(dv/dt)."""
+    s = jnp.sign(direction)
+    decay = jnp.exp(-rho * s * (v - v0))
+    return c * v + (u0 - c * v0) * decay + (D - c) / (rho * s) * (1.0 - decay)

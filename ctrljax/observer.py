@@ -1,0 +1,47 @@
+"""NN state observer, eq. (7), with its Hurwitz and Lyapunov data.
+
+    dx_hat_j/dt = x_hat_{j+1} + l_j (y - x_hat_1) + W_j^T S(X_hat)          j < n
+    dx_hat_n/dt = l_n (y - x_hat_1) + c_hat v + W_n^T S(X_hat)                     (7)
+
+A = companion matrix with first column -l and ones on the superdiagonal must be Hurwitz;
+P solves A^T P + P A = -Q (used by the printed c_hat law (59) through ||P||^2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import jax.numpy as jnp
+
+__all__ = ["observer_matrix", "is_hurwitz", "lyapunov_P", "observer_rhs"]
+
+
+def observer_matrix(l):
+    """A_m of eq. (7): first column -l, ones on the superdiagonal."""
+    l = jnp.asarray(l)
+    n = l.shape[0]
+    return jnp.eye(n, k=1).at[:, 0].add(-l)
+
+
+def is_hurwitz(l) -> tuple[bool, np.ndarray]:
+    """(Hurwitz?, eigenvalues) of the observer matrix for gains l (numpy, for validation)."""
+    eig = np.linalg.eigvals(observer_matrix(np.asarray(l, dtype=float)))
+    return bool(np.all(eig.real < 0)), eig
+
+
+def lyapunov_P(l, Q_scale=1.0):
+    """P solving A^T P + P A = -Q_scale I (Kronecker form, differentiable in l)."""
+    A = observer_matrix(l)
+    n = A.shape[0]
+    eye = jnp.eye(n)
+    K = jnp.kron(eye, A.T) + jnp.kron(A.T, eye)
+    vecP = jnp.linalg.solve(K, -(Q_scale * eye).reshape(-1))
+    P = vecP.reshape(n, n)
+    return 0.5 * (P + P.T)
+
+
+def observer_rhs(x_hat, y, c_hat_v, nn_terms, l):
+    """Right-hand side of (7) for one subsystem; nn_terms[j] = W_j^T S(X_hat)."""
+    x_tilde_1 = y - x_hat[0]
+    shifted = jnp.concatenate([x_hat[1:], jnp.zeros((1,))])
+    last = jnp.zeros_like(x_hat).at[-1].set(c_hat_v)
+    return shifted + l * x_tilde_1 + nn_terms + last

@@ -1,0 +1,182 @@
+"""Named parameters (the paper's symbols in ASCII) and static options.
+
+Numeric parameters are a flat ``dict[str, np.ndarray]`` -- a PyTree, so ``vmap`` and
+``grad`` treat gains like any array. Per-step arrays have shape (N, n_max) and are
+indexed 1-based as in the paper: ``gamma[2,1]`` is gamma_{2,1}. Static choices (which
+controller, which c_hat law, printed or consistent readings, solver) are :class:`Options`,
+hashable, so each combination compiles once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import tomllib
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Optional
+
+import numpy as np
+
+__all__ = [
+    "ParamSpec",
+    "Options",
+    "ParameterError",
+    "CONTROLLER_PARAM_SPECS",
+    "CONTROLLERS",
+    "C_HAT_LAWS",
+    "SOLVERS",
+    "parse_assignment",
+]
+
+
+class ParameterError(ValueError):
+    """Bad user input: the message names the parameter, the value and the fix."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    name: str
+    shape: str          # "scalar" | "subsystem" (N,) | "step" (N, n_max) | "weights" (N, n_max, p) | "basis" (p,)
+    meaning: str
+    constraint: Optional[str] = None   # "positive" | "nonnegative" | "k" | "gt1" | None
+    section: str = "controller"
+
+
+CONTROLLER_PARAM_SPECS: tuple[ParamSpec, ...] = (
+    # prescribed performance (15)-(17)
+    ParamSpec("mu0", "scalar", "mu(0) of the performance function (15)", "positive", "funnel"),
+    ParamSpec("mu_inf", "scalar", "mu(inf) of the performance function (15)", "positive", "funnel"),
+    ParamSpec("a", "scalar", "decay rate of the performance function (15)", "positive", "funnel"),
+    ParamSpec("k", "scalar", "asymmetry of the funnel (16),(17), 0 < k <= 1", "k", "funnel"),
+    # nonlinear gain function (19)
+    ParamSpec("o", "scalar", "base of the logarithm in the gain function (19), o > 1", "gt1", "gain"),
+    ParamSpec("m_bar", "scalar", "joint point of the gain function (19)", "positive", "gain"),
+    # controller (29)-(58)
+    ParamSpec("gamma", "step", "virtual-control gains gamma_{m,j} (29),(39),(57)", "positive"),
+    ParamSpec("m", "step", "gains m_{m,j} in gamma (C_f(s) + s/m) (29),(39),(57)", "positive"),
+    ParamSpec("delta", "step", "NN adaptation gains delta_{m,j} (30),(40),(58)", "positive"),
+    ParamSpec("r", "step", "NN sigma-modification gains r_{m,j} (30),(40),(58)", "positive"),
+    ParamSpec("varpi", "step", "DSC filter time constants varpi_{m,j}, j>=2 (32),(42),(52)", "positive"),
+    ParamSpec("tau", "scalar", "Young's-inequality constant tau in (29),(39)", "positive"),
+    # observer (7)
+    ParamSpec("l", "step", "observer gains l_{m,j} (7); A_m must be Hurwitz", "positive", "observer"),
+    ParamSpec("Q_scale", "scalar", "Q_m = Q_scale I in A^T P + P A = -Q (for ||P|| in (59))", "positive", "observer"),
+    # RBF networks (Section 2.2)
+    ParamSpec("rbf_centres", "basis", "scalar RBF centres c_q (mu_q = c_q (1,..,1))", None, "rbf"),
+    ParamSpec("rbf_width", "scalar", "RBF width sigma", "positive", "rbf"),
+    # c_hat adaptation (59) and alternatives
+    ParamSpec("c_hat0", "subsystem", "initial estimate c_hat_m(0) of the hysteresis slope", "positive", "c_hat"),
+    ParamSpec("c_hat_min", "subsystem", "projection floor of c_hat (keeps v = .../c_hat finite)", "positive", "c_hat"),
+    ParamSpec("c_hat_max", "subsystem", "projection ceiling of c_hat (output-error law)", "positive", "c_hat"),
+    ParamSpec("eps", "subsystem", "epsilon_m of the printed law (59)", "positive", "c_hat"),
+    ParamSpec("q", "subsystem", "q_m of the printed law (59)", "positive", "c_hat"),
+    ParamSpec("a_c", "subsystem", "a_m (leakage) of the printed law (59)", "positive", "c_hat"),
+    ParamSpec("gamma_c", "subsystem", "gain of the output-error c_hat law", "positive", "c_hat"),
+    ParamSpec("sigma_c", "subsystem", "leakage of the output-error c_hat law towards c_hat0", "nonnegative", "c_hat"),
+    # hysteresis (2)
+    ParamSpec("rho", "subsystem", "hysteresis rate rho_m (2)", "positive", "hysteresis"),
+    ParamSpec("c", "subsystem", "hysteresis slope c_m (2), c > D", "positive", "hysteresis"),
+    ParamSpec("D", "subsystem", "hysteresis parameter D_m (2), c > D", "positive", "hysteresis"),
+    ParamSpec("u0", "subsystem", "initial hysteresis output u_m(0)", None, "hysteresis"),
+    # initial state and estimates
+    ParamSpec("x0", "step", "plant initial state x_{m,j}(0)", None, "initial"),
+    ParamSpec("x_hat0", "step", "observer initial state x_hat_{m,j}(0)", None, "initial"),
+    ParamSpec("W0", "weights", "initial NN weights W_{m,j}(0)", None, "initial"),
+    # reference and disturbances
+    ParamSpec("ref_scale", "scalar", "amplitude factor on the reference y_d(t)", "positive", "reference"),
+    ParamSpec("d_amp", "step", "amplitude of the disturbance d_{m,j}(t)", None, "disturbance"),
+)
+
+CONTROLLERS = ("paper", "lf-ppc", "lf-dsc")
+C_HAT_LAWS = ("output-error", "printed", "fixed")
+READINGS = ("consistent", "printed")
+SOLVERS = ("tsit5", "dopri5", "dopri8", "kvaerno5", "kencarp4", "bosh3")
+
+
+@dataclass(frozen=True)
+class Options:
+    """Static choices; each distinct Options compiles its own vector field."""
+
+    controller: str = "paper"          # paper | lf-ppc | lf-dsc
+    c_hat_law: str = "output-error"    # output-error | printed | fixed
+    step1_term: str = "consistent"     # E1: consistent C_f/g or printed C_f/g^2
+    last_step: str = "consistent"      # E2: consistent signs in (57) or printed ones
+    solver: str = "tsit5"
+    rtol: float = 1e-6
+    atol: float = 1e-8
+    max_steps: int = 2_000_000
+    t1: float = 20.0
+    n_save: int = 2001
+    dt0: float = 1e-4
+
+    def __post_init__(self):
+        _choice("controller", self.controller, CONTROLLERS)
+        _choice("c_hat_law", self.c_hat_law, C_HAT_LAWS)
+        _choice("step1_term", self.step1_term, READINGS)
+        _choice("last_step", self.last_step, READINGS)
+        _choice("solver", self.solver, SOLVERS)
+        for name in ("rtol", "atol", "t1", "dt0"):
+            val = getattr(self, name)
+            if not (isinstance(val, (int, float)) and val > 0 and np.isfinite(val)):
+                raise ParameterError(f"{name}={val!r}: must be a positive number; e.g. --set {name}=1e-6")
+        for name in ("max_steps", "n_save"):
+            val = getattr(self, name)
+            if not (isinstance(val, int) and val >= 2):
+                raise ParameterError(f"{name}={val!r}: must be an integer >= 2; e.g. --set {name}=2001")
+
+    @property
+    def gain_kind(self) -> str:
+        return "nonlinear" if self.controller == "paper" else "linear"
+
+    @property
+    def ppc(self) -> bool:
+        return self.controller != "lf-dsc"
+
+    def replace(self, **kw) -> "Options":
+        return dataclasses.replace(self, **kw)
+
+
+OPTION_FIELDS = {f.name: f for f in dataclasses.fields(Options)}
+OPTION_MEANINGS = {
+    "controller": "controller variant: " + " | ".join(CONTROLLERS),
+    "c_hat_law": "hysteresis-slope estimate law: " + " | ".join(C_HAT_LAWS),
+    "step1_term": "step-1 term of (29): consistent C_f/((1-F)^2 phi) or printed C_f/((1-F)^4 phi^2) (E1)",
+    "last_step": "signs inside the bracket of (57): consistent or printed (E2)",
+    "solver": "diffrax solver: " + " | ".join(SOLVERS),
+    "rtol": "solver relative tolerance",
+    "atol": "solver absolute tolerance",
+    "max_steps": "maximum solver steps",
+    "t1": "horizon in seconds",
+    "n_save": "number of saved time points",
+    "dt0": "initial step size",
+}
+
+
+def _choice(name, value, choices):
+    if value not in choices:
+        raise ParameterError(f"{name}={value!r}: unknown; choose one of {', '.join(choices)}")
+
+
+_INDEX = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[([0-9 ,]+)\])?$")
+
+
+def parse_assignment(text: str) -> tuple[str, Optional[tuple[int, ...]], Any]:
+    """Parse ``name=value`` or ``name[i,j]=value`` (1-based indices); value is TOML."""
+    if "=" not in text:
+        raise ParameterError(f"--set {text!r}: expected name=value, e.g. --set gamma[1,2]=2.0")
+    lhs, rhs = text.split("=", 1)
+    match = _INDEX.match(lhs.strip())
+    if not match:
+        raise ParameterError(f"--set {text!r}: cannot read the name {lhs!r}; use name or name[i,j]")
+    name, idx = match.group(1), match.group(2)
+    index = None
+    if idx is not None:
+        index = tuple(int(p) for p in idx.replace(" ", "").split(",") if p)
+        if any(i < 1 for i in index):
+            raise ParameterError(f"--set {text!r}: indices are 1-based (as in the paper), got {index}")
+    rhs = rhs.strip()
+    try:
+        value = tomllib.loads(f"v = {rhs}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = rhs  # bare word, e.g. c_hat_law=printed
+    return name, index, value

@@ -1,0 +1,74 @@
+"""Plants of the form (1), behind one interface the controller never looks inside.
+
+    dx_{m,j}/dt = x_{m,j+1} + f_{m,j}(X) + d_{m,j}(t)          j = 1..n_m - 1
+    dx_{m,n}/dt = b_m(X) u_m + f_{m,n}(X) + d_{m,n}(t)                          (1)
+    y_m = x_{m,1}
+
+The paper has b_m = 1; ``b`` lets a plant (Example 2) state an input gain the controller
+does not know. Plants may carry internal states z (e.g. LuGre friction bristles).
+
+A user adds a plant by building :class:`NonstrictFeedbackPlant` from plain JAX functions
+(see ``ctrljax/examples.py``) -- the controller and closed loop need no change.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Optional, Sequence
+
+import equinox as eqx
+import jax.numpy as jnp
+
+__all__ = ["NonstrictFeedbackPlant"]
+
+
+class NonstrictFeedbackPlant(eqx.Module):
+    """A plant of the form (1).
+
+    Arguments (all callables are pure JAX functions):
+      orders: n_m for each subsystem (each >= 2).
+      f(t, xs, z, params) -> sequence of N arrays, f_m of shape (n_m,)   [unknown to the controller]
+      d(t, params) -> sequence of N arrays of shape (n_m,)                [disturbances]
+      b(t, xs, z, params) -> (N,) input gains (default 1)
+      internal(t, xs, z, params) -> (dz/dt, extra f terms) for plant-internal states, or None
+      num_internal: size of z.
+      reference(t, params) -> (N,) y_d(t).
+    ``xs`` is a tuple of the subsystem state vectors x_m (unpadded).
+    """
+
+    orders: tuple = eqx.field(static=True)
+    f: Callable = eqx.field(static=True)
+    reference: Callable = eqx.field(static=True)
+    d: Optional[Callable] = eqx.field(static=True, default=None)
+    b: Optional[Callable] = eqx.field(static=True, default=None)
+    internal: Optional[Callable] = eqx.field(static=True, default=None)
+    num_internal: int = eqx.field(static=True, default=0)
+    name: str = eqx.field(static=True, default="plant")
+
+    def __check_init__(self):
+        if len(self.orders) == 0 or any(int(n) < 2 for n in self.orders):
+            raise ValueError(
+                f"plant orders={self.orders!r}: every subsystem needs order n_m >= 2 (the paper's design)"
+            )
+
+    @property
+    def num_subsystems(self) -> int:
+        return len(self.orders)
+
+    @property
+    def max_order(self) -> int:
+        return max(self.orders)
+
+    def dynamics(self, t, xs: Sequence, u, z, params):
+        """(dx_m/dt for each m, dz/dt) of eq. (1)."""
+        f = self.f(t, xs, z, params)
+        d = self.d(t, params) if self.d is not None else [jnp.zeros_like(x) for x in xs]
+        b = self.b(t, xs, z, params) if self.b is not None else jnp.ones((len(xs),))
+        dz = jnp.zeros((self.num_internal,))
+        if self.internal is not None:
+            dz = self.internal(t, xs, z, params)
+        dxs = []
+        for m, x in enumerate(xs):
+            chain = jnp.concatenate([x[1:], jnp.zeros((1,))])
+            chain = chain.at[-1].set(b[m] * u[m])
+            dxs.append(chain + f[m] + d[m])
+        return dxs, dz

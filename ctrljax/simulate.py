@@ -1,0 +1,318 @@
+"""Solving the closed loop with diffrax, run status, metrics and the result object.
+
+``solve_closed_loop(loop, params, ts)`` is the pure, jittable, vmappable core used by
+``simulate``, sweeps and tuning: it returns a :class:`RawSolution` (states at ``ts``,
+final time, status code, step count). ``simulate(...)`` wraps it for one run and returns a
+:class:`SimulationResult` with labelled numpy arrays, the status and the metrics.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Optional
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .closed_loop import COST_NAMES, ClosedLoop, State
+from .config import Config, load_config
+from .funnel import funnel_bounds, performance_mu
+from .params import Options
+
+__all__ = [
+    "STATUS_NAMES",
+    "RawSolution",
+    "make_loop",
+    "make_solver",
+    "solve_closed_loop",
+    "simulate",
+    "SimulationResult",
+]
+
+#: run status codes (the order is the code)
+STATUS_NAMES = ("ok", "funnel_violated", "non_finite", "max_steps", "infeasible_start", "solver_failed")
+
+
+class RawSolution(eqx.Module):
+    ts: jax.Array        # (T,) save times
+    ys: State            # states at ts (inf after an early stop)
+    t_end: jax.Array     # time the solve stopped
+    y_end: State         # state at t_end
+    status: jax.Array    # index into STATUS_NAMES
+    num_steps: jax.Array
+
+
+def make_solver(name: str):
+    return {
+        "tsit5": diffrax.Tsit5,
+        "dopri5": diffrax.Dopri5,
+        "dopri8": diffrax.Dopri8,
+        "bosh3": diffrax.Bosh3,
+        "kvaerno5": diffrax.Kvaerno5,
+        "kencarp4": diffrax.Kvaerno4,
+    }[name]()
+
+
+def make_loop(cfg: Config) -> ClosedLoop:
+    return ClosedLoop(plant=cfg.example.plant, options=cfg.options)
+
+
+def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=None) -> RawSolution:
+    """Integrate the closed loop over [0, ts[-1]] and classify the outcome. Pure and jittable."""
+    opt = loop.options
+    y0 = loop.initial_state(params)
+    event = diffrax.Event(
+        (
+            lambda t, y, args, **kw: loop.funnel_margin(t, y, args),
+            lambda t, y, args, **kw: loop.blown_up(t, y, args),
+        )
+    )
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(loop.vector_field),
+        make_solver(opt.solver),
+        t0=0.0,
+        t1=ts[-1],
+        dt0=opt.dt0,
+        y0=y0,
+        args=params,
+        saveat=diffrax.SaveAt(ts=ts, t1=True),
+        stepsize_controller=diffrax.PIDController(rtol=opt.rtol, atol=opt.atol),
+        max_steps=opt.max_steps,
+        event=event,
+        throw=False,
+        adjoint=adjoint if adjoint is not None else diffrax.RecursiveCheckpointAdjoint(),
+    )
+    ys = jax.tree_util.tree_map(lambda a: a[:-1], sol.ys)
+    y_end = jax.tree_util.tree_map(lambda a: a[-1], sol.ys)
+    t_end = sol.ts[-1]
+    funnel_hit, blowup = sol.event_mask if sol.event_mask is not None else (False, False)
+    result = sol.result
+    status = jnp.where(
+        loop.infeasible_start(params),
+        4,
+        jnp.where(
+            result == diffrax.RESULTS.event_occurred,
+            jnp.where(blowup, 2, 1),
+            jnp.where(
+                result == diffrax.RESULTS.successful,
+                0,
+                jnp.where(result == diffrax.RESULTS.max_steps_reached, 3, 5),
+            ),
+        ),
+    )
+    # a non-finite end state is reported as such, whatever stopped the solver
+    finite_end = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in jax.tree_util.tree_leaves(y_end)]))
+    status = jnp.where((status != 4) & ~finite_end, 2, status)
+    return RawSolution(ts=ts, ys=ys, t_end=t_end, y_end=y_end, status=status, num_steps=sol.stats["num_steps"])
+
+
+@eqx.filter_jit
+def _solve_jit(loop, params, ts):
+    return solve_closed_loop(loop, params, ts)
+
+
+@eqx.filter_jit
+def _signals(loop: ClosedLoop, params, ts, ys: State):
+    """Controller signals on the save grid (vmapped over time)."""
+
+    def one(t, y):
+        terms = loop.control(t, y, params)
+        yd, _ = loop.reference(t, params)
+        upper, lower, _, _ = funnel_bounds(
+            t, loop.initial_error_sign(params), params["mu0"], params["mu_inf"], params["a"], params["k"]
+        )
+        mu, _ = performance_mu(t, params["mu0"], params["mu_inf"], params["a"])
+        return dict(v=terms.v, y_ref=yd, e=terms.e, upper=upper, lower=lower, mu=mu, s=terms.s)
+
+    return jax.vmap(one)(ts, ys)
+
+
+@dataclass
+class SimulationResult:
+    """One closed-loop run, python-control style: ``.t .y .x .u`` plus status and metrics.
+
+    Arrays are time first, then subsystem, then step: ``x[t, m, j]``; entries after an early
+    stop are NaN. ``status`` is one of STATUS_NAMES; ``success`` is ``status == "ok"``.
+    """
+
+    example: str
+    options: Options
+    params: dict
+    t: np.ndarray
+    y: np.ndarray
+    y_ref: np.ndarray
+    e: np.ndarray
+    bound_upper: np.ndarray
+    bound_lower: np.ndarray
+    x: np.ndarray
+    x_hat: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+    c_hat: np.ndarray
+    W_norm2: np.ndarray
+    s: np.ndarray
+    status: str
+    status_time: float
+    status_detail: str
+    metrics: dict
+    orders: tuple
+
+    @property
+    def success(self) -> bool:
+        return self.status == "ok"
+
+    @property
+    def message(self) -> str:
+        return self.status_detail
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        names = ("t", "y", "y_ref", "e", "bound_upper", "bound_lower", "x", "x_hat", "v", "u", "c_hat", "W_norm2", "s")
+        return {n: getattr(self, n) for n in names}
+
+    def save(self, directory) -> None:
+        """trajectory.npz and metrics.json in ``directory`` (each written atomically)."""
+        from .io import atomic_write_bytes, atomic_write_text
+        import io as _io
+
+        buf = _io.BytesIO()
+        np.savez_compressed(buf, **self.arrays())
+        atomic_write_bytes(f"{directory}/trajectory.npz", buf.getvalue())
+        atomic_write_text(f"{directory}/metrics.json", json.dumps(self.metrics, indent=2) + "\n")
+
+
+def _metrics(res_arrays, raw: RawSolution, status: str, status_time: float, detail: str, wall: float, orders, cost_end):
+    t = res_arrays["t"]
+    ok = np.isfinite(res_arrays["e"]).all(axis=1)
+    e, upper, lower = res_arrays["e"][ok], res_arrays["bound_upper"][ok], res_arrays["bound_lower"][ok]
+    ratio = np.where(e >= 0, e / upper, e / lower)
+    x_err = (res_arrays["x"] - res_arrays["x_hat"])[ok]
+    out = {
+        "status": status,
+        "status_time": status_time,
+        "status_detail": detail,
+        "t_end": float(raw.t_end),
+        "num_steps": int(raw.num_steps),
+        "wall_time_s": wall,
+        "outputs": [],
+    }
+    for m, n in enumerate(orders):
+        ok_cost = np.all(np.isfinite(cost_end[m]))
+        out["outputs"].append(
+            {
+                "output": f"y{m + 1}",
+                "max_funnel_ratio": float(np.max(np.abs(ratio[:, m]))) if len(ratio) else float("nan"),
+                "ISE": float(cost_end[m, 0]) if ok_cost else float("nan"),
+                "IAE": float(cost_end[m, 1]) if ok_cost else float("nan"),
+                "ISE_normalised": float(cost_end[m, 2]) if ok_cost else float("nan"),
+                "control_energy": float(cost_end[m, 3]) if ok_cost else float("nan"),
+                "final_abs_e": float(np.abs(e[-1, m])) if len(e) else float("nan"),
+                "max_abs_v": float(np.max(np.abs(res_arrays["v"][ok][:, m]))) if len(e) else float("nan"),
+                "max_abs_u": float(np.max(np.abs(res_arrays["u"][ok][:, m]))) if len(e) else float("nan"),
+                "observer_error_rms": [float(np.sqrt(np.mean(x_err[:, m, j] ** 2))) for j in range(n)],
+            }
+        )
+    out["metric_notes"] = (
+        "ISE, IAE, ISE_normalised (int (e/mu)^2) and control_energy (int v^2) are integrated by the solver "
+        "up to t_end; max/final/RMS values are taken on the save grid."
+    )
+    return out
+
+
+def _status_detail(status: str, t_end: float, y_end: State, loop: ClosedLoop, params) -> str:
+    if status == "ok":
+        return "reached the horizon inside the funnel" if loop.options.ppc else "reached the horizon"
+    if status == "funnel_violated":
+        e = np.asarray(y_end.x[:, 0] - loop.reference(jnp.asarray(t_end), params)[0])
+        return f"tracking error left the funnel at t={t_end:.6g} s (e={np.round(e, 6).tolist()})"
+    if status == "non_finite":
+        return f"state became non-finite or exceeded 1e8 at t={t_end:.6g} s"
+    if status == "max_steps":
+        return f"solver hit max_steps={loop.options.max_steps} at t={t_end:.6g} s"
+    if status == "infeasible_start":
+        e0 = np.asarray(loop.initial_error(params))
+        return f"|e(0)|={np.abs(e0).round(6).tolist()} >= mu0={float(params['mu0'])}: outside the funnel at t=0"
+    return f"solver failed at t={t_end:.6g} s"
+
+
+def simulate(
+    example: str | Config = "ex1-feasible",
+    controller: Optional[str] = None,
+    config_file=None,
+    overrides: Iterable[str] = (),
+    t1: Optional[float] = None,
+    **option_changes,
+) -> SimulationResult:
+    """Run one closed loop and return a :class:`SimulationResult`.
+
+    ``example`` is a name (``ex1``, ``ex1-feasible``, ``ex2``) or a ready :class:`Config`;
+    ``overrides`` are ``name[i,j]=value`` strings, ``option_changes`` set options directly
+    (e.g. ``c_hat_law="printed"``, ``rtol=1e-8``).
+    """
+    if isinstance(example, Config):
+        cfg = example.with_overrides(overrides)
+        if controller is not None:
+            option_changes["controller"] = controller
+    else:
+        cfg = load_config(example, config_file, overrides, controller)
+    if t1 is not None:
+        option_changes["t1"] = float(t1)
+    if option_changes:
+        cfg = cfg.with_overrides((), **option_changes)
+    loop = make_loop(cfg)
+    params = {k: jnp.asarray(v) for k, v in cfg.params.items()}
+    ts = jnp.linspace(0.0, cfg.options.t1, cfg.options.n_save)
+    start = time.perf_counter()
+    raw = _solve_jit(loop, params, ts)
+    raw = jax.block_until_ready(raw)
+    wall = time.perf_counter() - start
+    status = STATUS_NAMES[int(raw.status)]
+    t_end = float(raw.t_end)
+    sig = jax.tree_util.tree_map(np.asarray, _signals(loop, params, ts, raw.ys))
+    ys = jax.tree_util.tree_map(np.asarray, raw.ys)
+    valid = np.asarray(ts) <= t_end + 1e-12
+    if status == "infeasible_start":
+        valid[:] = False
+        valid[0] = True
+
+    def masked(a):
+        a = np.array(a, dtype=float)
+        a[~valid] = np.nan
+        return a
+
+    arrays = dict(
+        t=np.asarray(ts),
+        y=masked(ys.x[:, :, 0]),
+        y_ref=np.asarray(sig["y_ref"]),
+        e=masked(sig["e"]),
+        bound_upper=np.asarray(sig["upper"]),
+        bound_lower=np.asarray(sig["lower"]),
+        x=masked(ys.x),
+        x_hat=masked(ys.x_hat),
+        v=masked(sig["v"]),
+        u=masked(ys.u),
+        c_hat=masked(ys.c_hat),
+        W_norm2=masked(np.sum(ys.W**2, axis=-1)),
+        s=masked(sig["s"]),
+    )
+    detail = _status_detail(status, t_end, raw.y_end, loop, params)
+    cost_end = np.asarray(raw.y_end.cost)
+    metrics = _metrics(arrays, raw, status, t_end if status != "ok" else float("nan"), detail, wall, loop.orders, cost_end)
+    metrics["example"] = cfg.example.name
+    metrics["controller"] = cfg.options.controller
+    metrics["c_hat_law"] = cfg.options.c_hat_law
+    return SimulationResult(
+        example=cfg.example.name,
+        options=cfg.options,
+        params=cfg.params,
+        status=status,
+        status_time=t_end,
+        status_detail=detail,
+        metrics=metrics,
+        orders=loop.orders,
+        **arrays,
+    )
