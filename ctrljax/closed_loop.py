@@ -40,6 +40,8 @@ class State(eqx.Module):
     W: jax.Array         # NN weights W_{m,j}, (N, n_max, p)
     c_filter: jax.Array  # DSC filter outputs: column j-1 holds c_j, j = 2..n_m (column 0 unused)
     c_hat: jax.Array     # hysteresis-slope estimates, (N,)
+    xi: jax.Array        # swapping filter of v (c_hat "swapping" law), (N, n_max)
+    zeta: jax.Array      # swapping filter of c_hat v, (N, n_max)
     u: jax.Array         # hysteresis outputs u_m, (N,)
     cost: jax.Array      # running integrals (N, 4), see COST_NAMES
 
@@ -100,6 +102,8 @@ class ClosedLoop(eqx.Module):
             W=params["W0"] * mask[..., None],
             c_filter=jnp.zeros((N, n_max)),
             c_hat=params["c_hat0"],
+            xi=jnp.zeros((N, n_max)),
+            zeta=jnp.zeros((N, n_max)),
             u=params["u0"],
             cost=jnp.zeros((N, len(COST_NAMES))),
         )
@@ -138,6 +142,17 @@ class ClosedLoop(eqx.Module):
             ]
         )
         dc_hat = c_hat_rate(y, params, terms, self.orders, self.options)
+        # swapping filters of the c_hat law: dxi/dt = A xi + e_n v, dzeta/dt = A zeta + e_n c_hat v,
+        # A the observer matrix of (7) (observer_rhs with y = 0 and no NN term is exactly A xi + e_n w)
+        dxi = self.pad(
+            [observer_rhs(y.xi[m, :n], 0.0, terms.v[m], 0.0, params["l"][m, :n]) for m, n in enumerate(self.orders)]
+        )
+        dzeta = self.pad(
+            [
+                observer_rhs(y.zeta[m, :n], 0.0, c_eff[m] * terms.v[m], 0.0, params["l"][m, :n])
+                for m, n in enumerate(self.orders)
+            ]
+        )
         mu, _ = performance_mu(t, params["mu0"], params["mu_inf"], params["a"])
         e = terms.e
         dcost = jnp.stack([e**2, jnp.abs(e), (e / mu) ** 2, terms.v**2], axis=1)
@@ -148,6 +163,8 @@ class ClosedLoop(eqx.Module):
             W=terms.W_dot,
             c_filter=terms.c_filter_dot,
             c_hat=dc_hat,
+            xi=dxi,
+            zeta=dzeta,
             u=jnp.zeros_like(y.u),
             cost=dcost,
         )
@@ -166,6 +183,6 @@ class ClosedLoop(eqx.Module):
         return jnp.where(self.infeasible_start(params), 1.0, margin)
 
     def blown_up(self, t, y: State, params):
-        leaves = [y.x, y.x_hat, y.W, y.c_filter, y.c_hat, y.u, y.z]
+        leaves = [y.x, y.x_hat, y.W, y.c_filter, y.c_hat, y.u, y.z, y.xi, y.zeta]
         bad = [jnp.any(~jnp.isfinite(a)) | jnp.any(jnp.abs(a) > BLOWUP_THRESHOLD) for a in leaves]
         return jnp.any(jnp.stack(bad))

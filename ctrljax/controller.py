@@ -22,6 +22,11 @@ LF-PPC: C(i) = i. LF-DSC: C(i) = i and no PPC (s_1 = e, phi = g = 1, no F dphi/d
 c_hat laws (E4):
   printed (59):  dc_hat/dt = -eps q c_hat ||P||^2 v^2 - a_c c_hat, projected to c_hat >= c_hat_min
   output-error:  dc_hat/dt = Proj_[c_hat_min, c_hat_max]( gamma_c x_tilde_1 v - sigma_c (c_hat - c_hat0) )
+  swapping:      dc_hat/dt = Proj_[c_hat_min, c_hat_max]( gamma_c eps xi_1/(1 + xi_1^2) - sigma_c (c_hat - c_hat0) ),
+                 eps = x_tilde_1 + zeta_1 - c_hat xi_1, with the filters dxi/dt = A xi + e_n v and
+                 dzeta/dt = A zeta + e_n c_hat v (A of (7)); the normalised-gradient law of the
+                 swapping lemma (Ioannou & Sun, Robust Adaptive Control, ch. 4): the relative-degree-2
+                 path from (c - c_hat) v to x_tilde_1 is filtered into the regressor instead of ignored.
   fixed:         dc_hat/dt = 0
 v always divides by max(c_hat, c_hat_min).
 """
@@ -171,6 +176,12 @@ def c_hat_rate(y, params, terms: ControlTerms, orders, options):
         raw = -params["eps"] * params["q"] * c_hat * P_norm2 * v**2 - params["a_c"] * c_hat
         return jnp.where((c_hat <= lo) & (raw < 0), 0.0, raw)
     x_tilde_1 = y.x[:, 0] - y.x_hat[:, 0]
-    raw = params["gamma_c"] * x_tilde_1 * v - params["sigma_c"] * (c_hat - params["c_hat0"])
+    leak = params["sigma_c"] * (c_hat - params["c_hat0"])
+    if options.c_hat_law == "output-error":
+        raw = params["gamma_c"] * x_tilde_1 * v - leak
+    else:  # swapping: x_tilde_1 + zeta_1 = c xi_1 + (filtered approximation errors)
+        regressor = y.xi[:, 0]
+        estimation_error = x_tilde_1 + y.zeta[:, 0] - c_hat * regressor
+        raw = params["gamma_c"] * estimation_error * regressor / (1.0 + regressor**2) - leak
     blocked = ((c_hat <= lo) & (raw < 0)) | ((c_hat >= hi) & (raw > 0))
     return jnp.where(blocked, 0.0, raw)

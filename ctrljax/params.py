@@ -71,8 +71,8 @@ CONTROLLER_PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("eps", "subsystem", "epsilon_m of the printed law (59)", "positive", "c_hat"),
     ParamSpec("q", "subsystem", "q_m of the printed law (59)", "positive", "c_hat"),
     ParamSpec("a_c", "subsystem", "a_m (leakage) of the printed law (59)", "positive", "c_hat"),
-    ParamSpec("gamma_c", "subsystem", "gain of the output-error c_hat law", "positive", "c_hat"),
-    ParamSpec("sigma_c", "subsystem", "leakage of the output-error c_hat law towards c_hat0", "nonnegative", "c_hat"),
+    ParamSpec("gamma_c", "subsystem", "adaptation gain of the swapping / output-error c_hat laws", "positive", "c_hat"),
+    ParamSpec("sigma_c", "subsystem", "leakage of the swapping / output-error laws towards c_hat0", "nonnegative", "c_hat"),
     # hysteresis (2)
     ParamSpec("rho", "subsystem", "hysteresis rate rho_m (2)", "positive", "hysteresis"),
     ParamSpec("c", "subsystem", "hysteresis slope c_m (2), c > D", "positive", "hysteresis"),
@@ -88,7 +88,7 @@ CONTROLLER_PARAM_SPECS: tuple[ParamSpec, ...] = (
 )
 
 CONTROLLERS = ("paper", "lf-ppc", "lf-dsc")
-C_HAT_LAWS = ("output-error", "printed", "fixed")
+C_HAT_LAWS = ("fixed", "swapping", "output-error", "printed")
 READINGS = ("consistent", "printed")
 SOLVERS = ("tsit5", "dopri5", "dopri8", "kvaerno5", "kencarp4", "bosh3")
 
@@ -98,7 +98,7 @@ class Options:
     """Static choices; each distinct Options compiles its own vector field."""
 
     controller: str = "paper"          # paper | lf-ppc | lf-dsc
-    c_hat_law: str = "output-error"    # output-error | printed | fixed
+    c_hat_law: str = "fixed"           # fixed | swapping | output-error | printed
     step1_term: str = "consistent"     # E1: consistent C_f/g or printed C_f/g^2
     last_step: str = "consistent"      # E2: consistent signs in (57) or printed ones
     solver: str = "tsit5"

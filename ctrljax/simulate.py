@@ -88,8 +88,12 @@ def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=Non
         adjoint=adjoint if adjoint is not None else diffrax.RecursiveCheckpointAdjoint(),
     )
     ys = jax.tree_util.tree_map(lambda a: a[:-1], sol.ys)
-    y_end = jax.tree_util.tree_map(lambda a: a[-1], sol.ys)
-    t_end = sol.ts[-1]
+    # after max_steps diffrax leaves t1's slot as inf: fall back to the last finite save point
+    saved_ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a.reshape(a.shape[0], -1)), axis=1) for a in jax.tree_util.tree_leaves(ys)]), axis=0)
+    last = jnp.max(jnp.where(saved_ok, jnp.arange(ts.shape[0]), 0))
+    end_ok = jnp.isfinite(sol.ts[-1])
+    t_end = jnp.where(end_ok, sol.ts[-1], ts[last])
+    y_end = jax.tree_util.tree_map(lambda a: jnp.where(end_ok, a[-1], a[last]), sol.ys)
     funnel_hit, blowup = sol.event_mask if sol.event_mask is not None else (False, False)
     result = sol.result
     status = jnp.where(
@@ -105,9 +109,9 @@ def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=Non
             ),
         ),
     )
-    # a non-finite end state is reported as such, whatever stopped the solver
+    # a solve that "succeeded" into a non-finite state is reported as non-finite
     finite_end = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in jax.tree_util.tree_leaves(y_end)]))
-    status = jnp.where((status != 4) & ~finite_end, 2, status)
+    status = jnp.where((status == 0) & ~finite_end, 2, status)
     return RawSolution(ts=ts, ys=ys, t_end=t_end, y_end=y_end, status=status, num_steps=sol.stats["num_steps"])
 
 
@@ -190,7 +194,7 @@ def _metrics(res_arrays, raw: RawSolution, status: str, status_time: float, deta
     ok = np.isfinite(res_arrays["e"]).all(axis=1)
     e, upper, lower = res_arrays["e"][ok], res_arrays["bound_upper"][ok], res_arrays["bound_lower"][ok]
     ratio = np.where(e >= 0, e / upper, e / lower)
-    x_err = (res_arrays["x"] - res_arrays["x_hat"])[ok]
+    x_err = res_arrays["x"][ok] - res_arrays["x_hat"][ok]
     out = {
         "status": status,
         "status_time": status_time,
