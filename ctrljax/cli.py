@@ -1,0 +1,172 @@
+"""Command line: ``ctrljax simulate | params | feasibility`` (+ ``sweep``, ``tune`` where installed).
+
+Bad input exits with code 2 and one line naming the parameter, the value and the fix; an
+output folder is written through a temporary sibling and renamed, so nothing partial is left.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import json
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+from .params import CONTROLLERS, ParameterError
+
+#: modules that add their own sub-command through ``add_cli(subparsers)``
+PLUGIN_MODULES = ("ctrljax.sweep", "ctrljax.tune")
+
+
+class CLIError(Exception):
+    """A user error: printed as one line, exit code 2."""
+
+
+def _fail(message: str) -> "NoReturn":  # noqa: F821
+    print(f"ctrljax: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2
+        _fail(message)
+
+
+def _add_common(p):
+    p.add_argument("--example", required=True, help="ex1 | ex1-feasible | ex2")
+    p.add_argument("--config", default=None, help="TOML file overriding the example's parameters")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a parameter by name, e.g. --set gamma[1,2]=2 (1-based indices)")
+
+
+def cmd_simulate(args) -> int:
+    from .simulate import simulate
+    from .plots import write_figures
+
+    controllers = list(CONTROLLERS) if args.controller == "all" else [args.controller]
+    out = Path(args.out)
+    staging = _staging_dir(out)
+    try:
+        results = {}
+        for ctrl in controllers:
+            res = simulate(args.example, controller=ctrl, config_file=args.config, overrides=args.sets, t1=args.t1)
+            if res.status == "infeasible_start":
+                raise ParameterError(f"x0: {res.status_detail}; move x0[m,1] closer to y_d(0) or raise mu0")
+            results[ctrl] = res
+            target = staging if len(controllers) == 1 else staging / ctrl
+            res.save(target)
+            _print_summary(res)
+        if len(controllers) > 1:
+            # top-level files describe the paper's controller
+            shutil.copy(staging / "paper" / "trajectory.npz", staging / "trajectory.npz")
+            shutil.copy(staging / "paper" / "metrics.json", staging / "metrics.json")
+        figures = write_figures(results, staging)
+        _commit_dir(staging, out)
+        print(f"wrote {out}/trajectory.npz, metrics.json and {len(figures)} figures")
+        return 0
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+
+
+def _print_summary(res) -> None:
+    m = res.metrics
+    parts = [f"{res.example}/{res.options.controller}: {res.status}", f"steps={m['num_steps']}", f"wall={m['wall_time_s']:.1f}s"]
+    for o in m["outputs"]:
+        parts.append(f"{o['output']}: max|e|/bound={o['max_funnel_ratio']:.3f} final|e|={o['final_abs_e']:.2e} max|u|={o['max_abs_u']:.3g}")
+    print("  ".join(parts))
+
+
+def _staging_dir(out: Path) -> Path:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+
+
+def _commit_dir(staging: Path, out: Path) -> None:
+    """Replace ``out`` by the finished ``staging`` folder (rename; the old one removed only after)."""
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
+        os.replace(out, old / out.name)
+        os.replace(staging, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(staging, out)
+
+
+def cmd_params(args) -> int:
+    from .config import load_config, param_table
+
+    cfg = load_config(args.example, args.config, args.sets)
+    rows = param_table(cfg)
+    width = max(len(r[0]) for r in rows)
+    section = None
+    for name, sec, value, meaning in rows:
+        if sec != section:
+            print(f"[{sec}]")
+            section = sec
+        print(f"  {name:<{width}}  {value:<40}  {meaning}")
+    return 0
+
+
+def cmd_feasibility(args) -> int:
+    from .config import load_config
+    from .feasibility import reference_feasibility
+
+    cfg = load_config(args.example, args.config, args.sets)
+    t1 = args.t1 if args.t1 is not None else cfg.options.t1
+    rep = reference_feasibility(cfg, t1=t1)
+    print(rep.summary())
+    if args.out:
+        out = Path(args.out)
+        staging = _staging_dir(out)
+        try:
+            rep.save(staging)
+            _commit_dir(staging, out)
+        except BaseException:
+            shutil.rmtree(staging, ignore_errors=True)
+            raise
+        print(f"wrote {out}/feasibility.json and feasibility.png")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="ctrljax", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    p = sub.add_parser("simulate", help="run one closed loop (or all three controllers) and write results")
+    _add_common(p)
+    p.add_argument("--controller", default="paper", choices=list(CONTROLLERS) + ["all"])
+    p.add_argument("--t1", type=float, default=None, help="horizon in seconds (default: the example's, 20 s)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=cmd_simulate)
+    p = sub.add_parser("params", help="list every parameter with its value and meaning")
+    _add_common(p)
+    p.set_defaults(func=cmd_params)
+    p = sub.add_parser("feasibility", help="continue the exact-tracking internal state along the reference (E6)")
+    _add_common(p)
+    p.add_argument("--t1", type=float, default=None)
+    p.add_argument("--out", default=None)
+    p.set_defaults(func=cmd_feasibility)
+    for name in PLUGIN_MODULES:
+        if importlib.util.find_spec(name) is not None:
+            importlib.import_module(name).add_cli(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ParameterError, CLIError) as err:
+        _fail(str(err))
+    except KeyboardInterrupt:
+        print("ctrljax: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
