@@ -1,0 +1,37 @@
+# ctrljax: `make demo` sets everything up and runs the main job; `make test` runs the tests.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test venv bench bench-quick notebooks clean
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(PY) -m ctrljax feasibility --example ex1 --out out/feasibility-ex1
+	$(PY) -m ctrljax simulate --example ex1-feasible --controller all --out out/ex1-feasible
+	$(PY) -m ctrljax simulate --example ex2 --out out/ex2
+	@echo "figures and metrics: out/ex1-feasible (three controllers), out/ex2, out/feasibility-ex1"
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+bench: $(STAMP)
+	$(PY) -m benchmarks.run
+
+bench-quick: $(STAMP)
+	$(PY) -m benchmarks.run --quick
+
+notebooks: $(STAMP)
+	$(PY) -m pip install -q jupyterlab
+	$(VENV)/bin/jupyter lab notebooks/
+
+clean:
+	rm -rf out .pytest_cache
