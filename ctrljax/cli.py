@@ -47,15 +47,20 @@ def cmd_simulate(args) -> int:
     from .simulate import simulate
     from .plots import write_figures
 
+    from .config import load_config
+    from .simulate import initial_error_problem
+
     controllers = list(CONTROLLERS) if args.controller == "all" else [args.controller]
+    for ctrl in controllers:  # every input check before anything is written
+        problem = initial_error_problem(load_config(args.example, args.config, args.sets, ctrl))
+        if problem:
+            raise ParameterError(problem)
     out = Path(args.out)
     staging = _staging_dir(out)
     try:
         results = {}
         for ctrl in controllers:
             res = simulate(args.example, controller=ctrl, config_file=args.config, overrides=args.sets, t1=args.t1)
-            if res.status == "infeasible_start":
-                raise ParameterError(f"x0: {res.status_detail}; move x0[m,1] closer to y_d(0) or raise mu0")
             results[ctrl] = res
             target = staging if len(controllers) == 1 else staging / ctrl
             res.save(target)

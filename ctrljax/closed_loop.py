@@ -120,11 +120,17 @@ class ClosedLoop(eqx.Module):
         return jnp.asarray([[1.0 if j < n else 0.0 for j in range(n_max)] for n in self.orders])
 
     # ---- vector field ----------------------------------------------------------------
-    def vector_field(self, t, y: State, params) -> State:
+    def control_rate(self, t, y: State, params):
+        """(control terms, dv/dt, state derivative without du/dt): dv/dt is the exact
+        directional derivative of the control law along the vector field (forward-mode AD)."""
         terms, control_tangent = jax.linearize(lambda tt, yy: self.control(tt, yy, params), t, y)
         dy = self._rates_without_u(t, y, params, terms)
         v_dot = control_tangent(jnp.ones_like(t), dy).v
-        du = backlash_rate(terms.v, v_dot, y.u, params["rho"], params["c"], params["D"])
+        return terms, v_dot, dy
+
+    def vector_field(self, t, y: State, params) -> State:
+        terms, v_dot, dy = self.control_rate(t, y, params)
+        du = backlash_rate(terms.v, v_dot, y.u, params["rho"], params["c"], params["D"])  # (2)
         dy = eqx.tree_at(lambda s: s.u, dy, du)
         frozen = self.infeasible_start(params)
         return jax.tree_util.tree_map(lambda a: jnp.where(frozen, 0.0, a), dy)

@@ -59,7 +59,7 @@ CONTROLLER_PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("varpi", "step", "DSC filter time constants varpi_{m,j}, j>=2 (32),(42),(52)", "positive"),
     ParamSpec("tau", "scalar", "Young's-inequality constant tau in (29),(39)", "positive"),
     # observer (7)
-    ParamSpec("l", "step", "observer gains l_{m,j} (7); A_m must be Hurwitz", "positive", "observer"),
+    ParamSpec("l", "step", "observer gains l_{m,j} (7); checked by A_m being Hurwitz", None, "observer"),
     ParamSpec("Q_scale", "scalar", "Q_m = Q_scale I in A^T P + P A = -Q (for ||P|| in (59))", "positive", "observer"),
     # RBF networks (Section 2.2)
     ParamSpec("rbf_centres", "basis", "scalar RBF centres c_q (mu_q = c_q (1,..,1))", None, "rbf"),

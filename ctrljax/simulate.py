@@ -243,6 +243,21 @@ def _status_detail(status: str, t_end: float, y_end: State, loop: ClosedLoop, pa
     return f"solver failed at t={t_end:.6g} s"
 
 
+def initial_error_problem(cfg: Config) -> Optional[str]:
+    """A one-line message if |e(0)| >= mu0 for a prescribed-performance controller, else None."""
+    if not cfg.options.ppc:
+        return None
+    loop = make_loop(cfg)
+    params = {k: jnp.asarray(v) for k, v in cfg.params.items()}
+    e0 = np.asarray(loop.initial_error(params))
+    if np.any(np.abs(e0) >= cfg.params["mu0"]):
+        return (
+            f"x0: |e(0)| = |x0[m,1] - y_d(0)| = {np.abs(e0).round(6).tolist()} >= mu0 = {float(cfg.params['mu0'])}: "
+            "the prescribed-performance transformation (18) is undefined; move x0[m,1] towards y_d(0) or raise mu0"
+        )
+    return None
+
+
 def simulate(
     example: str | Config = "ex1-feasible",
     controller: Optional[str] = None,
