@@ -23,18 +23,21 @@ __all__ = ["gain_C", "gain_C_d", "gain_C_f", "gain_C_h_plus", "GAIN_KINDS"]
 GAIN_KINDS = ("nonlinear", "linear")
 
 
-def _outer_argument(i, o, m_bar):
-    """1 - ln(o) m_bar + ln(o) |i| with |i| clamped to >= m_bar (so it is >= 1)."""
+def _outer_excess(i, o, m_bar):
+    """ln(o) (|i| - m_bar) with |i| clamped to >= m_bar, so 1 + excess is the argument of (19).
+
+    Written as an excess over 1 so that log1p keeps full precision next to the joint point.
+    """
     a = jnp.abs(i)
     a_safe = jnp.where(a > m_bar, a, m_bar)
-    return 1.0 - jnp.log(o) * m_bar + jnp.log(o) * a_safe
+    return jnp.log(o) * (a_safe - m_bar)
 
 
 def gain_C(i, o, m_bar, kind: str = "nonlinear"):
     """C(i), eq. (19)."""
     if kind == "linear":
         return i
-    outer = jnp.sign(i) * (jnp.log(_outer_argument(i, o, m_bar)) / jnp.log(o) + m_bar)
+    outer = jnp.sign(i) * (jnp.log1p(_outer_excess(i, o, m_bar)) / jnp.log(o) + m_bar)
     return jnp.where(jnp.abs(i) <= m_bar, i, outer)
 
 
@@ -42,7 +45,7 @@ def gain_C_d(i, o, m_bar, kind: str = "nonlinear"):
     """C_d(i) = dC/di, eq. (20) with the branch condition corrected (E3)."""
     if kind == "linear":
         return jnp.ones_like(i)
-    return jnp.where(jnp.abs(i) <= m_bar, 1.0, 1.0 / _outer_argument(i, o, m_bar))
+    return jnp.where(jnp.abs(i) <= m_bar, 1.0, 1.0 / (1.0 + _outer_excess(i, o, m_bar)))
 
 
 def gain_C_f(i, o, m_bar, kind: str = "nonlinear"):

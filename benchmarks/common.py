@@ -1,0 +1,139 @@
+"""Shared pieces of the benchmarks: workloads, the flat vector field, machine description, timers."""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+import ctrljax
+
+__all__ = [
+    "Workload",
+    "make_workload",
+    "flat_vector_field",
+    "machine_info",
+    "machine_tag",
+    "timed",
+    "best_of",
+    "normalised_error",
+]
+
+
+@dataclass
+class Workload:
+    """One example at one horizon: config, loop, params (jnp), save grid and flat-state helpers."""
+
+    name: str
+    horizon: float
+    cfg: object
+    loop: object
+    params: dict
+    ts: jax.Array
+    z0: np.ndarray
+    unravel: Callable
+
+    @property
+    def rtol(self) -> float:
+        return self.cfg.options.rtol
+
+    @property
+    def atol(self) -> float:
+        return self.cfg.options.atol
+
+
+def make_workload(example: str, horizon: float, n_save: int | None = None, **option_changes) -> Workload:
+    """Default controller and solver of ``example``, horizon ``horizon`` s, save grid every 10 ms."""
+    if n_save is None:
+        n_save = max(int(round(horizon * 100)) + 1, 3)
+    cfg = ctrljax.load_config(example).with_overrides([], t1=float(horizon), n_save=int(n_save), **option_changes)
+    loop = ctrljax.make_loop(cfg)
+    params = {k: jnp.asarray(v) for k, v in cfg.params.items()}
+    ts = jnp.linspace(0.0, cfg.options.t1, cfg.options.n_save)
+    y0 = loop.initial_state(params)
+    z0, unravel = ravel_pytree(y0)
+    return Workload(example, float(horizon), cfg, loop, params, ts, np.asarray(z0), unravel)
+
+
+def flat_vector_field(w: Workload, params_as_constants: bool = True):
+    """Jitted ``f(t, z) -> dz`` on the raveled state: what a user without ctrljax would hand to
+    solve_ivp. Params are baked in as constants (the fastest way to call it from Python)."""
+    loop, unravel = w.loop, w.unravel
+    params = w.params
+
+    def f(t, z):
+        return ravel_pytree(loop.vector_field(jnp.asarray(t, dtype=jnp.float64), unravel(z), params))[0]
+
+    return jax.jit(f)
+
+
+def machine_info() -> dict:
+    cpu = platform.processor() or "unknown"
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    dev = jax.devices()[0]
+    return {
+        "cpu_model": cpu,
+        "cpu_cores": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "jax_version": jax.__version__,
+        "jax_backend": jax.default_backend(),
+        "device_kind": getattr(dev, "device_kind", str(dev)),
+        "num_devices": jax.device_count(),
+        "x64": bool(jax.config.jax_enable_x64),
+        "hostname": platform.node(),
+    }
+
+
+def machine_tag(info: dict) -> str:
+    kind = info["device_kind"].lower().replace(" ", "_")
+    cpu = "".join(c if c.isalnum() else "_" for c in info["cpu_model"].lower()).strip("_")
+    cpu = "_".join(p for p in cpu.split("_") if p)[:40]
+    return f"{info['jax_backend']}-{kind}-{cpu}-{info['cpu_cores']}c" if info["jax_backend"] != "cpu" else f"cpu-{cpu}-{info['cpu_cores']}c"
+
+
+def timed(fn, *args, **kw):
+    """(result, seconds), with jax.block_until_ready on the result."""
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args, **kw))
+    return out, time.perf_counter() - t0
+
+
+def best_of(fn, repeats: int, *args, min_time: float = 0.0, **kw):
+    """Minimum wall time over ``repeats`` calls (more calls while the total is below ``min_time``)."""
+    times = []
+    out = None
+    total = 0.0
+    while len(times) < repeats or total < min_time:
+        out, dt = timed(fn, *args, **kw)
+        times.append(dt)
+        total += dt
+        if len(times) >= 50:
+            break
+    return out, min(times), times
+
+
+def normalised_error(a: np.ndarray, b: np.ndarray, rtol: float, atol: float) -> float:
+    """max |a - b| / (atol + rtol * scale), scale = max |b| of each state component over time.
+
+    ``a``, ``b``: (T, n). A value of 1 is a difference of one local tolerance; the global error of an
+    adaptive solve grows with the number of steps, so agreement is judged against a multiple of it.
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    scale = np.max(np.abs(b), axis=0, keepdims=True)
+    return float(np.max(np.abs(a - b) / (atol + rtol * scale)))

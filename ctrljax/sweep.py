@@ -1,0 +1,772 @@
+"""Batched Monte Carlo sweeps: ``ctrljax sweep CONFIG.toml --out DIR`` and :func:`run_sweep`.
+
+A sweep config (TOML, or the same structure as a dict) names the base example, fixed
+overrides and the axes to vary::
+
+    [sweep]
+    example = "ex1-feasible"      # ex1 | ex1-feasible | ex2
+    controller = "paper"          # optional: paper | lf-ppc | lf-dsc
+    config = "base.toml"          # optional: TOML of parameter overrides, relative to this file
+    seed = 0
+    samples = 1000                # rows of the random block (uniform / normal / lhs axes)
+    chunk = 64                    # runs per vmapped solve (the last chunk is padded)
+    trajectories = true           # store e and y on a decimated grid
+    trajectory_points = 101
+
+    [set]                         # fixed overrides, as `--set` (options too: t1, n_save, rtol ...)
+    t1 = 5.0
+    "gamma[1,1]" = 2.0
+
+    [axes."x0[1,1]"]              # one table per axis, named like `--set` (1-based indices)
+    kind = "lhs"
+    low = 0.0
+    high = 0.4
+
+See :mod:`ctrljax.sampling` for the axis kinds and how axes combine, and docs/sweeps.md.
+
+Execution: every run of a chunk goes through one jitted ``vmap`` of
+:func:`ctrljax.solve_closed_loop` (``throw=False``, per-run status), sharded over the local
+devices along the batch axis. Each finished chunk is written atomically to
+``DIR/chunks/chunk_NNNNNN.npz``; ``resume=True`` skips those. At the end ``DIR`` holds
+``results.nc`` (one row per run), ``summary.json``, ``plots/`` and the stored config.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import json
+import math
+import os
+import sys
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Mapping, Optional
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .closed_loop import COST_NAMES, ClosedLoop
+from .config import Config, load_config, validate
+from .funnel import funnel_bounds, performance_mu
+from .io import atomic_write_bytes, atomic_write_text
+from .params import OPTION_FIELDS, ParameterError
+from .sampling import Axis, build_design, parse_axis
+from .simulate import STATUS_NAMES, make_loop, solve_closed_loop
+
+__all__ = ["SweepSpec", "load_sweep", "run_sweep", "add_cli", "SweepInterrupted", "METRIC_NAMES"]
+
+SWEEP_KEYS = {
+    "example": "base example: ex1 | ex1-feasible | ex2",
+    "controller": "controller variant (paper | lf-ppc | lf-dsc)",
+    "config": "TOML file of parameter overrides, relative to the sweep file",
+    "seed": "integer >= 0 seeding every random axis",
+    "samples": "number of random draws (uniform / normal / lhs axes)",
+    "chunk": "runs per vmapped solve (>= 1)",
+    "trajectories": "store decimated e(t) and y(t) per run (true/false)",
+    "trajectory_points": "points of the decimated trajectories (>= 2)",
+    "description": "free text: what the sweep answers",
+}
+TOP_KEYS = ("sweep", "set", "axes")
+
+#: per-output scalar metrics, as in simulate's metrics.json
+METRIC_NAMES = ("max_funnel_ratio", "ISE", "IAE", "ISE_normalised", "control_energy", "final_abs_e", "max_abs_v", "max_abs_u")
+MAIN_METRICS = ("max_funnel_ratio", "ISE_normalised", "IAE", "control_energy", "max_abs_u")
+
+#: each trace of the chunk function appends (batch size, n_save); tests read it
+TRACE_LOG: list = []
+
+
+class SweepInterrupted(RuntimeError):
+    """Raised by the internal stop hook after the requested number of chunks (tests)."""
+
+
+# ----------------------------------------------------------------------------------------
+# config
+# ----------------------------------------------------------------------------------------
+@dataclass
+class SweepSpec:
+    doc: dict                  # the sweep document, as read
+    source_text: Optional[str] # the TOML text if read from a file
+    base_text: Optional[str]   # text of [sweep].config, if any
+    base: Config               # example + [sweep].config + [set]
+    axes: list[Axis]
+    design: dict               # axis name -> (n_runs,) values
+    seed: int
+    chunk: int
+    trajectories: bool
+    trajectory_points: int
+
+    @property
+    def n_runs(self) -> int:
+        return len(next(iter(self.design.values())))
+
+    def identity(self) -> dict:
+        """What must match for --resume: the document, the base-config text, the version."""
+        from . import __version__
+
+        return {"doc": _jsonable(self.doc), "base_text": self.base_text, "version": __version__}
+
+    def fingerprint(self) -> str:
+        return hashlib.sha256(json.dumps(self.identity(), sort_keys=True).encode()).hexdigest()
+
+
+def _jsonable(x):
+    if isinstance(x, Mapping):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if hasattr(x, "isoformat"):
+        return x.isoformat()
+    return x
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def load_sweep(source, chunk: Optional[int] = None) -> SweepSpec:
+    """Read and check a sweep config (path to TOML, TOML text via a Path, or a dict)."""
+    source_text, root = None, Path.cwd()
+    if isinstance(source, Mapping):
+        doc = json.loads(json.dumps(_jsonable(source)))
+    else:
+        path = Path(source)
+        try:
+            source_text = path.read_text()
+        except FileNotFoundError:
+            raise ParameterError(f"sweep config {str(path)!r}: file not found; give the path of a TOML file (see sweeps/)")
+        except OSError as err:
+            raise ParameterError(f"sweep config {str(path)!r}: cannot read ({err.strerror})")
+        try:
+            doc = tomllib.loads(source_text)
+        except tomllib.TOMLDecodeError as err:
+            raise ParameterError(f"sweep config {str(path)!r}: malformed TOML ({err}); fix the file's syntax")
+        root = path.resolve().parent
+    unknown = [k for k in doc if k not in TOP_KEYS]
+    if unknown:
+        raise ParameterError(f"sweep config: unknown section(s) {unknown}; valid sections are [sweep], [set], [axes.\"NAME\"]")
+    sw = doc.get("sweep")
+    if not isinstance(sw, Mapping):
+        raise ParameterError("sweep config: missing [sweep] table; add [sweep] with example = \"ex1-feasible\"")
+    bad = [k for k in sw if k not in SWEEP_KEYS]
+    if bad:
+        raise ParameterError(
+            f"[sweep]: unknown key(s) {bad}; valid keys are: " + "; ".join(f"{k} ({v})" for k, v in SWEEP_KEYS.items())
+        )
+    if "example" not in sw:
+        raise ParameterError("[sweep]: missing example; add e.g. example = \"ex1-feasible\" (ex1 | ex1-feasible | ex2)")
+    seed = sw.get("seed", 0)
+    if not _is_int(seed) or seed < 0:
+        raise ParameterError(f"[sweep] seed={seed!r}: must be an integer >= 0, e.g. seed = 0")
+    chunk = sw.get("chunk", 64) if chunk is None else chunk
+    if not _is_int(chunk) or chunk <= 0:
+        raise ParameterError(f"chunk={chunk!r}: must be an integer >= 1 (runs per vmapped solve), e.g. --chunk 64")
+    traj = sw.get("trajectories", True)
+    if not isinstance(traj, bool):
+        raise ParameterError(f"[sweep] trajectories={traj!r}: must be true or false")
+    tpts = sw.get("trajectory_points", 101)
+    if not _is_int(tpts) or tpts < 2:
+        raise ParameterError(f"[sweep] trajectory_points={tpts!r}: must be an integer >= 2")
+
+    base_text, config_file = None, None
+    if "config" in sw:
+        config_file = (root / sw["config"]) if not Path(sw["config"]).is_absolute() else Path(sw["config"])
+        try:
+            base_text = config_file.read_text()
+        except OSError:
+            raise ParameterError(f"[sweep] config={sw['config']!r}: cannot read {str(config_file)!r}; give a path relative to the sweep file")
+    try:
+        base = load_config(sw["example"], config_file, controller=sw.get("controller"))
+    except KeyError as err:
+        raise ParameterError(f"[sweep] example={sw['example']!r}: unknown example ({err}); use ex1, ex1-feasible or ex2")
+    sets = doc.get("set", {})
+    if not isinstance(sets, Mapping):
+        raise ParameterError("[set] must be a table of name = value")
+    overrides = [f"{k}={_toml_value(k, v)}" for k, v in sets.items()]
+    base = base.with_overrides(overrides)
+
+    axes_doc = doc.get("axes", {})
+    if not isinstance(axes_doc, Mapping) or not axes_doc:
+        raise ParameterError("sweep config: no axes; add at least one table such as [axes.\"x0[1,1]\"] with kind = \"uniform\", low, high")
+    specs = base.specs
+    shapes = {k: v.shape for k, v in base.params.items()}
+    axes = []
+    for name, spec in axes_doc.items():
+        if name in OPTION_FIELDS:
+            raise ParameterError(f"axis {name!r}: {name} is a static option (one compile per value); set it in [set] and run one sweep per value")
+        axes.append(parse_axis(name, spec, specs, shapes))
+    targets = {}
+    for a in axes:
+        key = (a.param, a.index)
+        for (p, idx), other in targets.items():
+            if p == a.param and (idx is None or a.index is None or idx == a.index):
+                raise ParameterError(f"axes {other!r} and {a.name!r} set the same entries of {p}; keep one")
+        targets[key] = a.name
+    design = build_design(axes, sw.get("samples"), seed)
+    spec = SweepSpec(
+        doc=doc, source_text=source_text, base_text=base_text, base=base, axes=axes, design=design,
+        seed=seed, chunk=chunk, trajectories=traj, trajectory_points=tpts,
+    )
+    _validate_design(spec)
+    return spec
+
+
+def _toml_value(name, v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(name, x) for x in v) + "]"
+    raise ParameterError(f"[set] {name}={v!r}: give a number, a string or a nested list of numbers")
+
+
+def run_params(spec: SweepSpec, rows) -> dict[str, np.ndarray]:
+    """Parameter dict with a leading batch axis for the given run indices."""
+    rows = np.asarray(rows)
+    out = {k: np.broadcast_to(v, (len(rows),) + v.shape).copy() for k, v in spec.base.params.items()}
+    for a in spec.axes:
+        vals = spec.design[a.name][rows]
+        target = out[a.param]
+        if a.index is None:
+            target[...] = vals.reshape((-1,) + (1,) * (target.ndim - 1))
+        else:
+            target[(slice(None),) + a.index] = vals
+    return out
+
+
+def _validate_design(spec: SweepSpec) -> None:
+    """Every run must satisfy the paper's constraints; the error names the axis, run and value."""
+    n = spec.n_runs
+    # only the distinct combinations need a check
+    combos = np.stack([spec.design[a.name] for a in spec.axes], 1)
+    _, first = np.unique(combos, axis=0, return_index=True)
+    for i in np.sort(first):
+        p = run_params(spec, [i])
+        params = {k: v[0] for k, v in p.items()}
+        try:
+            validate(dataclasses.replace(spec.base, params=params))
+        except ParameterError as err:
+            values = ", ".join(f"{a.name}={spec.design[a.name][i]:.6g}" for a in spec.axes)
+            raise ParameterError(
+                f"run {i} of {n} ({values}) breaks a constraint: {err}. Narrow the axis range "
+                f"(uniform/lhs low, high or normal low/high clip) so every sample is valid"
+            ) from None
+
+
+# ----------------------------------------------------------------------------------------
+# the batched solve
+# ----------------------------------------------------------------------------------------
+def _canonical_loop(cfg: Config) -> ClosedLoop:
+    """The loop with t1 and n_save normalised: the solve reads the horizon from ``ts`` only,
+    so sweeps that differ only in horizon share one compiled function."""
+    loop = make_loop(cfg)
+    return ClosedLoop(plant=loop.plant, options=loop.options.replace(t1=1.0, n_save=2))
+
+
+def _one_run(loop: ClosedLoop, p: dict, ts):
+    raw = solve_closed_loop(loop, p, ts)
+    sign = loop.initial_error_sign(p)
+
+    def signals(t, y):
+        terms = loop.control(t, y, p)
+        yd, _ = loop.reference(t, p)
+        upper, lower, _, _ = funnel_bounds(t, sign, p["mu0"], p["mu_inf"], p["a"], p["k"])
+        return yd, upper, lower, terms.v
+
+    y_ref, upper, lower, v = jax.vmap(signals)(ts, raw.ys)
+    return dict(
+        status=raw.status, t_end=raw.t_end, num_steps=raw.num_steps, cost=raw.y_end.cost,
+        x=raw.ys.x, x_hat=raw.ys.x_hat, u=raw.ys.u, y_ref=y_ref, upper=upper, lower=lower, v=v,
+    )
+
+
+@eqx.filter_jit
+def _solve_chunk(loop: ClosedLoop, params: dict, ts):
+    TRACE_LOG.append((jax.tree_util.tree_leaves(params)[0].shape[0], ts.shape[0], loop.options))
+    return jax.vmap(lambda p: _one_run(loop, p, ts))(params)
+
+
+def _devices(devices):
+    local = jax.local_devices()
+    if devices is None:
+        return local
+    if not _is_int(devices) or devices < 1:
+        raise ParameterError(f"--devices {devices!r}: must be an integer >= 1")
+    if devices > len(local):
+        raise ParameterError(
+            f"--devices {devices}: only {len(local)} local device(s) ({local[0].platform}); use --devices {len(local)} or fewer"
+        )
+    return local[:devices]
+
+
+def _place(params: dict, ts, devs):
+    if len(devs) == 1:
+        return jax.device_put(params, devs[0]), jax.device_put(ts, devs[0])
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+    mesh = Mesh(np.asarray(devs), ("batch",))
+    return jax.device_put(params, NamedSharding(mesh, P("batch"))), jax.device_put(ts, NamedSharding(mesh, P()))
+
+
+def _host_metrics(out: dict, ts: np.ndarray, orders) -> dict:
+    """Per-run metrics on the save grid, the same definitions as simulate's metrics.json."""
+    B, T, N = out["y_ref"].shape
+    n_max = out["x"].shape[-1]
+    status = out["status"].astype(np.int64)
+    t_end = out["t_end"]
+    valid = ts[None, :] <= t_end[:, None] + 1e-12
+    infeasible = status == STATUS_NAMES.index("infeasible_start")
+    valid[infeasible] = False
+    valid[infeasible, 0] = True
+    x = np.where(valid[..., None, None], out["x"], np.nan)
+    e = x[..., 0] - out["y_ref"]
+    ok = np.isfinite(e).all(axis=2)  # (B, T), as simulate: rows with every output finite
+    upper, lower = out["upper"], out["lower"]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.abs(np.where(e >= 0, e / upper, e / lower))
+    def masked_max(a):
+        a = np.where(ok[..., None], np.abs(a), -np.inf)
+        m = a.max(axis=1)
+        return np.where(np.isfinite(m), m, np.nan)
+    last = np.where(ok.any(1), T - 1 - np.argmax(ok[:, ::-1], axis=1), 0)
+    cost = out["cost"]
+    cost_ok = np.isfinite(cost).all(axis=2, keepdims=True)
+    cost = np.where(cost_ok, cost, np.nan)
+    res = {
+        "max_funnel_ratio": masked_max(ratio),
+        "final_abs_e": np.where(ok.any(1)[:, None], np.abs(e[np.arange(B), last]), np.nan),
+        "max_abs_v": masked_max(np.where(valid[..., None], out["v"], np.nan)),
+        "max_abs_u": masked_max(np.where(valid[..., None], out["u"], np.nan)),
+    }
+    for k, name in enumerate(COST_NAMES):
+        res[name] = cost[..., k]
+    x_err = np.where(ok[..., None, None], x - np.where(valid[..., None, None], out["x_hat"], np.nan), np.nan)
+    cnt = ok.sum(1)[:, None, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.sqrt(np.nansum(x_err**2, axis=1) / cnt)
+    rms = np.where(cnt > 0, rms, np.nan)
+    step_exists = np.array([[j < n for j in range(n_max)] for n in orders])
+    res["observer_error_rms"] = np.where(step_exists[None], rms, np.nan)
+    failure_time = np.where(status == 0, np.nan, np.where(infeasible, 0.0, t_end))
+    res.update(status=status.astype(np.int8), failure_time=failure_time, t_end=t_end, num_steps=out["num_steps"].astype(np.int64))
+    res["_e"] = e
+    res["_y"] = x[..., 0]
+    return res
+
+
+def _run_chunk(loop, spec: SweepSpec, rows: np.ndarray, ts_np: np.ndarray, devs) -> dict:
+    """Solve ``rows`` (padded to spec.chunk by repeating the first row) and return host arrays."""
+    n_real = len(rows)
+    padded = np.concatenate([rows, np.full(spec.chunk - n_real, rows[0], dtype=rows.dtype)])
+    params = run_params(spec, padded)
+    p_dev, ts_dev = _place(params, jnp.asarray(ts_np), devs)
+    out = _solve_chunk(loop, p_dev, ts_dev)
+    out = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_real], jax.block_until_ready(out))
+    return _host_metrics(out, ts_np, spec.base.example.plant.orders)
+
+
+# ----------------------------------------------------------------------------------------
+# files
+# ----------------------------------------------------------------------------------------
+def _chunk_path(out_dir: Path, k: int) -> Path:
+    return out_dir / "chunks" / f"chunk_{k:06d}.npz"
+
+
+def _write_chunk(path: Path, rows: np.ndarray, res: dict, wall: float, keep_traj: Optional[np.ndarray]) -> None:
+    arrays = {k: v for k, v in res.items() if not k.startswith("_")}
+    if keep_traj is not None:
+        arrays["e"] = res["_e"][:, keep_traj]
+        arrays["y"] = res["_y"][:, keep_traj]
+    buf = io.BytesIO()
+    np.savez(buf, rows=rows, wall=np.float64(wall), **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _read_chunk(path: Path, rows: np.ndarray) -> Optional[dict]:
+    try:
+        with np.load(path) as z:
+            data = {k: z[k] for k in z.files}
+    except Exception:
+        return None
+    if "rows" not in data or not np.array_equal(data["rows"], rows):
+        return None
+    return data
+
+
+def _prepare_dir(out_dir: Path, spec: SweepSpec, resume: bool) -> None:
+    from . import __version__
+
+    ident_path = out_dir / "sweep.json"
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ParameterError(f"--out {str(out_dir)!r} is a file; give a folder")
+    if resume:
+        if not ident_path.exists():
+            raise ParameterError(f"--resume: {str(out_dir)!r} holds no sweep (no sweep.json); run without --resume to start one")
+        stored = json.loads(ident_path.read_text())
+        if stored.get("identity") != json.loads(json.dumps(spec.identity())):
+            diff = [k for k in ("doc", "base_text", "version") if stored.get("identity", {}).get(k) != spec.identity()[k]]
+            raise ParameterError(
+                f"--resume: the config differs from the one stored in {str(ident_path)!r} (differs in: {', '.join(diff) or 'format'}); "
+                f"resume with the stored config (copy {out_dir}/sweep.toml) or start a new --out"
+            )
+        if stored.get("chunk") != spec.chunk:
+            raise ParameterError(
+                f"--resume: chunk={spec.chunk} differs from the stored chunk={stored.get('chunk')}; pass --chunk {stored.get('chunk')} or omit --chunk"
+            )
+        return
+    if out_dir.exists() and any(out_dir.iterdir()):
+        raise ParameterError(
+            f"--out {str(out_dir)!r} already exists and is not empty; pass --resume to continue that sweep, or choose a new folder "
+            f"(nothing was overwritten)"
+        )
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "chunks").mkdir(exist_ok=True)
+        meta = {
+            "identity": spec.identity(),
+            "fingerprint": spec.fingerprint(),
+            "chunk": spec.chunk,
+            "n_runs": spec.n_runs,
+            "ctrljax_version": __version__,
+            "jax_version": jax.__version__,
+        }
+        atomic_write_text(ident_path, json.dumps(meta, indent=2) + "\n")
+        if spec.source_text is not None:
+            atomic_write_text(out_dir / "sweep.toml", spec.source_text)
+        if spec.base_text is not None:
+            atomic_write_text(out_dir / "base_config.toml", spec.base_text)
+    except OSError as err:
+        raise ParameterError(f"--out {str(out_dir)!r}: cannot write there ({err.strerror or err}); choose a writable folder") from None
+
+
+# ----------------------------------------------------------------------------------------
+# the sweep
+# ----------------------------------------------------------------------------------------
+def run_sweep(
+    config_path_or_dict,
+    out_dir,
+    resume: bool = False,
+    chunk: Optional[int] = None,
+    devices: Optional[int] = None,
+    progress: bool = True,
+    _stop_after: Optional[int] = None,
+    _print: bool = True,
+):
+    """Run (or resume) a sweep into ``out_dir`` and return the xarray Dataset (one row per run).
+
+    ``chunk`` overrides ``[sweep].chunk``; ``devices`` limits the local devices used (default:
+    all). ``_stop_after`` (internal) raises :class:`SweepInterrupted` after that many new chunks.
+    """
+    spec = load_sweep(config_path_or_dict, chunk=chunk)
+    devs = _devices(devices)
+    if spec.chunk % len(devs):
+        k = len(devs)
+        raise ParameterError(
+            f"chunk={spec.chunk} is not a multiple of the {k} devices; use --chunk {math.ceil(spec.chunk / k) * k} or --devices 1"
+        )
+    out_dir = Path(out_dir)
+    _prepare_dir(out_dir, spec, resume)
+
+    opts = spec.base.options
+    ts_np = np.linspace(0.0, opts.t1, opts.n_save)
+    keep = None
+    if spec.trajectories:
+        keep = np.unique(np.round(np.linspace(0, opts.n_save - 1, min(spec.trajectory_points, opts.n_save))).astype(int))
+    loop = _canonical_loop(spec.base)
+    n, c = spec.n_runs, spec.chunk
+    n_chunks = math.ceil(n / c)
+    chunk_rows = [np.arange(k * c, min(n, (k + 1) * c)) for k in range(n_chunks)]
+
+    done = {}
+    if resume:
+        for k, rows in enumerate(chunk_rows):
+            if _chunk_path(out_dir, k).exists():
+                d = _read_chunk(_chunk_path(out_dir, k), rows)
+                if d is not None:
+                    done[k] = d
+    failures = sum(int(np.sum(d["status"] != 0)) for d in done.values())
+    bar = _progress(n, sum(len(chunk_rows[k]) for k in done), failures, progress)
+    new = 0
+    try:
+        for k, rows in enumerate(chunk_rows):
+            if k in done:
+                continue
+            if _stop_after is not None and new >= _stop_after:
+                raise SweepInterrupted(f"stopped after {new} chunk(s) (test hook)")
+            start = time.perf_counter()
+            res = _run_chunk(loop, spec, rows, ts_np, devs)
+            wall = time.perf_counter() - start
+            try:
+                _write_chunk(_chunk_path(out_dir, k), rows, res, wall, keep)
+            except OSError as err:
+                raise ParameterError(
+                    f"could not write chunk {k} to {str(_chunk_path(out_dir, k))!r} ({err.strerror or err}); the "
+                    f"{len(done)} finished chunk(s) are intact: free space or fix permissions and rerun with --resume"
+                ) from None
+            done[k] = _read_chunk(_chunk_path(out_dir, k), rows)
+            new += 1
+            failures += int(np.sum(res["status"] != 0))
+            if bar is not None:
+                bar.update(len(rows))
+                bar.set_postfix(failures=failures, chunk=f"{wall:.1f}s")
+    finally:
+        if bar is not None:
+            bar.close()
+
+    ds = _assemble(spec, [done[k] for k in range(n_chunks)], ts_np, keep)
+    try:
+        _write_dataset(ds, out_dir / "results.nc")
+        summary = summarize(ds, spec)
+        summary["timing"] = {
+            "chunk_wall_s": [float(done[k]["wall"]) for k in range(n_chunks)],
+            "devices": [str(d) for d in devs],
+            "note": "wall time per chunk; the first chunk of a process includes compilation",
+        }
+        atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2, allow_nan=True) + "\n")
+        write_plots(ds, spec, out_dir / "plots")
+    except OSError as err:
+        raise ParameterError(f"could not write results in {str(out_dir)!r} ({err.strerror or err}); chunks are intact, rerun with --resume") from None
+    if _print:
+        print(format_table(summary))
+    return ds
+
+
+def _progress(total, initial, failures, enabled):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, initial=initial, unit="run", desc="sweep", file=sys.stderr, dynamic_ncols=True)
+    bar.set_postfix(failures=failures)
+    return bar
+
+
+def _assemble(spec: SweepSpec, chunks: list[dict], ts_np: np.ndarray, keep) -> "xarray.Dataset":
+    import xarray as xr
+
+    from . import __version__
+
+    cat = lambda k: np.concatenate([c[k] for c in chunks])
+    rows = cat("rows")
+    assert np.array_equal(rows, np.arange(spec.n_runs))
+    orders = spec.base.example.plant.orders
+    N, n_max = len(orders), max(orders)
+    coords = {"run": rows, "output": [f"y{m + 1}" for m in range(N)], "step": np.arange(1, n_max + 1)}
+    data = {}
+    for a in spec.axes:
+        data[a.var_name] = ("run", spec.design[a.name], {"parameter": a.name, "kind": a.kind, "role": "input",
+                                                          **{k: json.dumps(v) for k, v in a.spec.items() if k != "kind"}})
+    data["status"] = ("run", cat("status"), {
+        "flag_values": np.arange(len(STATUS_NAMES), dtype=np.int8), "flag_meanings": " ".join(STATUS_NAMES)})
+    data["status_name"] = ("run", np.array([STATUS_NAMES[s] for s in cat("status")], dtype=object))
+    data["failure_time"] = ("run", cat("failure_time"), {"units": "s", "note": "NaN for ok runs; 0 for infeasible_start"})
+    data["t_end"] = ("run", cat("t_end"), {"units": "s"})
+    data["num_steps"] = ("run", cat("num_steps"))
+    for m in METRIC_NAMES:
+        data[m] = (("run", "output"), cat(m), {"role": "metric"})
+    data["observer_error_rms"] = (("run", "output", "step"), cat("observer_error_rms"), {"role": "metric"})
+    if keep is not None:
+        coords["time"] = ts_np[keep]
+        data["e"] = (("run", "time", "output"), cat("e"), {"long_name": "tracking error e = y - y_d", "note": "NaN after t_end"})
+        data["y"] = (("run", "time", "output"), cat("y"), {"long_name": "output y"})
+    p = spec.base.params
+    attrs = {
+        "title": "ctrljax sweep",
+        "example": spec.base.example.name,
+        "controller": spec.base.options.controller,
+        "c_hat_law": spec.base.options.c_hat_law,
+        "seed": spec.seed,
+        "chunk": spec.chunk,
+        "t1": spec.base.options.t1,
+        "n_save": spec.base.options.n_save,
+        "solver": f"{spec.base.options.solver} rtol={spec.base.options.rtol} atol={spec.base.options.atol}",
+        "ctrljax_version": __version__,
+        "sweep_config": json.dumps(spec.identity()["doc"]),
+        "funnel": json.dumps({k: float(p[k]) for k in ("mu0", "mu_inf", "a", "k")}),
+        "metric_notes": "ISE, IAE, ISE_normalised (int (e/mu)^2) and control_energy (int v^2) are integrated by the "
+        "solver up to t_end; max/final/RMS values are taken on the save grid (n_save points)",
+    }
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def _write_dataset(ds, path: Path) -> None:
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        ds.to_netcdf(tmp, engine="h5netcdf")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load_results(out_dir):
+    """The dataset of a finished sweep folder."""
+    import xarray as xr
+
+    with xr.open_dataset(Path(out_dir) / "results.nc", engine="h5netcdf") as ds:
+        return ds.load()
+
+
+# ----------------------------------------------------------------------------------------
+# summary, table, plots
+# ----------------------------------------------------------------------------------------
+QUANTILES = (0.0, 0.05, 0.5, 0.95, 1.0)
+
+
+def summarize(ds, spec: Optional[SweepSpec] = None, worst: int = 5) -> dict:
+    status = ds["status"].values
+    n = len(status)
+    counts = {name: int(np.sum(status == i)) for i, name in enumerate(STATUS_NAMES)}
+    okm = status == 0
+    inputs = [v for v in ds.data_vars if ds[v].attrs.get("role") == "input"]
+    out = {
+        "n_runs": n,
+        "status_counts": counts,
+        "success_rate": counts["ok"] / n if n else float("nan"),
+        "quantiles": [f"q{int(q * 100):02d}" for q in QUANTILES],
+        "metrics_ok_runs": {},
+    }
+    for m in METRIC_NAMES:
+        out["metrics_ok_runs"][m] = {}
+        for o in ds["output"].values:
+            vals = ds[m].sel(output=o).values[okm]
+            vals = vals[np.isfinite(vals)]
+            out["metrics_ok_runs"][m][str(o)] = [float(np.quantile(vals, q)) for q in QUANTILES] if len(vals) else None
+    # worst runs: failures first (earliest failure first), then the largest max funnel ratio
+    ratio = np.nanmax(np.where(np.isfinite(ds["max_funnel_ratio"].values), ds["max_funnel_ratio"].values, np.nan), axis=1) \
+        if n else np.array([])
+    ratio = np.where(np.isnan(ratio), np.inf, ratio)
+    ft = np.where(okm, np.inf, ds["failure_time"].values)
+    order = np.lexsort((-ratio, ft, okm))
+    out["worst_runs"] = []
+    for i in order[:worst]:
+        out["worst_runs"].append({
+            "run": int(ds["run"].values[i]),
+            "status": STATUS_NAMES[int(status[i])],
+            "failure_time": None if okm[i] else float(ds["failure_time"].values[i]),
+            "max_funnel_ratio": [float(x) for x in ds["max_funnel_ratio"].values[i]],
+            "inputs": {ds[v].attrs["parameter"]: float(ds[v].values[i]) for v in inputs},
+        })
+    return out
+
+
+def format_table(summary: dict) -> str:
+    lines = []
+    c = summary["status_counts"]
+    lines.append(f"{summary['n_runs']} runs: success rate {summary['success_rate']:.1%}  ("
+                 + ", ".join(f"{k} {v}" for k, v in c.items() if v) + ")")
+    lines.append("metric quantiles over ok runs: " + "  ".join(summary["quantiles"]))
+    for m, per in summary["metrics_ok_runs"].items():
+        for o, q in per.items():
+            if q is None:
+                continue
+            lines.append(f"  {m + ' ' + o:<22}" + " ".join(f"{x:>10.4g}" for x in q))
+    lines.append("worst runs:")
+    for w in summary["worst_runs"]:
+        ft = "" if w["failure_time"] is None else f" at t={w['failure_time']:.4g}s"
+        ins = ", ".join(f"{k}={v:.4g}" for k, v in w["inputs"].items())
+        lines.append(f"  run {w['run']:>6}: {w['status']}{ft}  max|e|/bound={max(w['max_funnel_ratio']):.3f}  {ins}")
+    return "\n".join(lines)
+
+
+def write_plots(ds, spec: SweepSpec, plot_dir: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .plots import _save
+
+    paths = []
+    outputs = [str(o) for o in ds["output"].values]
+    status = ds["status"].values
+    inputs = [v for v in ds.data_vars if ds[v].attrs.get("role") == "input"]
+    # funnel envelope with every run's error
+    if "e" in ds:
+        t = ds["time"].values
+        fig, axs = plt.subplots(len(outputs), 1, figsize=(8, 2.6 * len(outputs)), sharex=True, squeeze=False)
+        p = spec.base.params
+        funnel_swept = any(a.param in ("mu0", "mu_inf", "a", "k") for a in spec.axes)
+        for m, ax in enumerate(axs[:, 0]):
+            e = ds["e"].values[:, :, m]
+            if funnel_swept:
+                mu = np.stack([np.asarray(performance_mu(jnp.asarray(t), jnp.asarray(p["mu0"]), jnp.asarray(p["mu_inf"]), jnp.asarray(p["a"]))[0])])
+                ax.set_ylabel(f"e{m + 1} (funnel swept: base funnel shown)")
+            for sign, style in ((1.0, "k-"), (-1.0, "k--")):
+                up, lo, _, _ = funnel_bounds(jnp.asarray(t), sign, p["mu0"], p["mu_inf"], p["a"], p["k"])
+                ax.plot(t, np.asarray(up), style, lw=1)
+                ax.plot(t, np.asarray(lo), style, lw=1)
+            ok = status == 0
+            if ok.any():
+                ax.plot(t, e[ok].T, color="tab:blue", alpha=max(0.03, min(0.5, 20 / ok.sum())), lw=0.7)
+            if (~ok).any():
+                ax.plot(t, e[~ok].T, color="tab:red", alpha=0.6, lw=0.7)
+            ax.set_ylabel(ax.get_ylabel() or f"e{m + 1}")
+            ax.set_ylim(-1.1 * float(p["mu0"]), 1.1 * float(p["mu0"]))
+        axs[0, 0].set_title(f"{len(status)} runs: ok (blue), failed (red); funnel for e(0) >= 0 (solid) and < 0 (dashed)")
+        axs[-1, 0].set_xlabel("t [s]")
+        paths.append(_save(fig, plot_dir / "funnel_envelope.png"))
+    # histograms of the main metrics
+    fig, axs = plt.subplots(len(outputs), len(MAIN_METRICS), figsize=(3.2 * len(MAIN_METRICS), 2.6 * len(outputs)), squeeze=False)
+    for m in range(len(outputs)):
+        for j, name in enumerate(MAIN_METRICS):
+            vals = ds[name].values[:, m]
+            vals = vals[np.isfinite(vals)]
+            ax = axs[m, j]
+            if len(vals):
+                ax.hist(vals, bins=min(40, max(5, len(vals) // 5)))
+            ax.set_title(f"{name} {outputs[m]}", fontsize=9)
+    paths.append(_save(fig, plot_dir / "metric_histograms.png"))
+    # each metric against each varied input
+    for v in inputs:
+        x = ds[v].values
+        fig, axs = plt.subplots(len(outputs), len(MAIN_METRICS), figsize=(3.2 * len(MAIN_METRICS), 2.6 * len(outputs)), squeeze=False)
+        for m in range(len(outputs)):
+            for j, name in enumerate(MAIN_METRICS):
+                ax = axs[m, j]
+                y = ds[name].values[:, m]
+                ok = status == 0
+                ax.scatter(x[ok], y[ok], s=6, color="tab:blue", label="ok")
+                if (~ok).any():
+                    ax.scatter(x[~ok], np.where(np.isfinite(y[~ok]), y[~ok], np.nan), s=10, color="tab:red", marker="x", label="failed")
+                ax.set_title(f"{name} {outputs[m]}", fontsize=9)
+                ax.set_xlabel(ds[v].attrs["parameter"], fontsize=8)
+        paths.append(_save(fig, plot_dir / f"metrics_vs_{v}.png"))
+    return paths
+
+
+# ----------------------------------------------------------------------------------------
+# CLI
+# ----------------------------------------------------------------------------------------
+def add_cli(subparsers) -> None:
+    p = subparsers.add_parser("sweep", help="batched Monte Carlo / grid sweep from a TOML config (see docs/sweeps.md)")
+    p.add_argument("config", help="sweep config TOML (see sweeps/)")
+    p.add_argument("--out", required=True, help="output folder (refused if it exists, unless --resume)")
+    p.add_argument("--resume", action="store_true", help="continue a sweep in --out, skipping finished chunks")
+    p.add_argument("--chunk", type=int, default=None, help="runs per vmapped solve (default: [sweep].chunk or 64)")
+    p.add_argument("--devices", type=int, default=None, help="number of local JAX devices to shard over (default: all)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_sweep)
+
+
+def cmd_sweep(args) -> int:
+    if args.chunk is not None and args.chunk <= 0:
+        raise ParameterError(f"--chunk {args.chunk}: must be an integer >= 1 (runs per vmapped solve)")
+    run_sweep(args.config, args.out, resume=args.resume, chunk=args.chunk, devices=args.devices, progress=not args.no_progress)
+    print(f"wrote {args.out}/results.nc, summary.json and plots/")
+    return 0
