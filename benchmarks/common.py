@@ -62,16 +62,28 @@ def make_workload(example: str, horizon: float, n_save: int | None = None, **opt
     return Workload(example, float(horizon), cfg, loop, params, ts, np.asarray(z0), unravel)
 
 
-def flat_vector_field(w: Workload, params_as_constants: bool = True):
+_FLAT_CACHE: dict = {}
+
+
+def workload_key(w: Workload):
+    return (w.name, w.horizon, int(w.ts.shape[0]), w.cfg.options)
+
+
+def flat_vector_field(w: Workload):
     """Jitted ``f(t, z) -> dz`` on the raveled state: what a user without ctrljax would hand to
-    solve_ivp. Params are baked in as constants (the fastest way to call it from Python)."""
+    solve_ivp. Params are baked in as constants (the fastest way to call it from Python).
+    Cached per workload so that every Python contender shares one compiled function."""
+    key = workload_key(w)
+    if key in _FLAT_CACHE:
+        return _FLAT_CACHE[key]
     loop, unravel = w.loop, w.unravel
     params = w.params
 
     def f(t, z):
         return ravel_pytree(loop.vector_field(jnp.asarray(t, dtype=jnp.float64), unravel(z), params))[0]
 
-    return jax.jit(f)
+    _FLAT_CACHE[key] = jax.jit(f)
+    return _FLAT_CACHE[key]
 
 
 def machine_info() -> dict:
@@ -96,6 +108,7 @@ def machine_info() -> dict:
         "num_devices": jax.device_count(),
         "x64": bool(jax.config.jax_enable_x64),
         "hostname": platform.node(),
+        "load_average_at_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
     }
 
 
@@ -104,6 +117,18 @@ def machine_tag(info: dict) -> str:
     cpu = "".join(c if c.isalnum() else "_" for c in info["cpu_model"].lower()).strip("_")
     cpu = "_".join(p for p in cpu.split("_") if p)[:40]
     return f"{info['jax_backend']}-{kind}-{cpu}-{info['cpu_cores']}c" if info["jax_backend"] != "cpu" else f"cpu-{cpu}-{info['cpu_cores']}c"
+
+
+class Stopwatch:
+    """Wall and process-CPU seconds of a block (CPU < wall * cores in use means the machine was shared)."""
+
+    def __enter__(self):
+        self.w0, self.c0 = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc):
+        self.wall = time.perf_counter() - self.w0
+        self.cpu = time.process_time() - self.c0
 
 
 def timed(fn, *args, **kw):

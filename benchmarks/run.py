@@ -1,0 +1,274 @@
+"""Benchmark entry point (issue 6): ``python -m benchmarks.run [--quick | --smoke]``.
+
+Writes ``benchmarks/results/<machine>-<date>.json`` (and a batch plot ``.png``) and prints a
+markdown table. Every section runs in this one process, so the ratios compare like with like.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import os
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import ctrljax  # noqa: F401  (enables float64)
+from ctrljax.io import atomic_write_text
+
+from . import sections as S
+from .common import machine_info, machine_tag, make_workload
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+MODES = {
+    # CI: contenders on a very short horizon, a tiny vmapped batch; no gradients / solver study
+    "smoke": dict(examples=["ex1-feasible"], horizon=0.05, batch_horizon=0.05, batches=[2], grad=False,
+                  vf=False, solver_study=None, matmul_n=512, repeats=1, min_time=0.0),
+    # under 3 minutes: one example fully, the second for the contenders only
+    "quick": dict(examples=["ex1-feasible", "ex2"], horizon=0.5, batch_horizon=0.5, batches=[8, 64], grad=True,
+                  grad_horizon=0.5, vf=True,
+                  solver_study=dict(horizon=0.5, solvers=["tsit5", "dopri5", "bosh3"], rtols=[1e-4, 1e-6, 1e-8]),
+                  matmul_n=2048, repeats=3, min_time=0.5),
+    "full": dict(examples=["ex1-feasible", "ex2"], horizon=2.0, batch_horizon=0.5,
+                 batches=[4, 16, 64, 256, 1024, 4096], grad=True, grad_horizon=0.5, vf=True,
+                 solver_study=dict(horizon=2.0, solvers=["tsit5", "dopri5", "bosh3", "kvaerno5", "kencarp4"],
+                                   rtols=[1e-4, 1e-6, 1e-8]),
+                 matmul_n=4096, repeats=3, min_time=1.0),
+}
+
+
+def _section(results, name, fn, *args, **kw):
+    print(f"[{name}]", flush=True)
+    t0 = time.perf_counter()
+    try:
+        value = fn(*args, **kw)
+    except Exception as err:  # one failing figure must not hide the others
+        traceback.print_exc()
+        results.setdefault("errors", {})[name] = f"{type(err).__name__}: {err}"
+        value = None
+    results.setdefault("section_seconds", {})[name] = time.perf_counter() - t0
+    return value
+
+
+def run(mode: str = "full", out_dir: Path = RESULTS, horizon: float | None = None, plot: bool = True) -> dict:
+    cfg = dict(MODES[mode])
+    if horizon is not None:
+        cfg["horizon"] = float(horizon)
+    start = time.perf_counter()
+    info = machine_info()
+    res = {"mode": mode, "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "machine": info,
+           "settings": {k: v for k, v in cfg.items()}}
+    print(f"# ctrljax benchmarks ({mode}) on {info['cpu_model']} x{info['cpu_cores']}, jax {info['jax_version']}, "
+          f"{info['device_kind']}", flush=True)
+    peak = _section(res, "peak_flops", S.peak_flops, cfg["matmul_n"])
+    res["peak_flops"] = peak
+
+    res["contenders"] = []
+    ctrl_single = {}
+    for ex in cfg["examples"]:
+        w = make_workload(ex, cfg["horizon"])
+        c = _section(res, f"contenders/{ex}", S.contenders, w, cfg["repeats"], cfg["min_time"])
+        if c is not None:
+            ctrl_single[ex] = c.pop("_ctrljax")
+            res["contenders"].append(c)
+            _print_contenders(c)
+
+    # vmapped batch sweep on the first example; its single-run and scipy baselines on the same horizon
+    ex = cfg["examples"][0]
+    wb = make_workload(ex, cfg["batch_horizon"])
+    base = next((c for c in res["contenders"] if c["example"] == ex and c["horizon_s"] == wb.horizon), None)
+    if base is None:
+        base = _section(res, f"contenders/{ex}@{wb.horizon}", S.contenders, wb, cfg["repeats"], cfg["min_time"])
+        if base is not None:
+            base.pop("_ctrljax")
+            res["contenders"].append(base)
+            _print_contenders(base)
+    if base is not None:
+        single = base["contenders"]["ctrljax (one run)"]["wall_s"]
+        scipy_t = {k: v["wall_s"] for k, v in base["contenders"].items() if not k.startswith("ctrljax")}
+        sweep = _section(res, "batch_sweep", S.batch_sweep, wb, cfg["batches"], single, scipy_t)
+        if sweep is not None:
+            sweep["rows"].insert(0, {"batch": 1, "wall_s": single, "per_trajectory_s": single, "trajectories_per_s": 1 / single,
+                                     "speedup_vs_single": 1.0, "note": "un-vmapped single run",
+                                     **{f"speedup_vs_{k}": t / single for k, t in scipy_t.items()}})
+            res["batch_sweep"] = sweep
+            if plot:
+                png = out_dir / f"{_stem(info)}-batch.png"
+                _section(res, "plot", S.plot_batch, sweep, scipy_t, single, png)
+                res["batch_plot"] = str(png.name)
+
+    if cfg["vf"] and peak is not None:
+        res["vector_field"] = _section(res, "vector_field", S.vector_field_cost, make_workload(ex, 0.1), peak["gflops"])
+    if cfg["grad"]:
+        res["gradients"] = _section(res, "gradients", S.gradients, make_workload(ex, cfg["grad_horizon"]))
+    if cfg["solver_study"]:
+        ss = cfg["solver_study"]
+        res["solver_study"] = _section(res, "solver_study", S.solver_study, ex, ss["horizon"], ss["solvers"], ss["rtols"])
+    res["targets"] = targets(res)
+    res["total_seconds"] = time.perf_counter() - start
+    res["load_average_at_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    table = markdown(res)
+    res["table_markdown"] = table
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / f"{_stem(info)}.json"
+    atomic_write_text(path, json.dumps(res, indent=1, default=_jsonable))
+    res["path"] = str(path)
+    print(table)
+    print(f"\nwrote {path} ({res['total_seconds']:.0f} s)")
+    return res
+
+
+def _stem(info) -> str:
+    return f"{machine_tag(info)}-{_dt.date.today().isoformat()}"
+
+
+def _jsonable(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def _print_contenders(c):
+    for name, e in c["contenders"].items():
+        print(f"  {name}: {e.get('wall_s', float('nan')):.4f} s, err/ref {e['error_vs_reference']:.1f} "
+              f"(<= {e['threshold']:.0f}: {e['agrees']})", flush=True)
+
+
+# ---------------------------------------------------------------------------------------------
+def targets(res) -> list[dict]:
+    out = []
+    sweep = res.get("batch_sweep")
+    if sweep:
+        big = [r for r in sweep["rows"] if r["batch"] >= 256]
+        rows = big or sweep["rows"][-1:]
+        r = max(rows, key=lambda r: r.get("speedup_vs_solve_ivp RK45", 0))
+        v = r.get("speedup_vs_solve_ivp RK45")
+        out.append({"target": "vmapped batch >= 256 at least 100x faster per trajectory than solve_ivp RK45",
+                    "value": v, "at_batch": r["batch"], "met": bool(big) and v is not None and v >= 100,
+                    "note": None if big else f"largest batch run was {r['batch']} (< 256): not measured in this mode"})
+    g = res.get("gradients")
+    if g:
+        for k in ("reverse_RecursiveCheckpointAdjoint", "forward_mode_ForwardMode"):
+            v = g[k]["ratio_to_forward"]
+            out.append({"target": f"gradient ({k}) at most 5x a forward solve", "value": v, "met": v <= 5})
+    comp = [c["contenders"]["ctrljax (one run)"]["compile_s"] for c in res.get("contenders", [])]
+    if comp:
+        v = max(comp)
+        out.append({"target": "compile under 30 s", "value": v, "met": v < 30})
+    vf = res.get("vector_field")
+    if vf:
+        v = vf["ratio_to_floor_constants"]
+        out.append({"target": "cost per vector-field evaluation within 5x of the floor (fused loop)", "value": v, "met": v <= 5})
+    return out
+
+
+def _f(x, nd=3):
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        if not np.isfinite(x):
+            return "nan"
+        if x != 0 and (abs(x) < 1e-3 or abs(x) >= 1e5):
+            return f"{x:.2e}"
+        return f"{x:.{nd}g}"
+    return str(x)
+
+
+def markdown(res) -> str:
+    m = res["machine"]
+    L = [f"Machine: {m['cpu_model']}, {m['cpu_cores']} cores, JAX {m['jax_version']} ({m['jax_backend']}, "
+         f"device {m['device_kind']}), mode `{res['mode']}`, {res['date']}, load average at start "
+         f"{m.get('load_average_at_start')}, total {res.get('total_seconds', float('nan')):.0f} s", ""]
+    if res.get("peak_flops"):
+        p = res["peak_flops"]
+        L += [f"Measured peak: {p['gflops']:.1f} GFLOP/s (float64 matmul n={p['matmul_n']}).", ""]
+    for c in res.get("contenders", []):
+        L += [f"**Contenders, {c['example']}, {c['horizon_s']} s horizon** (rtol {c['rtol']:g}, atol {c['atol']:g}, "
+              f"{c['n_save']} save points; reference DOP853 rtol 1e-11)", "",
+              "| contender | warm wall / trajectory (s) | compile wall / CPU (s) | steps | f evals | error vs ref (local tols) | agrees |",
+              "|---|---|---|---|---|---|---|"]
+        for name, e in c["contenders"].items():
+            L.append(f"| {name} | {_f(e.get('wall_s'))} | {_f(e.get('compile_s'))} / {_f(e.get('compile_cpu_s'))} | {_f(e['stats'].get('steps'))} | "
+                     f"{_f(e.get('evals'))} | {_f(e['error_vs_reference'])} (<= {e['threshold']:.0f}) | {'yes' if e['agrees'] else 'NO'} |")
+        L.append("")
+    sw = res.get("batch_sweep")
+    if sw:
+        L += [f"**Vmapped ctrljax, {sw['example']}, {sw['horizon_s']} s horizon**", "",
+              "| batch | wall (s) | per trajectory (s) | trajectories/s | x vs one run | x vs solve_ivp RK45 | x vs LSODA | compiled memory (MiB) | compile (s) |",
+              "|---|---|---|---|---|---|---|---|---|"]
+        for r in sw["rows"]:
+            L.append(f"| {r['batch']} | {_f(r['wall_s'])} | {_f(r['per_trajectory_s'])} | {_f(r['trajectories_per_s'])} | "
+                     f"{_f(r.get('speedup_vs_single'))} | {_f(r.get('speedup_vs_solve_ivp RK45'))} | {_f(r.get('speedup_vs_solve_ivp LSODA'))} | "
+                     f"{_f(r.get('mem_total_mib'))} | {_f(r.get('compile_s'))} |")
+        L.append("")
+    g = res.get("gradients")
+    if g:
+        L += [f"**Gradients** of sum(y_end.cost) w.r.t. {len(g['wrt'])} gain scales ({', '.join(S.GAIN_NAMES)}), "
+              f"{g['example']}, {g['horizon_s']} s", "",
+              "| method | wall (s) | / forward | / finite differences | compile (s) | max rel diff vs FD |", "|---|---|---|---|---|---|"]
+        L.append(f"| forward solve | {_f(g['forward']['wall_s'])} | 1 | - | {_f(g['forward']['compile_s'])} | - |")
+        for k in ("reverse_RecursiveCheckpointAdjoint", "forward_mode_ForwardMode"):
+            e = g[k]
+            L.append(f"| {k} | {_f(e['wall_s'])} | {_f(e['ratio_to_forward'])} | {_f(e['ratio_to_finite_differences'])} | "
+                     f"{_f(e['compile_s'])} | {_f(e['rel_diff_vs_fd'])} |")
+        fd = g["finite_differences"]
+        L.append(f"| central finite differences ({fd['solves']} solves) | {_f(fd['wall_s'])} | {_f(fd['ratio_to_forward'])} | 1 | - | - |")
+        L.append("")
+    vf = res.get("vector_field")
+    if vf:
+        L += ["**Vector field cost**", "", "| quantity | value |", "|---|---|",
+              f"| FLOPs / evaluation (XLA cost analysis) | {_f(vf['flops_per_eval'])} |",
+              f"| HLO ops | {vf['hlo_ops']} |",
+              f"| floor = FLOPs / peak (us) | {_f(vf['floor_us'])} |",
+              f"| fused loop, params constant (us / eval) | {_f(vf['us_per_eval_fused_params_as_constants'])} |",
+              f"| fused loop, params as arguments (us / eval) | {_f(vf['us_per_eval_fused_params_as_arguments'])} |",
+              f"| one Python call of the jitted f (us) | {_f(vf['us_per_eval_python_call'])} |",
+              f"| ratio to floor (constants) | {_f(vf['ratio_to_floor_constants'])} |",
+              f"| fraction of floor reached | {_f(vf['fraction_of_floor_reached'])} |", ""]
+    ss = res.get("solver_study")
+    if ss:
+        L += [f"**Solver study**, {ss['example']}, {ss['horizon_s']} s, atol = rtol/100, reference dopri8 rtol 1e-12 "
+              f"({ss['reference']['steps']} steps); error = max over save points and states of |y - ref| / max|ref|", "",
+              "| solver | rtol | steps | rejected | f evals | wall (s) | max rel error | compile (s) |", "|---|---|---|---|---|---|---|---|"]
+        for r in ss["rows"]:
+            L.append(f"| {r['solver']} | {r['rtol']:g} | {r['steps']} | {r['rejected']} | {_f(r['evals'])} | {_f(r['wall_s'])} | "
+                     f"{_f(r['max_rel_error'])} | {_f(r['compile_s'])} |")
+        rec = ss["recommendation"]
+        L += ["", f"Recommendation: **{rec.get('solver')}** (rtol {rec.get('rtol')}) -- {rec.get('rule', rec.get('reason'))}.", ""]
+    t = res.get("targets")
+    if t:
+        L += ["**Targets**", "", "| target | measured | met |", "|---|---|---|"]
+        for e in t:
+            extra = f" (batch {e['at_batch']})" if "at_batch" in e else ""
+            note = f"; {e['note']}" if e.get("note") else ""
+            L.append(f"| {e['target']} | {_f(e['value'])}{extra}{note} | {'met' if e['met'] else 'missed'} |")
+        L.append("")
+    if res.get("errors"):
+        L += ["**Errors**", ""] + [f"- {k}: {v}" for k, v in res["errors"].items()] + [""]
+    return "\n".join(L)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.run", description=__doc__)
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--quick", action="store_true", help="short horizons, batches up to 64 (under 3 minutes)")
+    g.add_argument("--smoke", action="store_true", help="tiny run for CI (under a minute): contenders + a batch of 2")
+    ap.add_argument("--horizon", type=float, default=None, help="override the contenders' horizon in seconds")
+    ap.add_argument("--out", type=Path, default=RESULTS, help="results folder (default benchmarks/results)")
+    ap.add_argument("--no-plot", action="store_true")
+    a = ap.parse_args(argv)
+    mode = "smoke" if a.smoke else "quick" if a.quick else "full"
+    res = run(mode, a.out, a.horizon, plot=not a.no_plot)
+    return 1 if res.get("errors") else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,348 @@
+"""The measurements of issue 6, one function per figure. Each returns a JSON-able dict."""
+
+from __future__ import annotations
+
+import resource
+import time
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.integrate import solve_ivp
+
+import ctrljax
+
+from .common import Stopwatch, Workload, best_of, flat_vector_field, make_workload, normalised_error, timed
+from .contenders import ControlContender, CtrljaxSingle, ScipyContender, ravel_trajectory
+
+#: explicit RK stages that cost a new vector-field evaluation per step (FSAL counted once)
+EVALS_PER_STEP = {"tsit5": 6, "dopri5": 6, "dopri8": 12, "bosh3": 3}
+
+
+def _rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+# ---------------------------------------------------------------------------------------------
+def peak_flops(n: int = 2048, repeats: int = 3) -> dict:
+    """Measured float64 matmul throughput (all cores XLA uses), the machine's practical peak."""
+    key = jax.random.PRNGKey(0)
+    a = jax.random.normal(key, (n, n), dtype=jnp.float64)
+    b = jax.random.normal(jax.random.PRNGKey(1), (n, n), dtype=jnp.float64)
+    mm = jax.jit(lambda x, y: x @ y)
+    timed(mm, a, b)
+    _, best, _ = best_of(mm, repeats, a, b)
+    flops = 2.0 * n**3
+    return {"matmul_n": n, "dtype": "float64", "seconds": best, "gflops": flops / best / 1e9}
+
+
+# ---------------------------------------------------------------------------------------------
+def vector_field_cost(w: Workload, peak_gflops: float, n_evals: int = 2000) -> dict:
+    """Time per vector-field evaluation in a fused loop vs the floor flops / peak."""
+    f = flat_vector_field(w)
+    compiled = jax.jit(f).lower(0.0, w.z0).compile()
+    ca = compiled.cost_analysis()
+    if isinstance(ca, list):
+        ca = ca[0]
+    flops = float(ca.get("flops", float("nan")))
+    transcendentals = float(ca.get("transcendentals", 0.0))
+    hlo_ops = sum(1 for line in jax.jit(f).lower(0.0, w.z0).as_text().splitlines() if " = " in line)
+    loop, unravel = w.loop, w.unravel
+
+    def chain(params, z0):
+        # each evaluation feeds the next (tiny Euler step), so nothing can be hoisted or skipped
+        def body(i, z):
+            t = i.astype(jnp.float64) * 1e-6
+            dz = jax.flatten_util.ravel_pytree(loop.vector_field(t, unravel(z), params))[0]
+            return z + 1e-9 * dz
+
+        return jax.lax.fori_loop(0, n_evals, body, z0)
+
+    out = {"flops_per_eval": flops, "transcendentals_per_eval": transcendentals, "hlo_ops": hlo_ops}
+    z0 = jnp.asarray(w.z0)
+    for label, fn, args in (
+        ("params_as_constants", jax.jit(lambda z: chain(w.params, z)), (z0,)),
+        ("params_as_arguments", jax.jit(chain), (w.params, z0)),
+    ):
+        timed(fn, *args)
+        _, best, _ = best_of(fn, 3, *args)
+        out[f"us_per_eval_fused_{label}"] = best / n_evals * 1e6
+    # one Python call of the jitted flat f (what solve_ivp pays per evaluation)
+    fz = np.asarray(w.z0)
+    np.asarray(f(np.float64(0.0), fz))
+    t0 = time.perf_counter()
+    for _ in range(200):
+        np.asarray(f(np.float64(0.0), fz))
+    out["us_per_eval_python_call"] = (time.perf_counter() - t0) / 200 * 1e6
+    floor_us = flops / (peak_gflops * 1e9) * 1e6
+    out["floor_us"] = floor_us
+    out["peak_gflops"] = peak_gflops
+    out["ratio_to_floor_constants"] = out["us_per_eval_fused_params_as_constants"] / floor_us
+    out["ratio_to_floor_arguments"] = out["us_per_eval_fused_params_as_arguments"] / floor_us
+    out["fraction_of_floor_reached"] = floor_us / out["us_per_eval_fused_params_as_constants"]
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+def reference_solution(w: Workload, f=None) -> tuple[np.ndarray, dict]:
+    """Tight-tolerance DOP853 (rtol 1e-11, atol 1e-13) on the same flat vector field."""
+    f = f or flat_vector_field(w)
+    ts = np.asarray(w.ts)
+    t0 = time.perf_counter()
+    sol = solve_ivp(
+        lambda t, z: np.asarray(f(np.float64(t), np.asarray(z, dtype=np.float64))),
+        (0.0, float(ts[-1])), w.z0, method="DOP853", t_eval=ts, rtol=1e-11, atol=1e-13,
+    )
+    if not sol.success:
+        raise RuntimeError(f"reference DOP853 failed: {sol.message}")
+    return sol.y.T, {"method": "DOP853", "rtol": 1e-11, "atol": 1e-13, "nfev": int(sol.nfev), "seconds": time.perf_counter() - t0}
+
+
+def agreement_threshold(steps: int) -> float:
+    """Allowed error in units of one local tolerance (atol + rtol |y|max): the global error of an
+    adaptive solve is bounded by the sum of its local errors, i.e. about ``steps`` local tolerances
+    when the flow is not expanding; the factor 10 covers the amplification on these short horizons."""
+    return 10.0 * max(steps, 10)
+
+
+def contenders(w: Workload, repeats: int = 3, min_time: float = 0.5, check_only: bool = False) -> dict:
+    """Build, check (against a tight reference and each other) and time every single-run contender."""
+    ctrl = CtrljaxSingle(w)
+    entries = [ctrl, ScipyContender(w, "RK45"), ScipyContender(w, "LSODA"), ControlContender(w)]
+    ref, ref_info = reference_solution(w, entries[1].f)
+    results = {"example": w.name, "horizon_s": w.horizon, "rtol": w.rtol, "atol": w.atol,
+               "n_save": int(w.ts.shape[0]), "solver": w.cfg.options.solver, "reference": ref_info, "contenders": {}}
+    trajs = {}
+    for c in entries:
+        y, stats = c.run()  # warm-up and correctness run
+        trajs[c.name] = y
+        steps = stats.get("steps", stats.get("nfev", 0) // 6)
+        err_ref = normalised_error(y, ref, w.rtol, w.atol)
+        entry = {"stats": stats, "error_vs_reference": err_ref, "threshold": agreement_threshold(steps)}
+        entry["agrees"] = bool(np.isfinite(err_ref) and err_ref <= entry["threshold"])
+        if isinstance(c, CtrljaxSingle):
+            entry["compile_s"] = c.compile_s
+            entry["compile_cpu_s"] = c.compile_cpu_s
+            entry["trace_s"] = c.trace_s
+            entry["evals"] = 6 * stats["steps"] if w.cfg.options.solver == "tsit5" else None
+            entry["status"] = stats["status"]
+            entry["agrees"] = entry["agrees"] and stats["status"] == "ok"
+        else:
+            entry["evals"] = stats["nfev"]
+        if not check_only:
+            _, best, times = best_of(c.run, repeats, min_time=min_time)
+            entry["wall_s"] = best
+            entry["wall_s_all"] = times
+        results["contenders"][c.name] = entry
+    base = trajs[ctrl.name]
+    for name, y in trajs.items():
+        results["contenders"][name]["error_vs_ctrljax"] = normalised_error(y, base, w.rtol, w.atol)
+    results["all_agree"] = all(e["agrees"] for e in results["contenders"].values())
+    results["_ctrljax"] = ctrl  # dropped before writing; reused by the batch sweep
+    return results
+
+
+# ---------------------------------------------------------------------------------------------
+def perturbed_params(w: Workload, batch: int, seed: int = 0, spread: float = 0.05) -> dict:
+    """``batch`` parameter sets: gamma, delta and l each scaled by a factor in [1-spread, 1+spread]."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for k, v in w.params.items():
+        v = np.asarray(v)
+        if k in ("gamma", "delta", "l") and batch > 1:
+            fac = 1.0 + spread * rng.uniform(-1.0, 1.0, size=(batch,) + (1,) * v.ndim)
+            out[k] = jnp.asarray(v[None] * fac)
+        else:
+            out[k] = jnp.asarray(np.broadcast_to(v, (batch,) + v.shape).copy())
+    return out
+
+
+def batch_sweep(w: Workload, batches, single_wall_s: float, scipy_wall_s: dict, repeats: int = 2) -> dict:
+    """Vmapped ctrljax: trajectories/s, per-trajectory time, compile time and compiled memory per batch."""
+    loop, ts = w.loop, w.ts
+    fn = jax.jit(jax.vmap(lambda p: ctrljax.solve_closed_loop(loop, p, ts)))
+    rows = []
+    for b in batches:
+        pb = perturbed_params(w, b)
+        with Stopwatch() as sw:
+            compiled = fn.lower(pb).compile()
+        compile_s = sw.wall
+        mem = compiled.memory_analysis()
+        raw, first = timed(compiled, pb)
+        if b * first > 0 and first < 30:
+            _, best, _ = best_of(compiled, repeats, pb)
+        else:
+            best = first
+        status = np.asarray(raw.status)
+        steps = np.asarray(raw.num_steps)
+        row = {
+            "batch": b,
+            "compile_s": compile_s,
+            "compile_cpu_s": sw.cpu,
+            "wall_s": best,
+            "per_trajectory_s": best / b,
+            "trajectories_per_s": b / best,
+            "steps_mean": float(steps.mean()),
+            "steps_max": int(steps.max()),
+            "ok": int(np.sum(status == 0)),
+            "speedup_vs_single": single_wall_s / (best / b),
+            "rss_peak_mib_so_far": _rss_mib(),
+        }
+        for name, t in scipy_wall_s.items():
+            row[f"speedup_vs_{name}"] = t / (best / b)
+        if mem is not None:
+            row["mem_temp_mib"] = mem.temp_size_in_bytes / 2**20
+            row["mem_args_mib"] = mem.argument_size_in_bytes / 2**20
+            row["mem_out_mib"] = mem.output_size_in_bytes / 2**20
+            row["mem_total_mib"] = (mem.temp_size_in_bytes + mem.argument_size_in_bytes + mem.output_size_in_bytes) / 2**20
+        rows.append(row)
+        print(f"  batch {b}: {best:.3f} s, {b / best:.1f} traj/s, compile {compile_s:.1f} s", flush=True)
+    return {"example": w.name, "horizon_s": w.horizon, "rows": rows}
+
+
+def plot_batch(sweep: dict, scipy_wall_s: dict, single_wall_s: float, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = sweep["rows"]
+    b = [r["batch"] for r in rows]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    ax[0].loglog(b, [r["trajectories_per_s"] for r in rows], "o-", label="ctrljax vmapped")
+    ax[0].axhline(1.0 / single_wall_s, color="C1", ls="--", label="ctrljax one run at a time")
+    for i, (name, t) in enumerate(scipy_wall_s.items()):
+        ax[0].axhline(1.0 / t, color=f"C{i + 2}", ls=":", label=name)
+    ax[0].set_xlabel("batch size")
+    ax[0].set_ylabel("trajectories / s")
+    ax[0].set_title(f"{sweep['example']}, {sweep['horizon_s']} s horizon")
+    ax[0].legend(fontsize=7)
+    ax[1].semilogx(b, [r.get("mem_total_mib", np.nan) for r in rows], "o-", label="compiled (args+out+temp)")
+    ax[1].set_xlabel("batch size")
+    ax[1].set_ylabel("MiB")
+    ax[1].set_title("memory per batch (XLA memory_analysis)")
+    ax[1].legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------------
+GAIN_NAMES = ("gamma", "delta", "m")
+
+
+def gradients(w: Workload, eps: float = 1e-6) -> dict:
+    """d/d theta of sum(y_end.cost), theta = scale factors on gamma, delta, m (3 scalars):
+    reverse mode (RecursiveCheckpointAdjoint), forward mode (ForwardMode + jacfwd) and central
+    finite differences, each timed against one forward solve."""
+    loop, ts = w.loop, w.ts
+    base = w.params
+
+    def loss(theta, adjoint):
+        p = dict(base)
+        for i, k in enumerate(GAIN_NAMES):
+            p[k] = base[k] * theta[i]
+        raw = ctrljax.solve_closed_loop(loop, p, ts, adjoint=adjoint)
+        return jnp.sum(raw.y_end.cost)
+
+    theta = jnp.ones(len(GAIN_NAMES))
+    out = {"example": w.name, "horizon_s": w.horizon, "wrt": [f"scale of {k}" for k in GAIN_NAMES], "loss": "sum of y_end.cost"}
+    fns = {
+        "forward": jax.jit(lambda th: loss(th, diffrax.RecursiveCheckpointAdjoint())),
+        "reverse_RecursiveCheckpointAdjoint": jax.jit(jax.grad(lambda th: loss(th, diffrax.RecursiveCheckpointAdjoint()))),
+        "forward_mode_ForwardMode": jax.jit(jax.jacfwd(lambda th: loss(th, diffrax.ForwardMode()))),
+    }
+    values = {}
+    for name, fn in fns.items():
+        t0 = time.perf_counter()
+        compiled = fn.lower(theta).compile()
+        c = time.perf_counter() - t0
+        val, _ = timed(compiled, theta)
+        _, best, _ = best_of(compiled, 3, theta, min_time=0.3)
+        values[name] = np.asarray(val)
+        out[name] = {"compile_s": c, "wall_s": best}
+        print(f"  {name}: {best:.4f} s (compile {c:.1f} s)", flush=True)
+    fwd = fns["forward"].lower(theta).compile()
+    t0 = time.perf_counter()
+    fd = []
+    for i in range(len(GAIN_NAMES)):
+        e = jnp.zeros_like(theta).at[i].set(eps)
+        fd.append((float(fwd(theta + e)) - float(fwd(theta - e))) / (2 * eps))
+    fd_s = time.perf_counter() - t0
+    fd = np.asarray(fd)
+    out["finite_differences"] = {"wall_s": fd_s, "eps": eps, "solves": 2 * len(GAIN_NAMES)}
+    f_s = out["forward"]["wall_s"]
+    for name in ("reverse_RecursiveCheckpointAdjoint", "forward_mode_ForwardMode"):
+        g = values[name]
+        out[name]["ratio_to_forward"] = out[name]["wall_s"] / f_s
+        out[name]["ratio_to_finite_differences"] = out[name]["wall_s"] / fd_s
+        out[name]["gradient"] = g.tolist()
+        out[name]["rel_diff_vs_fd"] = float(np.max(np.abs(g - fd)) / max(np.max(np.abs(fd)), 1e-300))
+    out["finite_differences"]["gradient"] = fd.tolist()
+    out["finite_differences"]["ratio_to_forward"] = fd_s / f_s
+    out["loss_value"] = float(values["forward"])
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+def solver_study(example: str, horizon: float, solvers, rtols, max_steps: int = 400_000) -> dict:
+    """Steps, wall time and error vs a dopri8 rtol=1e-12 reference on the same save grid.
+
+    Uses diffeqsolve directly on ``ClosedLoop.vector_field`` (no events, status not needed) so that
+    rtol/atol are traced arguments: one compile per solver rather than per tolerance. atol = rtol/100
+    as in the default config (1e-6 / 1e-8)."""
+    w = make_workload(example, horizon)
+    loop, ts = w.loop, w.ts
+
+    def solve(params, rtol, atol, solver):
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(loop.vector_field), solver, 0.0, ts[-1], w.cfg.options.dt0, loop.initial_state(params),
+            args=params, saveat=diffrax.SaveAt(ts=ts), stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+            max_steps=max_steps, throw=False,
+        )
+        return sol.ys, sol.stats["num_steps"], sol.stats["num_rejected_steps"], sol.result == diffrax.RESULTS.successful
+
+    out = {"example": example, "horizon_s": horizon, "atol_over_rtol": 1e-2, "rows": []}
+    ref_fn = jax.jit(lambda p, r, a: solve(p, r, a, diffrax.Dopri8()))
+    t0 = time.perf_counter()
+    ys, n, _, ok = jax.block_until_ready(ref_fn(w.params, 1e-12, 1e-14))
+    out["reference"] = {"solver": "dopri8", "rtol": 1e-12, "atol": 1e-14, "steps": int(n), "ok": bool(ok), "compile_plus_run_s": time.perf_counter() - t0}
+    ref = ravel_trajectory(ys)
+    scale = np.max(np.abs(ref), axis=0, keepdims=True) + 1e-8
+    for name in solvers:
+        fn = jax.jit(lambda p, r, a, _s=ctrljax.simulate.make_solver(name): solve(p, r, a, _s))
+        t0 = time.perf_counter()
+        compiled = fn.lower(w.params, 1e-6, 1e-8).compile()
+        c = time.perf_counter() - t0
+        for rtol in rtols:
+            atol = rtol * 1e-2
+            (ys, n, nrej, ok), first = timed(compiled, w.params, rtol, atol)
+            if first < 5:
+                _, best, _ = best_of(compiled, 2, w.params, rtol, atol)
+            else:
+                best = first
+            y = ravel_trajectory(ys)
+            err = float(np.nanmax(np.abs(y - ref) / scale)) if bool(ok) else float("nan")
+            row = {"solver": name, "rtol": rtol, "atol": atol, "steps": int(n), "rejected": int(nrej), "ok": bool(ok),
+                   "wall_s": best, "max_rel_error": err, "compile_s": c,
+                   "evals": EVALS_PER_STEP.get(name, None) and EVALS_PER_STEP[name] * int(n)}
+            out["rows"].append(row)
+            print(f"  {name} rtol={rtol:g}: {int(n)} steps, {best:.3f} s, err {err:.2e}", flush=True)
+    out["recommendation"] = recommend(out["rows"])
+    return out
+
+
+def recommend(rows) -> dict:
+    """Fastest solver (any tolerance) whose error is at most that of the default (tsit5, rtol 1e-6)."""
+    ok = [r for r in rows if r["ok"] and np.isfinite(r["max_rel_error"])]
+    target_rows = [r for r in ok if r["solver"] == "tsit5" and abs(r["rtol"] - 1e-6) < 1e-12]
+    if not target_rows:
+        return {"solver": None, "reason": "default tsit5 rtol=1e-6 did not finish"}
+    target = target_rows[0]["max_rel_error"]
+    good = [r for r in ok if r["max_rel_error"] <= 1.5 * target]
+    best = min(good, key=lambda r: r["wall_s"])
+    return {"solver": best["solver"], "rtol": best["rtol"], "wall_s": best["wall_s"], "target_error": target,
+            "error": best["max_rel_error"], "rule": "fastest run with error <= 1.5x that of the default (tsit5, rtol=1e-6)"}
