@@ -468,6 +468,12 @@ def run_sweep(
     ``chunk`` overrides ``[sweep].chunk``; ``devices`` limits the local devices used (default:
     all). ``_stop_after`` (internal) raises :class:`SweepInterrupted` after that many new chunks.
     """
+    out_dir = Path(out_dir)
+    if resume and chunk is None and (out_dir / "sweep.json").exists():
+        try:
+            chunk = json.loads((out_dir / "sweep.json").read_text()).get("chunk")
+        except (OSError, ValueError):
+            chunk = None
     spec = load_sweep(config_path_or_dict, chunk=chunk)
     devs = _devices(devices)
     if spec.chunk % len(devs):
@@ -475,7 +481,6 @@ def run_sweep(
         raise ParameterError(
             f"chunk={spec.chunk} is not a multiple of the {k} devices; use --chunk {math.ceil(spec.chunk / k) * k} or --devices 1"
         )
-    out_dir = Path(out_dir)
     _prepare_dir(out_dir, spec, resume)
 
     opts = spec.base.options
@@ -705,7 +710,6 @@ def write_plots(ds, spec: SweepSpec, plot_dir: Path) -> list[Path]:
         for m, ax in enumerate(axs[:, 0]):
             e = ds["e"].values[:, :, m]
             if funnel_swept:
-                mu = np.stack([np.asarray(performance_mu(jnp.asarray(t), jnp.asarray(p["mu0"]), jnp.asarray(p["mu_inf"]), jnp.asarray(p["a"]))[0])])
                 ax.set_ylabel(f"e{m + 1} (funnel swept: base funnel shown)")
             for sign, style in ((1.0, "k-"), (-1.0, "k--")):
                 up, lo, _, _ = funnel_bounds(jnp.asarray(t), sign, p["mu0"], p["mu_inf"], p["a"], p["k"])
