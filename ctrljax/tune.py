@@ -363,7 +363,7 @@ def _make_scenarios(cfg: Config, sdoc: dict, which: str, trainables):
         labels.append(f"{which}: " + ", ".join(ov))
     if not cfgs:
         _err(
-            f"[scenarios] the {which}ing batch has zero scenarios; set {n_key} >= 1"
+            f"[scenarios] the {dict(train='training', val='validation')[which]} batch has zero scenarios; set {n_key} >= 1"
             + (" or include_nominal = true" if which == "train" else "")
         )
     loop = make_loop(cfg)
@@ -651,7 +651,9 @@ def _check_hurwitz(reparam: Reparam, z, base, orders):
     return None
 
 
-def tune(config, out_dir, resume: bool = False, progress: bool = True, baseline: Optional[bool] = None) -> TuneResult:
+def tune(
+    config, out_dir, resume: bool = False, progress: bool = True, baseline: Optional[bool] = None, figures: bool = True
+) -> TuneResult:
     """Tune the trainable parameters by optax on the gradient through diffrax.
 
     Writes to ``out_dir``: ``checkpoint.npz`` (every iteration), ``history.json``/``.csv``,
@@ -767,9 +769,11 @@ def tune(config, out_dir, resume: bool = False, progress: bool = True, baseline:
         result.cma = cma_baseline(prob, z0, s, out, progress)
         metrics["cma"] = {k: v for k, v in result.cma.items() if k != "history"}
         metrics["comparison"] = _compare(history, result.cma)
-        _plot_comparison(out, history, result.cma)
+        if figures:
+            _plot_comparison(out, history, result.cma)
     atomic_write_text(out / "metrics.json", json.dumps(_jsonable(metrics), indent=2) + "\n")
-    _plot_before_after(out, setup, z0, best_z, reparam)
+    if figures:
+        _plot_before_after(out, setup, z0, best_z, reparam)
     return result
 
 

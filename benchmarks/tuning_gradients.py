@@ -1,0 +1,124 @@
+"""Gradient cost of the tuning objective: RecursiveCheckpointAdjoint vs ForwardMode.
+
+    .venv/bin/python benchmarks/tuning_gradients.py --config sweeps/tune_ex1_feasible.toml \
+        --t1 0.5 --batch 2 --repeat 3 --out /tmp/tuning_gradients.json
+
+For the tuning objective (the same function `ctrljax tune` differentiates: a vmapped batch of
+closed-loop solves, weighted terms) it measures, per adjoint:
+trace+compile time, run time (median of --repeat after a warm-up), XLA's temp-buffer size of the
+compiled program (``memory_analysis``; the working memory of the solve + derivative), and the
+ratio gradient time / forward time (forward = the objective alone, default adjoint, no derivative).
+The forward gradient is ``jax.jacfwd`` through ``diffrax.ForwardMode`` (one tangent per trainable
+entry, vmapped); the reverse one is ``jax.grad`` through ``RecursiveCheckpointAdjoint``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import ctrljax  # noqa: E402,F401
+from ctrljax import tune as T  # noqa: E402
+
+
+def _timed_compile(fn, *args):
+    t0 = time.perf_counter()
+    lowered = jax.jit(fn).lower(*args)
+    t1 = time.perf_counter()
+    compiled = lowered.compile()
+    t2 = time.perf_counter()
+    mem = compiled.memory_analysis()
+    temp = getattr(mem, "temp_size_in_bytes", None) if mem is not None else None
+    return compiled, t1 - t0, t2 - t1, temp
+
+
+def _run(compiled, args, repeat):
+    jax.block_until_ready(compiled(*args))  # warm-up
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), times
+
+
+def measure(doc: dict, repeat: int) -> dict:
+    out = {}
+    fwd_time = None
+    for adjoint in ("forward", "reverse"):
+        d = copy.deepcopy(doc)
+        d["tune"]["adjoint"] = adjoint
+        setup = T.build_setup(d)
+        prob = T.Problem(setup)
+        z = jnp.asarray(prob.reparam.init_z())
+        batch = prob.batches["train"]
+        st = prob.static
+        common = (prob.lower, prob.upper_safe, prob.box, batch, prob.ts, prob.weights, prob.norm)
+
+        def obj(z, lower, upper, box, batch, ts, w, n):
+            return T._batch_objective(z, lower, upper, box, batch, ts, w, n, st)[0]
+
+        if adjoint == "forward":
+            grad = lambda z, *a: jax.jacfwd(obj)(z, *a)  # noqa: E731
+        else:
+            grad = lambda z, *a: jax.grad(obj)(z, *a)  # noqa: E731
+        if fwd_time is None:
+            # forward objective alone (its adjoint setting does not matter without a derivative)
+            c, tr, co, mem = _timed_compile(obj, z, *common)
+            med, times = _run(c, (z, *common), repeat)
+            raw = jax.jit(lambda p: jax.vmap(lambda q: ctrljax.solve_closed_loop(prob.loop, q, prob.ts).num_steps)(p))(batch)
+            fwd_time = med
+            out["forward"] = dict(trace_s=tr, compile_s=co, run_s=med, runs_s=times, temp_bytes=mem,
+                                  num_steps=np.asarray(raw).tolist())
+        c, tr, co, mem = _timed_compile(grad, z, *common)
+        med, times = _run(c, (z, *common), repeat)
+        g = np.asarray(c(z, *common))
+        out[adjoint] = dict(trace_s=tr, compile_s=co, run_s=med, runs_s=times, temp_bytes=mem,
+                            grad_over_forward=med / fwd_time, grad_norm=float(np.linalg.norm(g)), grad=g.tolist())
+    out["n_trainable"] = int(prob.reparam.size)
+    out["batch"] = int(prob.batch_size("train"))
+    out["t1"] = float(setup.cfg.options.t1)
+    out["rtol"], out["atol"] = setup.cfg.options.rtol, setup.cfg.options.atol
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="sweeps/tune_ex1_feasible.toml")
+    ap.add_argument("--t1", type=float, default=0.5)
+    ap.add_argument("--batch", type=int, default=2, help="training scenarios (nominal + random)")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args(argv)
+    doc = T.parse_tune_config(args.config)
+    doc = copy.deepcopy(doc)
+    doc.setdefault("tune", {})["t1"] = args.t1
+    sc = doc.setdefault("scenarios", {})
+    sc["include_nominal"] = True
+    sc["n_train"] = max(args.batch - 1, 0)
+    sc["n_val"] = 1
+    res = measure(doc, args.repeat)
+    res["config"] = args.config
+    res["cpu_count"] = __import__("os").cpu_count()
+    try:
+        res["loadavg_1min"] = __import__("os").getloadavg()[0]
+    except OSError:
+        pass
+    print(json.dumps({k: v for k, v in res.items()}, indent=1, default=float))
+    if args.out:
+        Path(args.out).write_text(json.dumps(res, indent=1, default=float) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,193 @@
+"""Gain tuning (issue 4): reparametrisation, gradient vs finite differences, optimiser steps,
+resume, NaN handling, tuned TOML, bad input.
+
+Every solve-based test uses the same short problem (ex1-feasible, t1 = 0.1 s, one training and
+one validation scenario, gamma trainable, tight tolerances), so the objective and its gradient
+compile once for the whole module (compilation, not solving, dominates the run time).
+"""
+
+import copy
+import math
+
+import numpy as np
+import pytest
+
+import ctrljax
+from ctrljax import tune as T
+from ctrljax.params import ParameterError
+
+BASE = {
+    "tune": {
+        "example": "ex1-feasible",
+        "t1": 0.1,
+        "n_save": 6,
+        "rtol": 1e-9,
+        "atol": 1e-11,
+        "iterations": 3,
+        "learning_rate": 0.2,
+        "lr_schedule": "constant",
+        "validate_every": 1,
+        "patience": 5,
+        "cma_evaluations": 0,
+    },
+    "trainable": {"gamma": {"lower": 0.1, "upper": 20.0}},
+    "objective": {"ISE_normalised": 1.0, "control_energy": 0.05, "max_u": 0.05, "funnel_barrier": 1.0, "observer_error": 0.0},
+    "scenarios": {"n_train": 0, "n_val": 1, "seed": 3, "perturb": {"x0": 0.02}},
+}
+
+
+def cfg(**changes):
+    doc = copy.deepcopy(BASE)
+    for dotted, value in changes.items():
+        section, key = dotted.split("__")
+        if value is None:
+            doc[section].pop(key, None)
+        else:
+            doc[section][key] = value
+    return doc
+
+
+# ----------------------------------------------------------------- parametrisation (no solves)
+def test_reparam_round_trip_and_bounds():
+    trainables = [
+        T.Trainable("gamma", (0, 1, 2), (3,), np.array([0.1, 0.5, 1.0]), np.array([20.0, 2.0, 1.5]), np.array([1.5, 0.6, 1.499])),
+        T.Trainable("tau", (0,), (), np.array([0.0]), np.array([np.inf]), np.array([1e-3])),
+    ]
+    rp = T.Reparam(trainables)
+    x0 = np.concatenate([t.init for t in trainables])
+    z = rp.init_z()
+    np.testing.assert_allclose(rp.values_np(z), x0, rtol=1e-10)
+    rng = np.random.default_rng(0)
+    for scale in (1.0, 10.0, 30.0):
+        zz = rng.normal(scale=scale, size=z.shape)
+        x = rp.values_np(zz)
+        assert np.all(x >= rp.lower) and np.all(x <= np.where(rp.box, rp.upper, np.inf))
+        assert np.all(x[-1:] > 0)
+        # round trip where the map is well conditioned
+        if scale == 1.0:
+            np.testing.assert_allclose(rp.to_z(x), zz, rtol=1e-7, atol=1e-9)
+
+
+def test_config_trainables_and_layout():
+    setup = T.build_setup(cfg(trainable__varpi={"lower": 1e-3, "upper": 0.1}))
+    names = [t.name for t in setup.trainables]
+    assert names == ["gamma", "varpi"]
+    gamma, varpi = setup.trainables
+    assert len(gamma.index) == 4            # both steps of both subsystems
+    assert len(varpi.index) == 2            # varpi_{m,1} does not exist (DSC filters j >= 2)
+    rp = setup.reparam
+    arrays = rp.as_arrays(rp.init_z(), setup.cfg.params)
+    np.testing.assert_allclose(arrays["gamma"], setup.cfg.params["gamma"], rtol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "changes, words",
+    [
+        (dict(trainable__bogus={}), ["bogus", "unknown"]),
+        (dict(trainable__x0={}), ["x0", "not a design parameter"]),
+        (dict(trainable__gamma={"lower": 2.0, "upper": 1.0}), ["gamma", "lower", ">= upper"]),
+        (dict(trainable__gamma={"lower": 0.1, "upper": 1.0}), ["gamma", "init", "inside"]),
+        (dict(trainable__gamma={"lower": -1.0, "upper": 5.0}), ["gamma", "lower", "constraint"]),
+        (dict(objective__IAE=-1.0), ["IAE", "-1.0", ">= 0"]),
+        (dict(scenarios__n_train=0, scenarios__include_nominal=False), ["zero scenarios", "n_train"]),
+        (dict(scenarios__n_val=0), ["zero scenarios", "n_val"]),
+        (dict(tune__learning_rate=0), ["learning_rate"]),
+        (dict(tune__adjoint="magic"), ["adjoint", "forward"]),
+        (dict(tune__example=None), ["example"]),
+        (dict(scenarios__ranges={"gamma": [1.0, 2.0]}), ["gamma", "trainable"]),
+    ],
+)
+def test_bad_input(changes, words):
+    with pytest.raises(ParameterError) as err:
+        T.build_setup(cfg(**changes))
+    msg = str(err.value)
+    for w in words:
+        assert w in msg, msg
+
+
+def test_cli_bad_input_exit_code(tmp_path):
+    from ctrljax.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[tune]\nexample = "ex1-feasible"\n[trainable]\ngamma = { lower = 3.0, upper = 1.0 }\n')
+    with pytest.raises(SystemExit) as exc:
+        main(["tune", str(bad), "--out", str(tmp_path / "o")])
+    assert exc.value.code == 2
+
+
+# ----------------------------------------------------------------- solve-based tests
+def test_gradient_matches_central_differences():
+    """ForwardMode gradient vs central differences in z, float64, t1 = 0.1 s.
+
+    Tolerance: the solver's local error is controlled to rtol = 1e-9 (atol = 1e-11), so the
+    objective (O(1), normalised) is reproduced to ~1e-8 between neighbouring z; with h = 1e-3 the
+    difference quotient carries ~1e-8 / 1e-3 = 1e-5 of step-adaptation noise plus O(h^2) = 1e-6
+    truncation, against gradient entries of order 1e-2..1e-1: a relative error below 2e-3 is what
+    the tolerances justify (measured: ~1e-5)."""
+    res = T.finite_difference_check(T.build_setup(cfg()), h=1e-3)
+    assert np.all(np.isfinite(res["grad"]))
+    assert np.linalg.norm(res["grad"]) > 1e-4
+    assert res["rel_error"] < 2e-3, res
+
+
+def test_steps_decrease_objective_and_outputs(tmp_path):
+    doc = cfg(tune__cma_evaluations=4, tune__cma_popsize=2)
+    res = T.tune(doc, tmp_path, progress=False, figures=False)
+    objs = [h["objective"] for h in res.history if "objective" in h]
+    assert len(objs) == 3
+    assert objs[-1] < objs[0]
+    for name in ("tuned.toml", "history.json", "history.csv", "metrics.json", "checkpoint.npz", "cma_history.json"):
+        assert (tmp_path / name).exists(), name
+    assert res.cma is not None and res.cma["evaluations"] == 4
+    # the tuned TOML loads in simulate's loader and holds the returned parameters
+    loaded = ctrljax.load_config("ex1-feasible", config_file=tmp_path / "tuned.toml")
+    np.testing.assert_allclose(loaded.params["gamma"], res.params["gamma"], rtol=1e-12)
+    assert np.all(loaded.params["gamma"] > 0.1) and np.all(loaded.params["gamma"] < 20.0)
+    assert res.metrics["validation"]["after"]["objective"] <= res.metrics["validation"]["before"]["objective"]
+
+
+def test_resume_continues_same_trajectory(tmp_path, monkeypatch):
+    doc = cfg(tune__iterations=4)
+    full = T.tune(doc, tmp_path / "full", progress=False, figures=False)
+
+    real = T._evaluate
+    calls = {"n": 0}
+
+    def crash_after_two(prob, z):
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        calls["n"] += 1
+        return real(prob, z)
+
+    monkeypatch.setattr(T, "_evaluate", crash_after_two)
+    with pytest.raises(KeyboardInterrupt):
+        T.tune(doc, tmp_path / "part", progress=False, figures=False)
+    monkeypatch.setattr(T, "_evaluate", real)
+    resumed = T.tune(doc, tmp_path / "part", resume=True, progress=False, figures=False)
+    a = [h["params"]["gamma"] for h in full.history if "params" in h]
+    b = [h["params"]["gamma"] for h in resumed.history if "params" in h]
+    assert len(a) == len(b) == 4
+    np.testing.assert_allclose(np.array(b), np.array(a), rtol=1e-10)
+    np.testing.assert_allclose(resumed.params["gamma"], full.params["gamma"], rtol=1e-10)
+
+
+def test_nan_gradient_is_caught(tmp_path, monkeypatch):
+    real = T._evaluate
+    calls = {"n": 0}
+
+    def nan_at_second(prob, z):
+        aux, g = real(prob, z)
+        calls["n"] += 1
+        if calls["n"] == 2:
+            g = g.copy()
+            g[1] = np.nan
+        return aux, g
+
+    monkeypatch.setattr(T, "_evaluate", nan_at_second)
+    res = T.tune(cfg(tune__iterations=3), tmp_path, progress=False, figures=False)
+    assert "non-finite" in res.stop_reason and "iteration 1" in res.stop_reason
+    assert all(np.all(np.isfinite(v)) for v in res.params.values())
+    # the returned parameters are the last good (validated) iterate, and the TOML holds them
+    loaded = ctrljax.load_config("ex1-feasible", config_file=tmp_path / "tuned.toml")
+    np.testing.assert_allclose(loaded.params["gamma"], res.params["gamma"])
+    assert math.isfinite(res.metrics["validation"]["after"]["objective"])
