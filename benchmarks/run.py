@@ -56,10 +56,33 @@ def _section(results, name, fn, *args, **kw):
     return value
 
 
-def run(mode: str = "full", out_dir: Path = RESULTS, horizon: float | None = None, plot: bool = True) -> dict:
+SECTIONS = ("contenders", "batch", "vf", "grad", "solver")
+
+
+def run(mode: str = "full", out_dir: Path = RESULTS, horizon: float | None = None, plot: bool = True,
+        only=None, batches=None, solvers=None, examples=None, tag: str = "", study_horizon=None) -> dict:
+    """Run the benchmarks of ``mode``; ``only`` restricts to some of SECTIONS (the others are skipped)."""
     cfg = dict(MODES[mode])
     if horizon is not None:
         cfg["horizon"] = float(horizon)
+    if batches:
+        cfg["batches"] = list(batches)
+    if examples:
+        cfg["examples"] = list(examples)
+    if solvers and cfg["solver_study"]:
+        cfg["solver_study"] = dict(cfg["solver_study"], solvers=list(solvers))
+    if study_horizon and cfg["solver_study"]:
+        cfg["solver_study"] = dict(cfg["solver_study"], horizon=float(study_horizon))
+    only = set(only or SECTIONS)
+    if "contenders" not in only:
+        cfg["examples"] = []
+    if "vf" not in only:
+        cfg["vf"] = False
+    if "grad" not in only:
+        cfg["grad"] = False
+    if "solver" not in only:
+        cfg["solver_study"] = None
+    cfg["only"] = sorted(only)
     start = time.perf_counter()
     info = machine_info()
     res = {"mode": mode, "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "machine": info,
@@ -80,16 +103,16 @@ def run(mode: str = "full", out_dir: Path = RESULTS, horizon: float | None = Non
             _print_contenders(c)
 
     # vmapped batch sweep on the first example; its single-run and scipy baselines on the same horizon
-    ex = cfg["examples"][0]
+    ex = (cfg["examples"] or MODES[mode]["examples"])[0]
     wb = make_workload(ex, cfg["batch_horizon"])
     base = next((c for c in res["contenders"] if c["example"] == ex and c["horizon_s"] == wb.horizon), None)
-    if base is None:
+    if base is None and "batch" in only:
         base = _section(res, f"contenders/{ex}@{wb.horizon}", S.contenders, wb, cfg["repeats"], cfg["min_time"])
         if base is not None:
             base.pop("_ctrljax")
             res["contenders"].append(base)
             _print_contenders(base)
-    if base is not None:
+    if base is not None and "batch" in only:
         single = base["contenders"]["ctrljax (one run)"]["wall_s"]
         scipy_t = {k: v["wall_s"] for k, v in base["contenders"].items() if not k.startswith("ctrljax")}
         sweep = _section(res, "batch_sweep", S.batch_sweep, wb, cfg["batches"], single, scipy_t)
@@ -99,7 +122,7 @@ def run(mode: str = "full", out_dir: Path = RESULTS, horizon: float | None = Non
                                      **{f"speedup_vs_{k}": t / single for k, t in scipy_t.items()}})
             res["batch_sweep"] = sweep
             if plot:
-                png = out_dir / f"{_stem(info)}-batch.png"
+                png = out_dir / f"{_stem(info)}{tag}-batch.png"
                 _section(res, "plot", S.plot_batch, sweep, scipy_t, single, png)
                 res["batch_plot"] = str(png.name)
 
@@ -116,7 +139,7 @@ def run(mode: str = "full", out_dir: Path = RESULTS, horizon: float | None = Non
     table = markdown(res)
     res["table_markdown"] = table
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"{_stem(info)}.json"
+    path = out_dir / f"{_stem(info)}{tag}.json"
     atomic_write_text(path, json.dumps(res, indent=1, default=_jsonable))
     res["path"] = str(path)
     print(table)
@@ -239,6 +262,9 @@ def markdown(res) -> str:
               f"({ss['reference']['steps']} steps); error = max over save points and states of |y - ref| / max|ref|", "",
               "| solver | rtol | steps | rejected | f evals | wall (s) | max rel error | compile (s) |", "|---|---|---|---|---|---|---|---|"]
         for r in ss["rows"]:
+            if "skipped" in r:
+                L.append(f"| {r['solver']} | {r['rtol']:g} | skipped: {r['skipped']} | | | | | |")
+                continue
             L.append(f"| {r['solver']} | {r['rtol']:g} | {r['steps']} | {r['rejected']} | {_f(r['evals'])} | {_f(r['wall_s'])} | "
                      f"{_f(r['max_rel_error'])} | {_f(r['compile_s'])} |")
         rec = ss["recommendation"]
@@ -264,9 +290,16 @@ def main(argv=None) -> int:
     ap.add_argument("--horizon", type=float, default=None, help="override the contenders' horizon in seconds")
     ap.add_argument("--out", type=Path, default=RESULTS, help="results folder (default benchmarks/results)")
     ap.add_argument("--no-plot", action="store_true")
+    ap.add_argument("--only", nargs="+", choices=SECTIONS, help="run only these sections")
+    ap.add_argument("--batches", nargs="+", type=int, help="override the vmapped batch sizes")
+    ap.add_argument("--solvers", nargs="+", help="override the solver-study solvers")
+    ap.add_argument("--examples", nargs="+", help="override the examples of the contenders section")
+    ap.add_argument("--study-horizon", type=float, help="override the solver-study horizon in seconds")
+    ap.add_argument("--tag", default="", help="suffix of the result file names, e.g. -batch")
     a = ap.parse_args(argv)
     mode = "smoke" if a.smoke else "quick" if a.quick else "full"
-    res = run(mode, a.out, a.horizon, plot=not a.no_plot)
+    res = run(mode, a.out, a.horizon, plot=not a.no_plot, only=a.only, batches=a.batches, solvers=a.solvers,
+              examples=a.examples, tag=a.tag, study_horizon=a.study_horizon)
     return 1 if res.get("errors") else 0
 
 

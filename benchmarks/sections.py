@@ -13,6 +13,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 import ctrljax
+from ctrljax.simulate import make_solver
 
 from .common import Stopwatch, Workload, best_of, flat_vector_field, make_workload, normalised_error, timed
 from .contenders import ControlContender, CtrljaxSingle, ScipyContender, ravel_trajectory
@@ -114,14 +115,17 @@ def contenders(w: Workload, repeats: int = 3, min_time: float = 0.5, check_only:
     ref, ref_info = reference_solution(w, entries[1].f)
     results = {"example": w.name, "horizon_s": w.horizon, "rtol": w.rtol, "atol": w.atol,
                "n_save": int(w.ts.shape[0]), "solver": w.cfg.options.solver, "reference": ref_info, "contenders": {}}
-    trajs = {}
+    trajs, stats_all = {}, {}
     for c in entries:
         y, stats = c.run()  # warm-up and correctness run
-        trajs[c.name] = y
-        steps = stats.get("steps", stats.get("nfev", 0) // 6)
+        trajs[c.name], stats_all[c.name] = y, stats
+    # one threshold for every contender: the step count of the explicit RK solves (ctrljax, RK45)
+    threshold = agreement_threshold(max(stats_all[ctrl.name]["steps"], stats_all[entries[1].name]["steps"]))
+    for c in entries:
+        y, stats = trajs[c.name], stats_all[c.name]
         err_ref = normalised_error(y, ref, w.rtol, w.atol)
-        entry = {"stats": stats, "error_vs_reference": err_ref, "threshold": agreement_threshold(steps)}
-        entry["agrees"] = bool(np.isfinite(err_ref) and err_ref <= entry["threshold"])
+        entry = {"stats": stats, "error_vs_reference": err_ref, "threshold": threshold}
+        entry["agrees"] = bool(np.isfinite(err_ref) and err_ref <= threshold)
         if isinstance(c, CtrljaxSingle):
             entry["compile_s"] = c.compile_s
             entry["compile_cpu_s"] = c.compile_cpu_s
@@ -234,10 +238,12 @@ def plot_batch(sweep: dict, scipy_wall_s: dict, single_wall_s: float, path) -> N
 GAIN_NAMES = ("gamma", "delta", "m")
 
 
-def gradients(w: Workload, eps: float = 1e-6) -> dict:
+def gradients(w: Workload, eps: float = 1e-3) -> dict:
     """d/d theta of sum(y_end.cost), theta = scale factors on gamma, delta, m (3 scalars):
     reverse mode (RecursiveCheckpointAdjoint), forward mode (ForwardMode + jacfwd) and central
-    finite differences, each timed against one forward solve."""
+    finite differences, each timed against one forward solve. The FD step is 1e-3 (relative, the
+    thetas are scale factors): with rtol=1e-6 a smaller step would be dominated by the adaptive
+    solver's tolerance-level noise (~rtol/eps)."""
     loop, ts = w.loop, w.ts
     base = w.params
 
@@ -288,7 +294,7 @@ def gradients(w: Workload, eps: float = 1e-6) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
-def solver_study(example: str, horizon: float, solvers, rtols, max_steps: int = 400_000) -> dict:
+def solver_study(example: str, horizon: float, solvers, rtols, max_steps: int = 400_000, slow_s: float = 60.0) -> dict:
     """Steps, wall time and error vs a dopri8 rtol=1e-12 reference on the same save grid.
 
     Uses diffeqsolve directly on ``ClosedLoop.vector_field`` (no events, status not needed) so that
@@ -313,12 +319,15 @@ def solver_study(example: str, horizon: float, solvers, rtols, max_steps: int = 
     ref = ravel_trajectory(ys)
     scale = np.max(np.abs(ref), axis=0, keepdims=True) + 1e-8
     for name in solvers:
-        fn = jax.jit(lambda p, r, a, _s=ctrljax.simulate.make_solver(name): solve(p, r, a, _s))
+        fn = jax.jit(lambda p, r, a, _s=make_solver(name): solve(p, r, a, _s))
         t0 = time.perf_counter()
         compiled = fn.lower(w.params, 1e-6, 1e-8).compile()
         c = time.perf_counter() - t0
-        for rtol in rtols:
+        for rtol in sorted(rtols, reverse=True):
             atol = rtol * 1e-2
+            if any(r["solver"] == name and r["wall_s"] > slow_s for r in out["rows"]):
+                out["rows"].append({"solver": name, "rtol": rtol, "atol": atol, "skipped": f"a looser rtol took > {slow_s:.0f} s"})
+                continue
             (ys, n, nrej, ok), first = timed(compiled, w.params, rtol, atol)
             if first < 5:
                 _, best, _ = best_of(compiled, 2, w.params, rtol, atol)
@@ -337,7 +346,7 @@ def solver_study(example: str, horizon: float, solvers, rtols, max_steps: int = 
 
 def recommend(rows) -> dict:
     """Fastest solver (any tolerance) whose error is at most that of the default (tsit5, rtol 1e-6)."""
-    ok = [r for r in rows if r["ok"] and np.isfinite(r["max_rel_error"])]
+    ok = [r for r in rows if r.get("ok") and np.isfinite(r["max_rel_error"])]
     target_rows = [r for r in ok if r["solver"] == "tsit5" and abs(r["rtol"] - 1e-6) < 1e-12]
     if not target_rows:
         return {"solver": None, "reason": "default tsit5 rtol=1e-6 did not finish"}

@@ -36,17 +36,18 @@ def test_contenders_agree(workload):
     y, s = rk45.run()
     runs["RK45"] = (y, s["steps"])
     y, s = ScipyContender(w, "LSODA").run()
-    runs["LSODA"] = (y, s["nfev"] // 6)
+    runs["LSODA"] = (y, None)
     y, s = ControlContender(w).run()
-    runs["python-control"] = (y, s["nfev"] // 6)
-    for name, (y, steps) in runs.items():
+    runs["python-control"] = (y, None)
+    threshold = agreement_threshold(max(runs["ctrljax"][1], runs["RK45"][1]))
+    for name, (y, _) in runs.items():
         assert y.shape == ref.shape, name
         err = normalised_error(y, ref, w.rtol, w.atol)
-        assert err <= agreement_threshold(steps), f"{name}: {err:.1f} local tolerances from the reference"
+        assert err <= threshold, f"{name}: {err:.1f} local tolerances from the reference (allowed {threshold})"
     # python-control wraps solve_ivp RK45: same vector field, same steps, same answer
     np.testing.assert_allclose(runs["python-control"][0], runs["RK45"][0], rtol=1e-12, atol=1e-14)
     # and ctrljax vs scipy RK45 directly
-    assert normalised_error(runs["RK45"][0], y_c, w.rtol, w.atol) <= agreement_threshold(max(runs["ctrljax"][1], runs["RK45"][1]))
+    assert normalised_error(runs["RK45"][0], y_c, w.rtol, w.atol) <= threshold
 
 
 def test_smoke_run(tmp_path):
