@@ -605,13 +605,24 @@ def _assemble(spec: SweepSpec, chunks: list[dict], ts_np: np.ndarray, keep) -> "
     return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
+def netcdf_engine() -> str:
+    """h5netcdf where h5py is importable, else netCDF4 (both write netCDF-4/HDF5 files)."""
+    import importlib.util
+
+    if importlib.util.find_spec("h5netcdf") is not None and importlib.util.find_spec("h5py") is not None:
+        return "h5netcdf"
+    if importlib.util.find_spec("netCDF4") is not None:
+        return "netcdf4"
+    raise ParameterError("writing results.nc needs h5netcdf + h5py or netCDF4; pip install h5py")
+
+
 def _write_dataset(ds, path: Path) -> None:
     import tempfile
 
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     try:
-        ds.to_netcdf(tmp, engine="h5netcdf")
+        ds.to_netcdf(tmp, engine=netcdf_engine())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -623,7 +634,7 @@ def load_results(out_dir):
     """The dataset of a finished sweep folder."""
     import xarray as xr
 
-    with xr.open_dataset(Path(out_dir) / "results.nc", engine="h5netcdf") as ds:
+    with xr.open_dataset(Path(out_dir) / "results.nc", engine=netcdf_engine()) as ds:
         return ds.load()
 
 

@@ -1,0 +1,374 @@
+"""Batched sweeps (issue 3): design, chunking, durability, sharding, bad input.
+
+Every sweep here uses ex1-feasible over 0.3 s with 31 save points and chunk = 2, so the whole
+file compiles the chunk function once (plus one compile of ``simulate`` for the one-by-one
+check and one in the 2-device subprocess, which runs in parallel with the rest).
+
+Tolerance for vmapped vs one-by-one: a vmapped while loop and the unbatched one fuse their
+arithmetic differently, so the step-size sequences agree only to the last bits and the two
+results are two solutions that each meet the local error test |err| <= atol + rtol |y|
+(rtol = 1e-6, atol = 1e-8). Their difference is bounded by the global error, a small multiple
+of those tolerances over this short, contracting horizon: we allow 10 x (rtol, atol). A wrong
+row, a wrong padding or a lost parameter changes the results by 1e-3 or more.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ctrljax
+from ctrljax.params import ParameterError
+from ctrljax import sweep as sw
+from ctrljax.sampling import build_design, latin_hypercube, parse_axis
+
+RTOL, ATOL = 1e-6, 1e-8  # the example's solver tolerances (checked below)
+X0 = [0.1, 0.25, 0.9, 0.0, 0.15]     # 0.9 >= mu0 = 0.5: infeasible start
+GAMMA = [1.5, 1.0, 1.5, 2.0, 1.2]
+
+BASE = {
+    "sweep": {"example": "ex1-feasible", "seed": 3, "chunk": 2, "trajectory_points": 11},
+    "set": {"t1": 0.3, "n_save": 31},
+    "axes": {
+        "x0[1,1]": {"kind": "list", "values": X0},
+        "gamma[1,1]": {"kind": "list", "values": GAMMA},
+    },
+}
+
+
+def cfg(**changes):
+    doc = copy.deepcopy(BASE)
+    for key, value in changes.items():
+        section, name = key.split("__")
+        if value is None:
+            doc[section].pop(name, None)
+        else:
+            doc[section][name] = value
+    return doc
+
+
+def assert_same_dataset(a, b):
+    assert list(a.data_vars) == list(b.data_vars)
+    for v in a.data_vars:
+        x, y = a[v].values, b[v].values
+        if x.dtype.kind in "fc":
+            np.testing.assert_array_equal(x, y, err_msg=v)  # NaN == NaN here
+        else:
+            assert (x == y).all(), v
+
+
+SHARDED_SCRIPT = textwrap.dedent(
+    """
+    import sys, jax
+    assert len(jax.devices()) == 2, jax.devices()
+    import json
+    from ctrljax.sweep import run_sweep
+    doc = json.loads(sys.argv[1])
+    ds = run_sweep(doc, sys.argv[2], devices=2, progress=False, _print=False)
+    print("sharded ok", len(ds.run))
+    """
+)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def sharded_proc(tmp_path_factory):
+    """Start the 2-device run first: it compiles on the second core while the rest runs."""
+    out = tmp_path_factory.mktemp("sharded") / "out"
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SHARDED_SCRIPT, json.dumps(BASE), str(out)],
+        env=env, cwd=Path(__file__).resolve().parents[1], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    yield proc, out
+    if proc.poll() is None:
+        proc.kill()
+
+
+@pytest.fixture(scope="module")
+def base_run(tmp_path_factory, sharded_proc):
+    out = tmp_path_factory.mktemp("base") / "out"
+    before = len(sw.TRACE_LOG)
+    ds = sw.run_sweep(cfg(), out, progress=False, _print=False)
+    return ds, out, sw.TRACE_LOG[before:]
+
+
+# ---------------------------------------------------------------------------------------
+# design (no solves)
+# ---------------------------------------------------------------------------------------
+def test_design_product_zip_and_random_block():
+    spec = sw.load_sweep({
+        "sweep": {"example": "ex2", "seed": 0, "samples": 4},
+        "axes": {
+            "gamma": {"kind": "grid", "start": 1.0, "stop": 2.0, "num": 3},
+            "rho[2]": {"kind": "list", "values": [0.5, 1.0]},
+            "c[2]": {"kind": "list", "values": [4.0, 6.0]},
+            "d_amp[1,2]": {"kind": "uniform", "low": 0.0, "high": 0.05},
+            "ref_scale": {"kind": "normal", "mean": 1.0, "std": 0.1, "low": 0.8, "high": 1.2},
+        },
+    })
+    d = spec.design
+    assert spec.n_runs == 3 * 2 * 4
+    # grid outermost, list zipped, random block innermost and the same for every grid/list point
+    np.testing.assert_array_equal(d["gamma"][:8], 1.0)
+    np.testing.assert_array_equal(np.unique(d["gamma"]), [1.0, 1.5, 2.0])
+    assert set(zip(d["rho[2]"], d["c[2]"])) == {(0.5, 4.0), (1.0, 6.0)}
+    np.testing.assert_array_equal(d["d_amp[1,2]"][:4], d["d_amp[1,2]"][4:8])
+    assert np.all((d["ref_scale"] >= 0.8) & (d["ref_scale"] <= 1.2))
+    # the parameters reach the right entries
+    p = sw.run_params(spec, [5])
+    assert np.all(p["gamma"][0] == d["gamma"][5])
+    assert p["rho"][0, 1] == d["rho[2]"][5] and p["rho"][0, 0] == spec.base.params["rho"][0]
+    assert p["d_amp"][0, 0, 1] == d["d_amp[1,2]"][5]
+
+
+def test_lhs_is_stratified_and_seeded():
+    rng = np.random.default_rng(0)
+    u = latin_hypercube(rng, 50)
+    np.testing.assert_array_equal(np.sort(np.floor(u * 50)), np.arange(50))
+    doc = {"sweep": {"example": "ex1-feasible", "seed": 7, "samples": 20},
+           "axes": {"x0[1,1]": {"kind": "lhs", "low": -0.2, "high": 0.2},
+                    "x0[2,1]": {"kind": "lhs", "low": -0.3, "high": 0.1}}}
+    a, b = sw.load_sweep(doc).design, sw.load_sweep(doc).design
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+        lo, hi = doc["axes"][k]["low"], doc["axes"][k]["high"]
+        np.testing.assert_array_equal(np.sort(np.floor((a[k] - lo) / (hi - lo) * 20)), np.arange(20))
+    doc["sweep"]["seed"] = 8
+    assert not np.array_equal(sw.load_sweep(doc).design["x0[1,1]"], a["x0[1,1]"])
+
+
+def test_example_solver_tolerances_are_the_ones_the_tests_assume():
+    o = sw.load_sweep(cfg()).base.options
+    assert (o.rtol, o.atol, o.t1, o.n_save) == (RTOL, ATOL, 0.3, 31)
+
+
+def test_ready_configs_parse():
+    root = Path(__file__).resolve().parents[1] / "sweeps"
+    files = sorted(p for p in root.glob("*.toml") if not p.name.startswith("tune_"))
+    assert {"mc_ex1_feasible_ic.toml", "gain_grid_ex2.toml", "robustness_hysteresis.toml"} <= {p.name for p in files}
+    for p in files:
+        spec = sw.load_sweep(p)
+        assert spec.n_runs >= 1
+        assert spec.doc["sweep"].get("description")
+    assert sw.load_sweep(root / "mc_ex1_feasible_ic.toml").n_runs >= 1000
+
+
+# ---------------------------------------------------------------------------------------
+# bad input
+# ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "changes, words",
+    [
+        ({"axes__gammma": {"kind": "grid", "values": [1.0]}}, ["gammma", "valid names", "gamma", "x0"]),
+        ({"axes__gamma": {"kind": "grid", "values": []}}, ["gamma", "no values"]),
+        ({"axes__gamma": {"kind": "grid", "start": 1.0, "stop": 2.0, "num": 0}}, ["gamma", "num=0"]),
+        ({"axes__rho[1]": {"kind": "uniform", "low": 2.0, "high": 1.0}}, ["rho[1]", "low < high", "low=2.0"]),
+        ({"axes__c[1]": {"kind": "normal", "mean": 5.0, "std": -1.0}}, ["c[1]", "std > 0", "std=-1.0"]),
+        ({"axes__c[1]": {"kind": "beta", "a": 1}}, ["c[1]", "kind='beta'", "lhs"]),
+        ({"axes__D[1]": {"kind": "uniform", "lo": 0.1, "high": 1.0}}, ["D[1]", "lo", "low, high"]),
+        ({"axes__x0[1,9]": {"kind": "list", "values": [0.0] * 5}}, ["x0[1,9]", "out of range"]),
+        ({"axes__t1": {"kind": "grid", "values": [1.0, 2.0]}}, ["t1", "static option", "[set]"]),
+        ({"axes__x0[1,1]": {"kind": "list", "values": [0.1, 0.2]}}, ["equal lengths"]),
+        ({"axes__d_amp[1,2]": {"kind": "uniform", "low": 0.0, "high": 0.1}}, ["samples"]),
+        ({"sweep__chunk": 0}, ["chunk=0", ">= 1"]),
+        ({"sweep__seed": -1}, ["seed=-1"]),
+        ({"sweep__sample": 3}, ["sample", "valid keys"]),
+        ({"sweep__example": None}, ["example"]),
+        # a sample that breaks a constraint of the paper: c > D
+        ({"axes__D[1]": {"kind": "list", "values": [0.5, 0.5, 0.5, 6.0, 0.5]}}, ["run 3", "D[1]=6", "c > D", "Narrow"]),
+        ({"axes__gamma[2,2]": {"kind": "list", "values": [1.0, 1.0, -1.0, 1.0, 1.0]}}, ["run 2", "gamma", "> 0"]),
+    ],
+)
+def test_bad_config(changes, words):
+    with pytest.raises(ParameterError) as err:
+        sw.load_sweep(cfg(**changes))
+    for w in words:
+        assert w in str(err.value), (w, str(err.value))
+
+
+def test_bad_chunk_and_devices(tmp_path):
+    with pytest.raises(ParameterError, match="chunk=-2"):
+        sw.run_sweep(cfg(), tmp_path / "a", chunk=-2, progress=False)
+    with pytest.raises(ParameterError, match="--devices 99: only 1"):
+        sw.run_sweep(cfg(), tmp_path / "b", devices=99, progress=False)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_cli_bad_input_exits_2(tmp_path, capsys):
+    from ctrljax.cli import main
+
+    path = tmp_path / "s.toml"
+    path.write_text('[sweep]\nexample = "ex1-feasible"\n[axes."x0[1,1]"]\nkind = "grid"\nvalues = []\n')
+    with pytest.raises(SystemExit) as ex:
+        main(["sweep", str(path), "--out", str(tmp_path / "o")])
+    assert ex.value.code == 2
+    msg = capsys.readouterr().err
+    assert "x0[1,1]" in msg and "no values" in msg and msg.count("\n") == 1
+    with pytest.raises(SystemExit) as ex:
+        main(["sweep", str(path), "--out", str(tmp_path / "o"), "--chunk", "0"])
+    assert ex.value.code == 2 and "--chunk 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as ex:
+        main(["sweep", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")])
+    assert ex.value.code == 2 and "file not found" in capsys.readouterr().err
+
+
+def test_refuses_existing_dir_and_unwritable_dir(tmp_path):
+    existing = tmp_path / "existing"
+    existing.mkdir()
+    (existing / "keep.txt").write_text("mine")
+    with pytest.raises(ParameterError, match="already exists.*--resume"):
+        sw.run_sweep(cfg(), existing, progress=False)
+    assert (existing / "keep.txt").read_text() == "mine" and len(list(existing.iterdir())) == 1
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    with pytest.raises(ParameterError, match="cannot write there"):
+        sw.run_sweep(cfg(), blocker / "out", progress=False)
+    with pytest.raises(ParameterError, match="holds no sweep"):
+        sw.run_sweep(cfg(), tmp_path / "empty", resume=True, progress=False)
+
+
+def test_resume_refuses_a_different_config(tmp_path):
+    out = tmp_path / "out"
+    sw._prepare_dir(out, sw.load_sweep(cfg()), resume=False)  # what a started sweep leaves
+    other = copy.deepcopy(BASE)
+    other["axes"]["gamma[1,1]"]["values"] = [1.5, 1.0, 1.5, 2.0, 1.3]
+    with pytest.raises(ParameterError, match="config differs.*doc"):
+        sw.run_sweep(other, out, resume=True, progress=False)
+    with pytest.raises(ParameterError, match="chunk=4 differs from the stored chunk=2"):
+        sw.run_sweep(cfg(), out, resume=True, chunk=4, progress=False)
+
+
+# ---------------------------------------------------------------------------------------
+# runs (one compile of the chunk function for everything below)
+# ---------------------------------------------------------------------------------------
+def test_dataset_layout_and_files(base_run):
+    ds, out, _ = base_run
+    assert ds.sizes["run"] == 5 and list(ds["output"].values) == ["y1", "y2"]
+    np.testing.assert_array_equal(ds["x0_1_1"].values, X0)
+    assert ds["x0_1_1"].attrs["parameter"] == "x0[1,1]"
+    for name in sw.METRIC_NAMES + ("observer_error_rms", "status", "failure_time", "e", "y"):
+        assert name in ds
+    assert ds.sizes["time"] == 11
+    for f in ("results.nc", "summary.json", "sweep.json", "plots/funnel_envelope.png",
+              "plots/metric_histograms.png", "plots/metrics_vs_x0_1_1.png", "plots/metrics_vs_gamma_1_1.png"):
+        assert (out / f).is_file(), f
+    assert sorted(p.name for p in (out / "chunks").iterdir()) == [f"chunk_{k:06d}.npz" for k in range(3)]
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["ctrljax_version"] == ctrljax.__version__ and meta["identity"]["doc"] == json.loads(json.dumps(BASE))
+    assert_same_dataset(sw.load_results(out), ds)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status_counts"]["infeasible_start"] == 1 and summary["success_rate"] == pytest.approx(0.8)
+    assert summary["worst_runs"][0]["run"] == 2 and summary["worst_runs"][0]["inputs"]["x0[1,1]"] == 0.9
+
+
+def test_padding_means_one_trace(base_run):
+    """5 runs in chunks of 2: the last chunk is padded, so no batch size other than 2 is ever
+    traced, and this configuration is traced at most once in the whole session."""
+    ds, _, traces = base_run
+    assert all(t[0] == 2 for t in sw.TRACE_LOG), sw.TRACE_LOG
+    opts = sw._canonical_loop(sw.load_sweep(cfg()).base).options
+    assert sum(1 for t in sw.TRACE_LOG if t[1:] == (31, opts)) <= 1
+    assert len(traces) <= 1
+    # padded rows are dropped: exactly the 5 runs, in order
+    np.testing.assert_array_equal(ds["run"].values, np.arange(5))
+
+
+def test_failed_run_marked_and_others_unaffected(base_run, tmp_path):
+    ds, _, _ = base_run
+    status = list(ds["status_name"].values)
+    assert status == ["ok", "ok", "infeasible_start", "ok", "ok"]
+    assert ds["failure_time"].values[2] == 0.0 and np.isnan(ds["failure_time"].values[[0, 1, 3, 4]]).all()
+    assert np.isnan(ds["e"].values[2, 1:]).all() and ds["max_funnel_ratio"].values[2, 0] == pytest.approx(1.8)
+    # the same feasible runs without the infeasible one (so with other chunk partners)
+    keep = [0, 1, 3, 4]
+    doc = copy.deepcopy(BASE)
+    doc["axes"]["x0[1,1]"]["values"] = [X0[i] for i in keep]
+    doc["axes"]["gamma[1,1]"]["values"] = [GAMMA[i] for i in keep]
+    other = sw.run_sweep(doc, tmp_path / "o", progress=False, _print=False)
+    assert (other["status"].values == 0).all()
+    for name in sw.METRIC_NAMES + ("e",):
+        np.testing.assert_allclose(other[name].values, ds[name].values[keep], rtol=10 * RTOL, atol=10 * ATOL, err_msg=name)
+
+
+def test_vmapped_equals_one_by_one(base_run):
+    ds, _, _ = base_run
+    for i in (1, 2, 4):
+        r = ctrljax.simulate("ex1-feasible", overrides=[f"x0[1,1]={X0[i]}", f"gamma[1,1]={GAMMA[i]}"], t1=0.3, n_save=31)
+        assert r.status == ds["status_name"].values[i]
+        assert r.metrics["num_steps"] == int(ds["num_steps"].values[i])
+        for o, out in enumerate(r.metrics["outputs"]):
+            for name in sw.METRIC_NAMES:
+                np.testing.assert_allclose(ds[name].values[i, o], out[name], rtol=10 * RTOL, atol=10 * ATOL, err_msg=f"{i} {name}")
+            n = len(out["observer_error_rms"])
+            np.testing.assert_allclose(ds["observer_error_rms"].values[i, o, :n], out["observer_error_rms"], rtol=10 * RTOL, atol=10 * ATOL)
+        idx = np.searchsorted(r.t, ds["time"].values)
+        np.testing.assert_allclose(ds["e"].values[i], r.e[idx], rtol=10 * RTOL, atol=10 * ATOL)
+        np.testing.assert_allclose(ds["y"].values[i], r.y[idx], rtol=10 * RTOL, atol=10 * ATOL)
+
+
+def test_rerun_same_seed_identical_and_trajectory_switch(base_run, tmp_path):
+    ds, _, _ = base_run
+    again = sw.run_sweep(cfg(), tmp_path / "again", progress=False, _print=False)
+    assert_same_dataset(again, ds)
+    no_traj = sw.run_sweep(cfg(sweep__trajectories=False), tmp_path / "nt", progress=False, _print=False)
+    assert "e" not in no_traj and "y" not in no_traj
+    np.testing.assert_array_equal(no_traj["ISE"].values, ds["ISE"].values)
+
+
+def test_resume_after_interrupt_equals_uninterrupted(base_run, tmp_path, capsys):
+    ds, _, _ = base_run
+    out = tmp_path / "out"
+    with pytest.raises(sw.SweepInterrupted):
+        sw.run_sweep(cfg(), out, progress=False, _stop_after=1)
+    assert [p.name for p in (out / "chunks").iterdir()] == ["chunk_000000.npz"]
+    assert not (out / "results.nc").exists()
+    first = (out / "chunks" / "chunk_000000.npz").stat().st_mtime_ns
+    # a torn write (what a kill during the write would leave without the rename) is ignored
+    (out / "chunks" / ".chunk_000001.npz.abc.tmp").write_bytes(b"partial")
+    resumed = sw.run_sweep(cfg(), out, resume=True, progress=True, _print=True)
+    assert (out / "chunks" / "chunk_000000.npz").stat().st_mtime_ns == first  # skipped, not redone
+    assert_same_dataset(resumed, ds)
+    printed = capsys.readouterr()
+    assert "success rate 80.0%" in printed.out and "worst runs" in printed.out
+    assert "failures=1" in printed.err  # the progress bar
+    # a full disk while writing a chunk: clear error, finished chunks intact
+    out2 = tmp_path / "full"
+    real = sw.atomic_write_bytes
+    calls = []
+
+    def full_disk(path, data):
+        calls.append(path)
+        if "chunk_000001" in str(path):
+            raise OSError(28, "No space left on device")
+        return real(path, data)
+
+    sw.atomic_write_bytes = full_disk
+    try:
+        with pytest.raises(ParameterError, match="could not write chunk 1.*No space left.*intact.*--resume"):
+            sw.run_sweep(cfg(), out2, progress=False)
+    finally:
+        sw.atomic_write_bytes = real
+    assert [p.name for p in (out2 / "chunks").iterdir()] == ["chunk_000000.npz"]
+    assert_same_dataset(sw.run_sweep(cfg(), out2, resume=True, progress=False, _print=False), ds)
+
+
+def test_sharded_equals_unsharded(base_run, sharded_proc):
+    ds, _, _ = base_run
+    proc, out = sharded_proc
+    stdout, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 0, stderr[-3000:]
+    assert "sharded ok 5" in stdout
+    sharded = sw.load_results(out)
+    assert list(sharded["status"].values) == list(ds["status"].values)
+    for name in sw.METRIC_NAMES + ("e", "y", "t_end"):
+        np.testing.assert_allclose(sharded[name].values, ds[name].values, rtol=10 * RTOL, atol=10 * ATOL, err_msg=name)
+    meta = json.loads((out / "summary.json").read_text())
+    assert len(meta["timing"]["devices"]) == 2
