@@ -1,0 +1,149 @@
+"""Closed loop: exact dv/dt, a third-order subsystem, the examples, statuses."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ctrljax
+from ctrljax import Example, NonstrictFeedbackPlant, load_config, make_loop, register_example, simulate
+
+
+def _params(cfg):
+    return {k: jnp.asarray(v) for k, v in cfg.params.items()}
+
+
+def test_dv_dt_matches_finite_difference_along_trajectory():
+    rtol, atol = 1e-10, 1e-12
+    cfg = load_config("ex1-feasible", overrides=[f"rtol={rtol}", f"atol={atol}"])
+    loop, params = make_loop(cfg), _params(cfg)
+    h = 1e-6
+    centres = np.array([0.002, 0.004, 0.006])
+    ts = jnp.asarray(np.sort(np.concatenate([centres - h, centres, centres + h])))
+    raw = ctrljax.solve_closed_loop(loop, params, ts)
+    assert ctrljax.STATUS_NAMES[int(raw.status)] == "ok"
+    at = lambda i: jax.tree_util.tree_map(lambda a: a[i], raw.ys)
+    for k in range(len(centres)):
+        i_minus, i_0, i_plus = 3 * k, 3 * k + 1, 3 * k + 2
+        v = lambda i: loop.control(ts[i], at(i), params).v
+        fd = (v(i_plus) - v(i_minus)) / (2 * h)
+        _, v_dot, _ = loop.control_rate(ts[i_0], at(i_0), params)
+        # central difference: truncation O(h^2 v''') plus interpolation noise ~ (dv/dy) atol / h;
+        # both are below 1e-4 of |dv/dt| here, so a 1e-3 relative bound has margin
+        np.testing.assert_allclose(np.asarray(v_dot), np.asarray(fd), rtol=1e-3, atol=1e-3 * float(jnp.max(jnp.abs(v_dot))))
+
+
+THIRD_ORDER_TOML = """
+[options]
+controller = "paper"
+c_hat_law = "fixed"
+[solver]
+t1 = 1.0
+n_save = 101
+[funnel]
+mu0 = 0.5
+mu_inf = 0.05
+a = 2.0
+k = 1.0
+[gain]
+o = 10.0
+m_bar = 0.005
+[controller]
+gamma = 2.0
+delta = 1.0
+r = 1.0
+tau = 1.0
+m = 1.0
+varpi = 0.02
+[observer]
+l = [[6.0, 11.0, 6.0]]
+Q_scale = 1.0
+[rbf]
+rbf_centres = [-1.0, 0.0, 1.0]
+rbf_width = 2.0
+[c_hat]
+c_hat0 = 2.0
+c_hat_min = 0.1
+c_hat_max = 10.0
+eps = 1.0
+q = 1.0
+a_c = 0.1
+gamma_c = 1.0
+sigma_c = 0.0
+[hysteresis]
+rho = 1.0
+c = 2.0
+D = 0.5
+u0 = 0.0
+[initial]
+x0 = [[0.1, 0.0, 0.0]]
+x_hat0 = 0.0
+W0 = 0.0
+[reference]
+ref_scale = 1.0
+[disturbance]
+d_amp = 0.0
+"""
+
+
+def _third_order_f(t, xs, z, params):
+    (x,) = xs
+    return [jnp.stack([0.1 * jnp.sin(x[0]), 0.1 * x[0] * x[1], -0.2 * x[2] + 0.05 * x[0] ** 2])]
+
+
+register_example(
+    Example(
+        "test-third-order",
+        NonstrictFeedbackPlant(orders=(3,), f=_third_order_f, reference=lambda t, p: jnp.stack([0.2 * jnp.sin(t)])),
+        (THIRD_ORDER_TOML,),
+        "a third-order SISO plant defined in the tests",
+    )
+)
+
+
+def test_controller_with_third_order_subsystem():
+    res = simulate("test-third-order")
+    assert res.status == "ok", res.status_detail
+    assert res.x.shape[1:] == (1, 3)
+    ratio = res.metrics["outputs"][0]["max_funnel_ratio"]
+    assert ratio < 1.0
+    # tracking error converges into the final funnel width
+    assert res.metrics["outputs"][0]["final_abs_e"] < float(res.bound_upper[-1, 0])
+
+
+@pytest.mark.parametrize("example", ["ex1-feasible", "ex2"])
+def test_default_controller_tracks_inside_funnel_over_20s(example):
+    res = simulate(example)  # the example's default horizon, 20 s
+    assert res.options.t1 == 20.0
+    assert res.status == "ok", res.status_detail
+    for out in res.metrics["outputs"]:
+        assert out["max_funnel_ratio"] < 1.0
+    assert np.all(np.isfinite(res.y))
+
+
+def test_printed_example1_is_not_trackable():
+    res = simulate("ex1", t1=3.0)
+    # E6: the exact-tracking branch folds at t ~ 1.22 s; the loop cannot stay in the funnel past it
+    assert res.status in ("funnel_violated", "non_finite", "max_steps"), res.status_detail
+    assert 1.0 < res.status_time < 3.0
+
+
+@pytest.mark.parametrize("controller", ["lf-ppc", "lf-dsc"])
+def test_linear_feedback_baselines_run(controller):
+    res = simulate("ex1-feasible", controller=controller, t1=0.5)
+    assert res.status == "ok", res.status_detail
+    assert np.all(np.isfinite(res.v))
+
+
+def test_infeasible_start_is_a_status():
+    res = simulate("ex1-feasible", overrides=["x0[1,1]=0.9"], t1=0.1)
+    assert res.status == "infeasible_start"
+    assert "mu0" in res.status_detail
+
+
+def test_printed_c_hat_law_decays():
+    # E4: both terms of (59) are <= 0 for c_hat > 0, so c_hat falls monotonically to the floor
+    res = simulate("ex1-feasible", overrides=["c_hat_law=printed", "c_hat0=0.05"], t1=0.3)
+    c = res.c_hat[~np.isnan(res.c_hat[:, 0])]
+    assert np.all(np.diff(c, axis=0) <= 1e-12)
+    assert np.all(c[-1] < 0.05)
