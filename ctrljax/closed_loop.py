@@ -188,6 +188,11 @@ class ClosedLoop(eqx.Module):
         margin = jnp.min(jnp.minimum(upper - e, e - lower) / mu)
         return jnp.where(self.infeasible_start(params), 1.0, margin)
 
+    def diverged(self, t, y: State, params):
+        """|e| beyond e_max: the loop has lost the reference (mostly for LF-DSC, which has no funnel)."""
+        e = y.x[:, 0] - self.reference(t, params)[0]
+        return jnp.any(jnp.abs(e) > self.options.e_max)
+
     def blown_up(self, t, y: State, params):
         leaves = [y.x, y.x_hat, y.W, y.c_filter, y.c_hat, y.u, y.z, y.xi, y.zeta]
         bad = [jnp.any(~jnp.isfinite(a)) | jnp.any(jnp.abs(a) > BLOWUP_THRESHOLD) for a in leaves]

@@ -108,6 +108,7 @@ class Options:
     t1: float = 20.0
     n_save: int = 2001
     dt0: float = 1e-4
+    e_max: float = 10.0
 
     def __post_init__(self):
         _choice("controller", self.controller, CONTROLLERS)
@@ -115,7 +116,7 @@ class Options:
         _choice("step1_term", self.step1_term, READINGS)
         _choice("last_step", self.last_step, READINGS)
         _choice("solver", self.solver, SOLVERS)
-        for name in ("rtol", "atol", "t1", "dt0"):
+        for name in ("rtol", "atol", "t1", "dt0", "e_max"):
             val = getattr(self, name)
             if not (isinstance(val, (int, float)) and val > 0 and np.isfinite(val)):
                 raise ParameterError(f"{name}={val!r}: must be a positive number; e.g. --set {name}=1e-6")
@@ -149,6 +150,7 @@ OPTION_MEANINGS = {
     "t1": "horizon in seconds",
     "n_save": "number of saved time points",
     "dt0": "initial step size",
+    "e_max": "stop with status 'diverged' once any |e| exceeds this",
 }
 
 

@@ -35,7 +35,7 @@ __all__ = [
 ]
 
 #: run status codes (the order is the code)
-STATUS_NAMES = ("ok", "funnel_violated", "non_finite", "max_steps", "infeasible_start", "solver_failed")
+STATUS_NAMES = ("ok", "funnel_violated", "non_finite", "max_steps", "infeasible_start", "solver_failed", "diverged")
 
 
 class RawSolution(eqx.Module):
@@ -70,6 +70,7 @@ def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=Non
         (
             lambda t, y, args, **kw: loop.funnel_margin(t, y, args),
             lambda t, y, args, **kw: loop.blown_up(t, y, args),
+            lambda t, y, args, **kw: loop.diverged(t, y, args),
         )
     )
     sol = diffrax.diffeqsolve(
@@ -94,14 +95,14 @@ def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=Non
     end_ok = jnp.isfinite(sol.ts[-1])
     t_end = jnp.where(end_ok, sol.ts[-1], ts[last])
     y_end = jax.tree_util.tree_map(lambda a: jnp.where(end_ok, a[-1], a[last]), sol.ys)
-    funnel_hit, blowup = sol.event_mask if sol.event_mask is not None else (False, False)
+    funnel_hit, blowup, diverged = sol.event_mask
     result = sol.result
     status = jnp.where(
         loop.infeasible_start(params),
         4,
         jnp.where(
             result == diffrax.RESULTS.event_occurred,
-            jnp.where(blowup, 2, 1),
+            jnp.where(blowup, 2, jnp.where(diverged, 6, 1)),
             jnp.where(
                 result == diffrax.RESULTS.successful,
                 0,
@@ -235,6 +236,8 @@ def _status_detail(status: str, t_end: float, y_end: State, loop: ClosedLoop, pa
         return f"tracking error left the funnel at t={t_end:.6g} s (e={np.round(e, 6).tolist()})"
     if status == "non_finite":
         return f"state became non-finite or exceeded 1e8 at t={t_end:.6g} s"
+    if status == "diverged":
+        return f"|e| exceeded e_max={loop.options.e_max} at t={t_end:.6g} s"
     if status == "max_steps":
         return f"solver hit max_steps={loop.options.max_steps} at t={t_end:.6g} s"
     if status == "infeasible_start":
