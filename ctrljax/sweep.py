@@ -246,14 +246,51 @@ def run_params(spec: SweepSpec, rows) -> dict[str, np.ndarray]:
 
 
 def _validate_design(spec: SweepSpec) -> None:
-    """Every run must satisfy the paper's constraints; the error names the axis, run and value."""
+    """Every run must satisfy the paper's constraints; the error names the run, its inputs and value.
+
+    The elementwise and pairwise constraints of :func:`ctrljax.config.validate` are checked for
+    all runs at once with numpy; the runs that fail (the first of them), the runs at each
+    axis's extremes and every distinct observer-gain row go through ``validate`` itself, so
+    its messages (and any constraint this fast check does not know) are used."""
     n = spec.n_runs
-    # only the distinct combinations need a check
-    combos = np.stack([spec.design[a.name] for a in spec.axes], 1)
-    _, first = np.unique(combos, axis=0, return_index=True)
-    for i in np.sort(first):
-        p = run_params(spec, [i])
-        params = {k: v[0] for k, v in p.items()}
+    batch = run_params(spec, np.arange(n))
+    orders = spec.base.example.plant.orders
+    n_max = max(orders)
+    exists = np.array([[j < k for j in range(n_max)] for k in orders])
+    bad = np.zeros(n, dtype=bool)
+    swept = {a.param for a in spec.axes}
+    for name in swept:
+        sp = spec.base.specs[name]
+        v = batch[name].reshape(n, *batch[name].shape[1:])
+        if sp.shape == "step":
+            mask = exists.copy()
+            if name == "varpi":
+                mask[:, 0] = False
+            v = v[:, mask]
+        elif sp.shape == "weights":
+            v = v[:, exists]
+        v = v.reshape(n, -1)
+        bad |= ~np.all(np.isfinite(v), axis=1)
+        if sp.constraint == "positive":
+            bad |= np.any(v <= 0, axis=1)
+        elif sp.constraint == "nonnegative":
+            bad |= np.any(v < 0, axis=1)
+        elif sp.constraint == "gt1":
+            bad |= np.any(v <= 1, axis=1)
+        elif sp.constraint == "k":
+            bad |= np.any((v <= 0) | (v > 1), axis=1)
+    bad |= np.any(batch["c"] <= batch["D"], axis=1)
+    bad |= batch["mu_inf"] >= batch["mu0"]
+    bad |= np.any(batch["c_hat_min"] >= batch["c_hat_max"], axis=1)
+    check = set(np.flatnonzero(bad).tolist())
+    for a in spec.axes:
+        check.add(int(np.argmin(spec.design[a.name])))
+        check.add(int(np.argmax(spec.design[a.name])))
+    if "l" in swept:
+        _, first = np.unique(batch["l"].reshape(n, -1), axis=0, return_index=True)
+        check.update(first.tolist())
+    for i in sorted(check, key=lambda i: (not bad[i], i)):
+        params = {k: v[i] for k, v in batch.items()}
         try:
             validate(dataclasses.replace(spec.base, params=params))
         except ParameterError as err:
@@ -404,7 +441,12 @@ def _read_chunk(path: Path, rows: np.ndarray) -> Optional[dict]:
     return data
 
 
-def _prepare_dir(out_dir: Path, spec: SweepSpec, resume: bool) -> None:
+def _device_layout(devs) -> dict:
+    devs = devs if devs is not None else jax.local_devices()
+    return {"count": len(devs), "platform": devs[0].platform}
+
+
+def _prepare_dir(out_dir: Path, spec: SweepSpec, resume: bool, devs=None) -> None:
     from . import __version__
 
     ident_path = out_dir / "sweep.json"
@@ -419,6 +461,13 @@ def _prepare_dir(out_dir: Path, spec: SweepSpec, resume: bool) -> None:
             raise ParameterError(
                 f"--resume: the config differs from the one stored in {str(ident_path)!r} (differs in: {', '.join(diff) or 'format'}); "
                 f"resume with the stored config (copy {out_dir}/sweep.toml) or start a new --out"
+            )
+        layout = _device_layout(devs)
+        if stored.get("devices", layout) != layout:
+            raise ParameterError(
+                f"--resume: the sweep was started on {stored['devices']['count']} {stored['devices']['platform']} device(s), "
+                f"now {layout['count']} {layout['platform']}; the sharding changes the solver's step sequences in the last "
+                f"bits, so resume with --devices {stored['devices']['count']} on that platform (or start a new --out)"
             )
         if stored.get("chunk") != spec.chunk:
             raise ParameterError(
@@ -437,6 +486,7 @@ def _prepare_dir(out_dir: Path, spec: SweepSpec, resume: bool) -> None:
             "identity": spec.identity(),
             "fingerprint": spec.fingerprint(),
             "chunk": spec.chunk,
+            "devices": _device_layout(devs),
             "n_runs": spec.n_runs,
             "ctrljax_version": __version__,
             "jax_version": jax.__version__,
@@ -481,7 +531,7 @@ def run_sweep(
         raise ParameterError(
             f"chunk={spec.chunk} is not a multiple of the {k} devices; use --chunk {math.ceil(spec.chunk / k) * k} or --devices 1"
         )
-    _prepare_dir(out_dir, spec, resume)
+    _prepare_dir(out_dir, spec, resume, devs)
 
     opts = spec.base.options
     ts_np = np.linspace(0.0, opts.t1, opts.n_save)

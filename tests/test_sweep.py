@@ -4,12 +4,18 @@ Every sweep here uses ex1-feasible over 0.3 s with 31 save points and chunk = 2,
 file compiles the chunk function once (plus one compile of ``simulate`` for the one-by-one
 check and one in the 2-device subprocess, which runs in parallel with the rest).
 
-Tolerance for vmapped vs one-by-one: a vmapped while loop and the unbatched one fuse their
-arithmetic differently, so the step-size sequences agree only to the last bits and the two
-results are two solutions that each meet the local error test |err| <= atol + rtol |y|
-(rtol = 1e-6, atol = 1e-8). Their difference is bounded by the global error, a small multiple
-of those tolerances over this short, contracting horizon: we allow 10 x (rtol, atol). A wrong
-row, a wrong padding or a lost parameter changes the results by 1e-3 or more.
+Tolerances for vmapped vs one-by-one and sharded vs unsharded: a vmapped (or per-device)
+while loop fuses its arithmetic differently from the unbatched one, so the adaptive step
+sequences agree only to the last bits -- and may even differ in length (measured: 151 vs 167
+steps for one run, sharded vs unsharded). The results are two solutions that each meet the
+local error test |err| <= atol + rtol |x| (rtol = 1e-6, atol = 1e-8, |x_{m,1}| <= Y_MAX = 1
+here), so they differ by the global error, a small multiple of that over this short,
+contracting horizon: states and e get E_TOL = 10 (atol + rtol Y_MAX). Derived metrics get the
+bound that follows from it: |e|/bound -> E_TOL / min mu; IAE = int |e| -> t1 E_TOL;
+ISE = int e^2 -> 2 IAE E_TOL; int (e/mu)^2 -> 2 IAE E_TOL / min mu^2 (each plus 10 rtol for
+the cost states' own error control). The control v is a high-gain function of e
+(max|v| / max|e| ~ 80 here), so v-derived metrics get 100 rtol relative. A wrong row, a wrong
+padding or a lost parameter changes the results by 1e-3 or more.
 """
 
 from __future__ import annotations
@@ -31,6 +37,9 @@ from ctrljax import sweep as sw
 from ctrljax.sampling import build_design, latin_hypercube, parse_axis
 
 RTOL, ATOL = 1e-6, 1e-8  # the example's solver tolerances (checked below)
+T1, Y_MAX = 0.3, 1.0
+E_TOL = 10 * (ATOL + RTOL * Y_MAX)
+MU_MIN = 0.25            # mu(t) >= mu(0.3) = 0.281 on [0, 0.3]
 X0 = [0.1, 0.25, 0.9, 0.0, 0.15]     # 0.9 >= mu0 = 0.5: infeasible start
 GAMMA = [1.5, 1.0, 1.5, 2.0, 1.2]
 
@@ -63,6 +72,39 @@ def assert_same_dataset(a, b):
             np.testing.assert_array_equal(x, y, err_msg=v)  # NaN == NaN here
         else:
             assert (x == y).all(), v
+
+
+def tolerance(name, want, iae):
+    """(rtol, atol) for comparing two solutions of the same run, see the module docstring."""
+    if name in ("e", "y", "final_abs_e", "observer_error_rms", "t_end"):
+        return 0.0, E_TOL
+    if name == "max_funnel_ratio":
+        return 0.0, E_TOL / MU_MIN
+    if name == "IAE":
+        return 10 * RTOL, T1 * E_TOL
+    if name == "ISE":
+        return 10 * RTOL, 2 * iae * E_TOL
+    if name == "ISE_normalised":
+        return 10 * RTOL, 2 * iae * E_TOL / MU_MIN**2
+    if name in ("control_energy", "max_abs_v", "max_abs_u"):
+        return 100 * RTOL, 0.0
+    raise KeyError(name)
+
+
+def assert_close(name, got, want, iae):
+    got, want = np.asarray(got, float), np.asarray(want, float)
+    assert np.array_equal(np.isnan(got), np.isnan(want)), name
+    rtol, atol = tolerance(name, want, np.asarray(iae, float))
+    ok = np.isnan(want) | (np.abs(got - want) <= atol + rtol * np.abs(want))
+    assert ok.all(), f"{name}: max |diff| {np.nanmax(np.abs(got - want)):.3g}, got {got[~ok]}, want {want[~ok]}"
+
+
+def assert_runs_close(got, want, names=sw.METRIC_NAMES + ("observer_error_rms", "e", "y", "t_end")):
+    assert np.nanmax(np.abs(want["y"].values)) <= Y_MAX
+    iae = want["IAE"].values
+    for name in names:
+        extra = (1,) * (want[name].ndim - iae.ndim)
+        assert_close(name, got[name].values, want[name].values, iae.reshape(iae.shape + extra) if name.startswith("IS") else iae.mean())
 
 
 SHARDED_SCRIPT = textwrap.dedent(
@@ -244,6 +286,11 @@ def test_resume_refuses_a_different_config(tmp_path):
         sw.run_sweep(other, out, resume=True, progress=False)
     with pytest.raises(ParameterError, match="chunk=4 differs from the stored chunk=2"):
         sw.run_sweep(cfg(), out, resume=True, chunk=4, progress=False)
+    meta = json.loads((out / "sweep.json").read_text())
+    meta["devices"]["count"] = 2
+    (out / "sweep.json").write_text(json.dumps(meta))
+    with pytest.raises(ParameterError, match="started on 2 cpu device.*--devices 2"):
+        sw.run_sweep(cfg(), out, resume=True, progress=False)
 
 
 # ---------------------------------------------------------------------------------------
@@ -294,24 +341,26 @@ def test_failed_run_marked_and_others_unaffected(base_run, tmp_path):
     doc["axes"]["gamma[1,1]"]["values"] = [GAMMA[i] for i in keep]
     other = sw.run_sweep(doc, tmp_path / "o", progress=False, _print=False)
     assert (other["status"].values == 0).all()
-    for name in sw.METRIC_NAMES + ("e",):
-        np.testing.assert_allclose(other[name].values, ds[name].values[keep], rtol=10 * RTOL, atol=10 * ATOL, err_msg=name)
+    assert_runs_close(other, ds.isel(run=keep))
 
 
 def test_vmapped_equals_one_by_one(base_run):
     ds, _, _ = base_run
     for i in (1, 2, 4):
-        r = ctrljax.simulate("ex1-feasible", overrides=[f"x0[1,1]={X0[i]}", f"gamma[1,1]={GAMMA[i]}"], t1=0.3, n_save=31)
+        r = ctrljax.simulate("ex1-feasible", overrides=[f"x0[1,1]={X0[i]}", f"gamma[1,1]={GAMMA[i]}"], t1=T1, n_save=31)
         assert r.status == ds["status_name"].values[i]
-        assert r.metrics["num_steps"] == int(ds["num_steps"].values[i])
+        row = ds.isel(run=i)
+        iae = row["IAE"].values
         for o, out in enumerate(r.metrics["outputs"]):
             for name in sw.METRIC_NAMES:
-                np.testing.assert_allclose(ds[name].values[i, o], out[name], rtol=10 * RTOL, atol=10 * ATOL, err_msg=f"{i} {name}")
+                assert_close(name, row[name].values[o], out[name], iae[o])
             n = len(out["observer_error_rms"])
-            np.testing.assert_allclose(ds["observer_error_rms"].values[i, o, :n], out["observer_error_rms"], rtol=10 * RTOL, atol=10 * ATOL)
+            assert_close("observer_error_rms", row["observer_error_rms"].values[o, :n], out["observer_error_rms"], iae[o])
         idx = np.searchsorted(r.t, ds["time"].values)
-        np.testing.assert_allclose(ds["e"].values[i], r.e[idx], rtol=10 * RTOL, atol=10 * ATOL)
-        np.testing.assert_allclose(ds["y"].values[i], r.y[idx], rtol=10 * RTOL, atol=10 * ATOL)
+        assert_close("e", row["e"].values, r.e[idx], iae)
+        assert_close("y", row["y"].values, r.y[idx], iae)
+        if r.status != "ok":
+            assert row["failure_time"].values == 0.0
 
 
 def test_rerun_same_seed_identical_and_trajectory_switch(base_run, tmp_path):
@@ -368,7 +417,6 @@ def test_sharded_equals_unsharded(base_run, sharded_proc):
     assert "sharded ok 5" in stdout
     sharded = sw.load_results(out)
     assert list(sharded["status"].values) == list(ds["status"].values)
-    for name in sw.METRIC_NAMES + ("e", "y", "t_end"):
-        np.testing.assert_allclose(sharded[name].values, ds[name].values, rtol=10 * RTOL, atol=10 * ATOL, err_msg=name)
+    assert_runs_close(sharded, ds)
     meta = json.loads((out / "summary.json").read_text())
     assert len(meta["timing"]["devices"]) == 2
