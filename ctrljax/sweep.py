@@ -510,13 +510,14 @@ def run_sweep(
     chunk: Optional[int] = None,
     devices: Optional[int] = None,
     progress: bool = True,
+    plots: bool = True,
     _stop_after: Optional[int] = None,
     _print: bool = True,
 ):
     """Run (or resume) a sweep into ``out_dir`` and return the xarray Dataset (one row per run).
 
     ``chunk`` overrides ``[sweep].chunk``; ``devices`` limits the local devices used (default:
-    all). ``_stop_after`` (internal) raises :class:`SweepInterrupted` after that many new chunks.
+    all); ``plots=False`` skips the figures. ``_stop_after`` (internal) raises :class:`SweepInterrupted` after that many new chunks.
     """
     out_dir = Path(out_dir)
     if resume and chunk is None and (out_dir / "sweep.json").exists():
@@ -589,7 +590,8 @@ def run_sweep(
             "note": "wall time per chunk; the first chunk of a process includes compilation",
         }
         atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2, allow_nan=True) + "\n")
-        write_plots(ds, spec, out_dir / "plots")
+        if plots:
+            write_plots(ds, spec, out_dir / "plots")
     except OSError as err:
         raise ParameterError(f"could not write results in {str(out_dir)!r} ({err.strerror or err}); chunks are intact, rerun with --resume") from None
     if _print:
@@ -826,12 +828,14 @@ def add_cli(subparsers) -> None:
     p.add_argument("--chunk", type=int, default=None, help="runs per vmapped solve (default: [sweep].chunk or 64)")
     p.add_argument("--devices", type=int, default=None, help="number of local JAX devices to shard over (default: all)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.set_defaults(func=cmd_sweep)
 
 
 def cmd_sweep(args) -> int:
     if args.chunk is not None and args.chunk <= 0:
         raise ParameterError(f"--chunk {args.chunk}: must be an integer >= 1 (runs per vmapped solve)")
-    run_sweep(args.config, args.out, resume=args.resume, chunk=args.chunk, devices=args.devices, progress=not args.no_progress)
-    print(f"wrote {args.out}/results.nc, summary.json and plots/")
+    run_sweep(args.config, args.out, resume=args.resume, chunk=args.chunk, devices=args.devices, progress=not args.no_progress,
+              plots=not args.no_plots)
+    print(f"wrote {args.out}/results.nc, summary.json" + ("" if args.no_plots else " and plots/"))
     return 0

@@ -114,7 +114,7 @@ SHARDED_SCRIPT = textwrap.dedent(
     import json
     from ctrljax.sweep import run_sweep
     doc = json.loads(sys.argv[1])
-    ds = run_sweep(doc, sys.argv[2], devices=2, progress=False, _print=False)
+    ds = run_sweep(doc, sys.argv[2], devices=2, progress=False, _print=False, plots=False)
     print("sharded ok", len(ds.run))
     """
 )
@@ -339,7 +339,7 @@ def test_failed_run_marked_and_others_unaffected(base_run, tmp_path):
     doc = copy.deepcopy(BASE)
     doc["axes"]["x0[1,1]"]["values"] = [X0[i] for i in keep]
     doc["axes"]["gamma[1,1]"]["values"] = [GAMMA[i] for i in keep]
-    other = sw.run_sweep(doc, tmp_path / "o", progress=False, _print=False)
+    other = sw.run_sweep(doc, tmp_path / "o", progress=False, _print=False, plots=False)
     assert (other["status"].values == 0).all()
     assert_runs_close(other, ds.isel(run=keep))
 
@@ -365,9 +365,9 @@ def test_vmapped_equals_one_by_one(base_run):
 
 def test_rerun_same_seed_identical_and_trajectory_switch(base_run, tmp_path):
     ds, _, _ = base_run
-    again = sw.run_sweep(cfg(), tmp_path / "again", progress=False, _print=False)
+    again = sw.run_sweep(cfg(), tmp_path / "again", progress=False, _print=False, plots=False)
     assert_same_dataset(again, ds)
-    no_traj = sw.run_sweep(cfg(sweep__trajectories=False), tmp_path / "nt", progress=False, _print=False)
+    no_traj = sw.run_sweep(cfg(sweep__trajectories=False), tmp_path / "nt", progress=False, _print=False, plots=False)
     assert "e" not in no_traj and "y" not in no_traj
     np.testing.assert_array_equal(no_traj["ISE"].values, ds["ISE"].values)
 
@@ -382,7 +382,7 @@ def test_resume_after_interrupt_equals_uninterrupted(base_run, tmp_path, capsys)
     first = (out / "chunks" / "chunk_000000.npz").stat().st_mtime_ns
     # a torn write (what a kill during the write would leave without the rename) is ignored
     (out / "chunks" / ".chunk_000001.npz.abc.tmp").write_bytes(b"partial")
-    resumed = sw.run_sweep(cfg(), out, resume=True, progress=True, _print=True)
+    resumed = sw.run_sweep(cfg(), out, resume=True, progress=True, _print=True, plots=False)
     assert (out / "chunks" / "chunk_000000.npz").stat().st_mtime_ns == first  # skipped, not redone
     assert_same_dataset(resumed, ds)
     printed = capsys.readouterr()
@@ -402,11 +402,11 @@ def test_resume_after_interrupt_equals_uninterrupted(base_run, tmp_path, capsys)
     sw.atomic_write_bytes = full_disk
     try:
         with pytest.raises(ParameterError, match="could not write chunk 1.*No space left.*intact.*--resume"):
-            sw.run_sweep(cfg(), out2, progress=False)
+            sw.run_sweep(cfg(), out2, progress=False, plots=False)
     finally:
         sw.atomic_write_bytes = real
     assert [p.name for p in (out2 / "chunks").iterdir()] == ["chunk_000000.npz"]
-    assert_same_dataset(sw.run_sweep(cfg(), out2, resume=True, progress=False, _print=False), ds)
+    assert_same_dataset(sw.run_sweep(cfg(), out2, resume=True, progress=False, _print=False, plots=False), ds)
 
 
 def test_sharded_equals_unsharded(base_run, sharded_proc):
