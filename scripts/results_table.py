@@ -12,7 +12,6 @@ import ctrljax
 
 CASES = [
     # (label, example, controller, overrides, horizon key)
-    ("ex1 as printed", "ex1", "paper", [], "short"),
     ("ex1-feasible, c_hat law printed (59), c_hat0=0.05", "ex1-feasible", "paper", ["c_hat_law=printed", "c_hat0=0.05"], "short"),
     ("ex1-feasible, output-error law, c_hat0=0.05", "ex1-feasible", "paper", ["c_hat_law=output-error", "c_hat0=0.05"], "short"),
     ("ex1-feasible, swapping law, c_hat0=0.05", "ex1-feasible", "paper", ["c_hat_law=swapping", "c_hat0=0.05"], "short"),
@@ -24,6 +23,7 @@ CASES = [
     ("ex2, output-error law, c_hat0=5", "ex2", "paper", ["c_hat_law=output-error"], "short"),
     ("ex2, LF-PPC", "ex2", "lf-ppc", [], "short"),
     ("ex2, LF-DSC", "ex2", "lf-dsc", [], "short"),
+    ("ex1 as printed (3 s)", "ex1", "paper", ["t1=3.0"], "short"),
 ]
 
 
@@ -31,14 +31,18 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("out")
     ap.add_argument("--t1", type=float, default=1.0)
+    ap.add_argument("--max-steps", type=int, default=300_000, help="bound per run, so stiff cases end in minutes")
+    ap.add_argument("--skip", type=int, default=0, help="skip the first SKIP cases")
     args = ap.parse_args()
     rows = []
-    for label, ex, ctrl, sets, _ in CASES:
+    for label, ex, ctrl, sets, _ in CASES[args.skip :]:
         start = time.perf_counter()
-        res = ctrljax.simulate(ex, controller=ctrl, overrides=sets, t1=args.t1)
+        sets = sets + [f"max_steps={args.max_steps}"]
+        own_horizon = any(x.startswith("t1=") for x in sets)
+        res = ctrljax.simulate(ex, controller=ctrl, overrides=sets, t1=None if own_horizon else args.t1)
         m = res.metrics
         row = {
-            "case": label, "example": ex, "controller": ctrl, "overrides": sets, "t1": args.t1,
+            "case": label, "example": ex, "controller": ctrl, "overrides": sets, "t1": res.options.t1,
             "status": res.status, "detail": res.status_detail, "num_steps": m["num_steps"],
             "wall_s": round(time.perf_counter() - start, 1),
             "max_funnel_ratio": [o["max_funnel_ratio"] for o in m["outputs"]],
