@@ -767,7 +767,7 @@ def write_plots(ds, spec: SweepSpec, plot_dir: Path) -> list[Path]:
     # funnel envelope with every run's error
     if "e" in ds:
         t = ds["time"].values
-        fig, axs = plt.subplots(len(outputs), 1, figsize=(8, 2.6 * len(outputs)), sharex=True, squeeze=False)
+        fig, axs = plt.subplots(len(outputs), 1, figsize=(8, 2.6 * len(outputs)), sharex=True, squeeze=False, layout="constrained")
         p = spec.base.params
         funnel_swept = any(a.param in ("mu0", "mu_inf", "a", "k") for a in spec.axes)
         for m, ax in enumerate(axs[:, 0]):
@@ -789,7 +789,7 @@ def write_plots(ds, spec: SweepSpec, plot_dir: Path) -> list[Path]:
         axs[-1, 0].set_xlabel("t [s]")
         paths.append(_save(fig, plot_dir / "funnel_envelope.png"))
     # histograms of the main metrics
-    fig, axs = plt.subplots(len(outputs), len(MAIN_METRICS), figsize=(3.2 * len(MAIN_METRICS), 2.6 * len(outputs)), squeeze=False)
+    fig, axs = plt.subplots(len(outputs), len(MAIN_METRICS), figsize=(3.2 * len(MAIN_METRICS), 2.6 * len(outputs)), squeeze=False, layout="constrained")
     for m in range(len(outputs)):
         for j, name in enumerate(MAIN_METRICS):
             vals = ds[name].values[:, m]
@@ -802,7 +802,7 @@ def write_plots(ds, spec: SweepSpec, plot_dir: Path) -> list[Path]:
     # each metric against each varied input
     for v in inputs:
         x = ds[v].values
-        fig, axs = plt.subplots(len(outputs), len(MAIN_METRICS), figsize=(3.2 * len(MAIN_METRICS), 2.6 * len(outputs)), squeeze=False)
+        fig, axs = plt.subplots(len(outputs), len(MAIN_METRICS), figsize=(3.2 * len(MAIN_METRICS), 2.6 * len(outputs)), squeeze=False, layout="constrained")
         for m in range(len(outputs)):
             for j, name in enumerate(MAIN_METRICS):
                 ax = axs[m, j]
