@@ -68,7 +68,7 @@ _TUNE_KEYS = {
     "adjoint", "iterations", "learning_rate", "lr_schedule", "lr_final_fraction", "clip_norm",
     "validate_every", "patience", "min_delta", "seed", "cma_evaluations", "cma_sigma0", "cma_popsize",
 }
-_OBJECTIVE_KEYS = set(TERMS) | {"max_u_p", "margin_target", "failure_penalty", "normalise"}
+_OBJECTIVE_KEYS = set(TERMS) | {"max_u_p", "margin_target", "failure_penalty", "normalise", "grid_power", "metrics_n_save"}
 _SCENARIO_KEYS = {"n_train", "n_val", "seed", "perturb", "scale", "ranges", "train", "val", "include_nominal"}
 
 
@@ -256,7 +256,13 @@ def build_setup(source) -> TuneSetup:
         "margin_target": float(odoc.get("margin_target", 0.2)),
         "failure_penalty": float(odoc.get("failure_penalty", 100.0)),
         "normalise": bool(odoc.get("normalise", True)),
+        "grid_power": float(odoc.get("grid_power", 2.0)),
+        "metrics_n_save": int(odoc.get("metrics_n_save", 2001)),
     }
+    if not (1.0 <= objective["grid_power"] <= 4.0):
+        _err(f"objective grid_power={objective['grid_power']}: must lie in [1, 4] (save grid t1 (k/(n-1))^power); e.g. 2")
+    if objective["metrics_n_save"] < 2:
+        _err(f"objective metrics_n_save={objective['metrics_n_save']}: must be >= 2; e.g. 2001")
     if objective["max_u_p"] < 2:
         _err(f"objective max_u_p={objective['max_u_p']}: must be >= 2 (p-norm approximating max |u|); e.g. 16")
     if not (0 < objective["margin_target"] <= 1):
@@ -492,10 +498,13 @@ def _scenario(z, lower, upper_safe, box, params, ts, static: _Static):
     p = static.max_u_p
     max_u_smooth = scale * jnp.sum((absu / scale) ** p) ** (1.0 / p)
     margin = jax.vmap(lambda t, y: loop.funnel_margin(t, y, params))(ts, ys)
+    # time averages on the (non-uniform) save grid: trapezoid weights summing to 1
+    dt = jnp.diff(ts)
+    tw = (jnp.concatenate([dt, jnp.zeros(1)]) + jnp.concatenate([jnp.zeros(1), dt])) / (2.0 * ts[-1])
     tgt = static.margin_target
     k = 10.0 / tgt
-    barrier = jnp.mean((jax.nn.softplus(k * (tgt - margin)) / k / tgt) ** 2)
-    obs = jnp.mean(jnp.sum(((ys.x - ys.x_hat) * mask) ** 2, axis=(1, 2)))
+    barrier = jnp.sum(tw * (jax.nn.softplus(k * (tgt - margin)) / k / tgt) ** 2)
+    obs = jnp.sum(tw * jnp.sum(((ys.x - ys.x_hat) * mask) ** 2, axis=(1, 2)))
     terms = jnp.stack([jnp.sum(cost[:, 2]), jnp.sum(cost[:, 1]), jnp.sum(cost[:, 3]), max_u_smooth, barrier, obs])
     hard = dict(
         max_abs_u=jnp.max(jnp.abs(ys.u)),
@@ -547,7 +556,8 @@ class Problem:
         self.reparam = setup.reparam
         cfg = setup.cfg
         self.loop = make_loop(cfg)
-        self.ts = jnp.linspace(0.0, cfg.options.t1, cfg.options.n_save)
+        # save grid t1 (k/(n-1))^power: dense at the start, where the control peak sits (~10 ms)
+        self.ts = jnp.asarray(cfg.options.t1 * np.linspace(0.0, 1.0, cfg.options.n_save) ** setup.objective["grid_power"])
         self.lower, self.upper_safe = self.reparam.bounds()
         self.box = jnp.asarray(self.reparam.box)
         self.static = _Static(
@@ -657,7 +667,8 @@ def tune(
     """Tune the trainable parameters by optax on the gradient through diffrax.
 
     Writes to ``out_dir``: ``checkpoint.npz`` (every iteration), ``history.json``/``.csv``,
-    ``tuned.toml``, ``metrics.json``, figures; with ``cma_evaluations > 0`` also the CMA-ES
+    ``tuned.toml``, ``metrics.json``, figures (``figures=False``: no figures, and the validation
+    metrics on the objective's save grid instead of a fine uniform grid); with ``cma_evaluations > 0`` also the CMA-ES
     baseline (``cma_history.json``, ``comparison.png``). ``resume=True`` continues from the
     checkpoint along the same iterate trajectory.
     """
@@ -760,7 +771,7 @@ def tune(
     best_z = np.asarray(state["best_z"])
     tuned = reparam.as_arrays(best_z, base)
     write_tuned_toml(out / "tuned.toml", setup, tuned, info=dict(best_iteration=state["best_iteration"], best_val_objective=state["best_val"]))
-    metrics = _before_after(prob, z0, best_z)
+    metrics = _before_after(prob, z0, best_z, dense=figures)
     metrics.update(stop_reason=stop_reason, best_iteration=state["best_iteration"], best_val_objective=state["best_val"],
                    n_sims_gradient=prob.n_sims, wall_s_gradient=state.get("wall_s", 0.0), adjoint=s.adjoint)
     result = TuneResult(params=tuned, z=best_z, history=history, stop_reason=stop_reason, out_dir=out, metrics=metrics)
@@ -773,7 +784,7 @@ def tune(
             _plot_comparison(out, history, result.cma)
     atomic_write_text(out / "metrics.json", json.dumps(_jsonable(metrics), indent=2) + "\n")
     if figures:
-        _plot_before_after(out, setup, z0, best_z, reparam)
+        _plot_before_after(out, prob, z0, best_z)
     return result
 
 
@@ -831,12 +842,41 @@ def write_tuned_toml(path, setup: TuneSetup, tuned: dict, info: Optional[dict] =
     atomic_write_text(path, header + tomli_w.dumps(doc))
 
 
-def _before_after(prob: Problem, z0, z1) -> dict:
+@eqx.filter_jit
+def _dense_batch(loop, batch, ts):
+    """Forward solves of a scenario batch on a fine uniform grid (metrics and figures)."""
+
+    def one(params):
+        raw = solve_closed_loop(loop, params, ts)
+        margin = jax.vmap(lambda t, y: loop.funnel_margin(t, y, params))(ts, raw.ys)
+        e = raw.ys.x[:, :, 0] - jax.vmap(lambda t: loop.reference(t, params)[0])(ts)
+        return raw, margin, e
+
+    return jax.vmap(one)(batch)
+
+
+def _params_batch(prob: Problem, z, which: str) -> dict:
+    arrays = prob.reparam.as_arrays(z, prob.setup.cfg.params)
+    batch = dict(prob.batches[which])
+    B = prob.batch_size(which)
+    for k, v in arrays.items():
+        batch[k] = jnp.broadcast_to(jnp.asarray(v), (B,) + v.shape)
+    return batch
+
+
+def _before_after(prob: Problem, z0, z1, dense: bool = True) -> dict:
+    """Validation metrics at the initial and the returned parameters.
+
+    ``dense``: max |u| and the funnel margin on a uniform grid of ``metrics_n_save`` points over
+    [0, t1] (forward solves, default adjoint); otherwise on the objective's save grid. The
+    integrals (ISE_normalised, IAE, control_energy) are the solver's running integrals either way."""
     out = {}
+    n_dense = prob.setup.objective["metrics_n_save"]
+    ts_dense = jnp.linspace(0.0, prob.setup.cfg.options.t1, n_dense)
     for label, z in (("before", z0), ("after", z1)):
         aux = prob.objective(z, "val")
         hard = aux["hard"]
-        out[label] = dict(
+        rec = dict(
             objective=float(aux["J"]),
             n_ok=int(np.sum(aux["ok"])),
             terms={k: float(v) for k, v in zip(TERMS, aux["terms"])},
@@ -845,15 +885,31 @@ def _before_after(prob: Problem, z0, z1) -> dict:
             control_energy=float(np.mean(hard["control_energy"])),
             max_abs_u=float(np.max(hard["max_abs_u"])),
             min_funnel_margin=float(np.min(hard["min_margin"])),
+            metrics_grid=f"objective save grid ({prob.ts.shape[0]} points, power {prob.setup.objective['grid_power']})",
             status=[STATUS_NAMES[int(s)] for s in hard["status"]],
             params={k: v.tolist() for k, v in prob.reparam.split(prob.reparam.values_np(z)).items()},
         )
+        if dense:
+            raw, margin, _ = jax.tree_util.tree_map(np.asarray, _dense_batch(prob.loop, _params_batch(prob, z, "val"), ts_dense))
+            cost = raw.y_end.cost
+            rec.update(
+                ISE_normalised=float(np.mean(np.sum(cost[:, :, 2], axis=1))),
+                IAE=float(np.mean(np.sum(cost[:, :, 1], axis=1))),
+                control_energy=float(np.mean(np.sum(cost[:, :, 3], axis=1))),
+                max_abs_u=float(np.nanmax(np.abs(raw.ys.u))),
+                max_abs_u_per_scenario=np.nanmax(np.abs(raw.ys.u), axis=(1, 2)).tolist(),
+                min_funnel_margin=float(np.nanmin(margin)),
+                metrics_grid=f"uniform grid of {n_dense} points over [0, {prob.setup.cfg.options.t1}] s",
+                status=[STATUS_NAMES[int(s)] for s in raw.status],
+            )
+        out[label] = rec
     b, a = out["before"], out["after"]
     out["change"] = dict(
         ISE_normalised_pct=100.0 * (a["ISE_normalised"] / b["ISE_normalised"] - 1.0),
         max_abs_u_pct=100.0 * (a["max_abs_u"] / b["max_abs_u"] - 1.0),
         control_energy_pct=100.0 * (a["control_energy"] / b["control_energy"] - 1.0),
     )
+    out["note"] = "means over the held-out validation scenarios; max_abs_u is the max over scenarios, time and outputs"
     return {"validation": out}
 
 
@@ -964,7 +1020,7 @@ def _plot_comparison(out: Path, history, cma_res):
     atomic_write_bytes(out / "comparison.png", buf.getvalue())
 
 
-def _plot_before_after(out: Path, setup: TuneSetup, z0, z1, reparam: Reparam):
+def _plot_before_after(out: Path, prob: Problem, z0, z1):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -972,26 +1028,18 @@ def _plot_before_after(out: Path, setup: TuneSetup, z0, z1, reparam: Reparam):
 
     from .funnel import funnel_bounds
 
-    cfg = setup.cfg
-    loop = make_loop(cfg)
-    ts = jnp.linspace(0.0, cfg.options.t1, max(cfg.options.n_save, 201))
-    val0 = {k: jnp.asarray(v[0]) for k, v in setup.val.items()}
-    runs = {}
-    for label, z in (("paper values", z0), ("tuned", z1)):
-        arrays = reparam.as_arrays(z, cfg.params)
-        params = dict(val0)
-        params.update({k: jnp.asarray(v) for k, v in arrays.items()})
-        raw = _solve_plot(loop, params, ts)
-        runs[label] = (params, jax.tree_util.tree_map(np.asarray, raw))
+    loop = prob.loop
+    ts = jnp.linspace(0.0, prob.setup.cfg.options.t1, prob.setup.objective["metrics_n_save"])
+    tsn = np.asarray(ts)
     N = len(loop.orders)
     fig, axes = plt.subplots(2, N, figsize=(5 * N, 6), squeeze=False)
-    tsn = np.asarray(ts)
-    for label, (params, raw) in runs.items():
-        e = raw.ys.x[:, :, 0] - np.asarray(jax.vmap(lambda t: loop.reference(t, params)[0])(ts))
+    for label, z in (("paper values", z0), ("tuned", z1)):
+        batch = _params_batch(prob, z, "val")
+        raw, _, e = jax.tree_util.tree_map(np.asarray, _dense_batch(loop, batch, ts))
         for m in range(N):
-            axes[0, m].plot(tsn, e[:, m], label=f"e, {label}")
-            axes[1, m].plot(tsn, raw.ys.u[:, m], label=f"u, {label}")
-    params = runs["paper values"][0]
+            axes[0, m].plot(tsn, e[0, :, m], label=f"e, {label}")
+            axes[1, m].plot(tsn, raw.ys.u[0, :, m], label=f"u, {label}")
+    params = {k: jnp.asarray(v[0]) for k, v in prob.batches["val"].items()}
     up, lo, _, _ = jax.vmap(lambda t: funnel_bounds(t, loop.initial_error_sign(params), params["mu0"], params["mu_inf"], params["a"], params["k"]))(ts)
     for m in range(N):
         axes[0, m].plot(tsn, np.asarray(up)[:, m], "k--", lw=0.8, label="funnel")
@@ -1007,11 +1055,6 @@ def _plot_before_after(out: Path, setup: TuneSetup, z0, z1, reparam: Reparam):
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
     atomic_write_bytes(out / "before_after.png", buf.getvalue())
-
-
-@eqx.filter_jit
-def _solve_plot(loop, params, ts):
-    return solve_closed_loop(loop, params, ts)
 
 
 # ----------------------------------------------------------------------------- gradient check
