@@ -259,14 +259,16 @@ def markdown(res) -> str:
     ss = res.get("solver_study")
     if ss:
         L += [f"**Solver study**, {ss['example']}, {ss['horizon_s']} s, atol = rtol/100, reference dopri8 rtol 1e-12 "
-              f"({ss['reference']['steps']} steps); error = max over save points and states of |y - ref| / max|ref|", "",
-              "| solver | rtol | steps | rejected | f evals | wall (s) | max rel error | compile (s) |", "|---|---|---|---|---|---|---|---|"]
+              f"({ss['reference']['steps']} steps); state error = max over save points and raveled state components of "
+              f"|z - ref| / max|ref|; output error = the same for the plant outputs y_m = x_(m,1) only", "",
+              "| solver | rtol | steps | rejected | f evals | wall (s) | state error | output error | compile (s) |",
+              "|---|---|---|---|---|---|---|---|---|"]
         for r in ss["rows"]:
             if "skipped" in r:
-                L.append(f"| {r['solver']} | {r['rtol']:g} | skipped: {r['skipped']} | | | | | |")
+                L.append(f"| {r['solver']} | {r['rtol']:g} | skipped: {r['skipped']} | | | | | | |")
                 continue
             L.append(f"| {r['solver']} | {r['rtol']:g} | {r['steps']} | {r['rejected']} | {_f(r['evals'])} | {_f(r['wall_s'])} | "
-                     f"{_f(r['max_rel_error'])} | {_f(r['compile_s'])} |")
+                     f"{_f(r['max_rel_error'])} | {_f(r.get('output_rel_error'))} | {_f(r['compile_s'])} |")
         rec = ss["recommendation"]
         L += ["", f"Recommendation: **{rec.get('solver')}** (rtol {rec.get('rtol')}) -- {rec.get('rule', rec.get('reason'))}.", ""]
     t = res.get("targets")

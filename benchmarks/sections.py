@@ -294,7 +294,7 @@ def gradients(w: Workload, eps: float = 1e-3) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
-def solver_study(example: str, horizon: float, solvers, rtols, max_steps: int = 400_000, slow_s: float = 60.0) -> dict:
+def solver_study(example: str, horizon: float, solvers, rtols, max_steps: int = 50_000, slow_s: float = 60.0) -> dict:
     """Steps, wall time and error vs a dopri8 rtol=1e-12 reference on the same save grid.
 
     Uses diffeqsolve directly on ``ClosedLoop.vector_field`` (no events, status not needed) so that
@@ -318,6 +318,7 @@ def solver_study(example: str, horizon: float, solvers, rtols, max_steps: int = 
     out["reference"] = {"solver": "dopri8", "rtol": 1e-12, "atol": 1e-14, "steps": int(n), "ok": bool(ok), "compile_plus_run_s": time.perf_counter() - t0}
     ref = ravel_trajectory(ys)
     scale = np.max(np.abs(ref), axis=0, keepdims=True) + 1e-8
+    ref_ys = jax.tree_util.tree_map(np.asarray, ys)
     for name in solvers:
         fn = jax.jit(lambda p, r, a, _s=make_solver(name): solve(p, r, a, _s))
         t0 = time.perf_counter()
@@ -335,23 +336,40 @@ def solver_study(example: str, horizon: float, solvers, rtols, max_steps: int = 
                 best = first
             y = ravel_trajectory(ys)
             err = float(np.nanmax(np.abs(y - ref) / scale)) if bool(ok) else float("nan")
+            fields = _field_errors(ys, ref_ys) if bool(ok) else {}
             row = {"solver": name, "rtol": rtol, "atol": atol, "steps": int(n), "rejected": int(nrej), "ok": bool(ok),
-                   "wall_s": best, "max_rel_error": err, "compile_s": c,
+                   "wall_s": best, "max_rel_error": err, "output_rel_error": fields.get("y", float("nan")),
+                   "field_rel_errors": fields, "compile_s": c,
                    "evals": EVALS_PER_STEP.get(name, None) and EVALS_PER_STEP[name] * int(n)}
             out["rows"].append(row)
-            print(f"  {name} rtol={rtol:g}: {int(n)} steps, {best:.3f} s, err {err:.2e}", flush=True)
+            print(f"  {name} rtol={rtol:g}: {int(n)} steps, {best:.3f} s, err {err:.2e}, output err "
+                  f"{row['output_rel_error']:.2e}", flush=True)
     out["recommendation"] = recommend(out["rows"])
     return out
 
 
+def _field_errors(ys, ref_ys) -> dict:
+    """max |a - b| / max |b| per State field (and 'y' = the plant outputs x_{m,1})."""
+    out = {}
+    for f in ("x", "x_hat", "W", "c_filter", "c_hat", "xi", "zeta", "u", "cost"):
+        a, b = np.asarray(getattr(ys, f)), np.asarray(getattr(ref_ys, f))
+        sc = np.max(np.abs(b))
+        out[f] = float(np.max(np.abs(a - b)) / sc) if sc > 0 else float(np.max(np.abs(a - b)))
+    a, b = np.asarray(ys.x)[:, :, 0], np.asarray(ref_ys.x)[:, :, 0]
+    out["y"] = float(np.max(np.abs(a - b) / np.max(np.abs(b), axis=0, keepdims=True)))
+    return out
+
+
 def recommend(rows) -> dict:
-    """Fastest solver (any tolerance) whose error is at most that of the default (tsit5, rtol 1e-6)."""
-    ok = [r for r in rows if r.get("ok") and np.isfinite(r["max_rel_error"])]
+    """Fastest solver (any tolerance) whose plant-output error is at most 1.5x that of the default
+    (tsit5, rtol 1e-6)."""
+    key = "output_rel_error"
+    ok = [r for r in rows if r.get("ok") and np.isfinite(r.get(key, np.nan))]
     target_rows = [r for r in ok if r["solver"] == "tsit5" and abs(r["rtol"] - 1e-6) < 1e-12]
     if not target_rows:
         return {"solver": None, "reason": "default tsit5 rtol=1e-6 did not finish"}
-    target = target_rows[0]["max_rel_error"]
-    good = [r for r in ok if r["max_rel_error"] <= 1.5 * target]
+    target = target_rows[0][key]
+    good = [r for r in ok if r[key] <= 1.5 * target]
     best = min(good, key=lambda r: r["wall_s"])
     return {"solver": best["solver"], "rtol": best["rtol"], "wall_s": best["wall_s"], "target_error": target,
-            "error": best["max_rel_error"], "rule": "fastest run with error <= 1.5x that of the default (tsit5, rtol=1e-6)"}
+            "error": best[key], "rule": "fastest run with plant-output error <= 1.5x that of the default (tsit5, rtol=1e-6)"}
