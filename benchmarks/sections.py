@@ -272,13 +272,14 @@ def gradients(w: Workload, eps: float = 1e-3) -> dict:
         out[name] = {"compile_s": c, "wall_s": best}
         print(f"  {name}: {best:.4f} s (compile {c:.1f} s)", flush=True)
     fwd = fns["forward"].lower(theta).compile()
-    t0 = time.perf_counter()
-    fd = []
-    for i in range(len(GAIN_NAMES)):
-        e = jnp.zeros_like(theta).at[i].set(eps)
-        fd.append((float(fwd(theta + e)) - float(fwd(theta - e))) / (2 * eps))
-    fd_s = time.perf_counter() - t0
-    fd = np.asarray(fd)
+    shifts = [np.eye(len(GAIN_NAMES))[i] * eps for i in range(len(GAIN_NAMES))]
+    pts = [(jnp.asarray(theta + e), jnp.asarray(theta - e)) for e in shifts]
+
+    def fd_grad():
+        return np.asarray([(float(fwd(a)) - float(fwd(b))) / (2 * eps) for a, b in pts])
+
+    fd = fd_grad()  # warm-up
+    _, fd_s, _ = best_of(fd_grad, 2)
     out["finite_differences"] = {"wall_s": fd_s, "eps": eps, "solves": 2 * len(GAIN_NAMES)}
     f_s = out["forward"]["wall_s"]
     for name in ("reverse_RecursiveCheckpointAdjoint", "forward_mode_ForwardMode"):
