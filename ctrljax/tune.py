@@ -962,21 +962,36 @@ def cma_baseline(prob: Problem, z0, settings: TuneSettings, out: Optional[Path] 
 
 
 def _compare(history: list, cma_res: dict) -> dict:
-    """Training simulations the gradient tuner needs to reach CMA-ES's final validation objective."""
+    """Training simulations the gradient tuner needs to reach CMA-ES's validation objectives.
+
+    For CMA-ES's final validation objective and for each of its intermediate validation points:
+    the simulations CMA-ES spent, and the simulations the gradient tuner had spent on gradients
+    when its validation objective first got at or below that value (None: never reached)."""
+    b = _train_batch(history)
+
+    def reach(target):
+        for rec in history:
+            if "val_objective" in rec and rec["val_objective"] <= target:
+                return rec["iteration"] * b   # gradients taken before this iterate
+        return None
+
     target = cma_res["final_val_objective"]
-    reach = None
-    for rec in history:
-        if "val_objective" in rec and rec["val_objective"] <= target:
-            # simulations spent on gradients before this iterate's gradient (validation not counted)
-            reach = rec["iteration"] * _train_batch(history)
-            break
-    g_val = min((r["val_objective"] for r in history if "val_objective" in r), default=float("nan"))
+    r = reach(target)
+    g_val = min((rec["val_objective"] for rec in history if "val_objective" in rec), default=float("nan"))
+    milestones = []
+    for rec in cma_res["history"]:
+        if "val_objective" in rec:
+            rr = reach(rec["val_objective"])
+            milestones.append(dict(cma_sims=rec["n_sims"], cma_val_objective=rec["val_objective"], gradient_sims=rr,
+                                   ratio=(rec["n_sims"] / rr) if rr else (float("inf") if rr == 0 else None)))
     return dict(
         cma_final_val_objective=target,
         cma_sims=cma_res["n_sims"],
         gradient_best_val_objective=g_val,
-        gradient_sims_to_reach_cma=reach,
-        sims_ratio=(cma_res["n_sims"] / reach) if reach else (float("inf") if reach == 0 else None),
+        gradient_gap_to_cma_pct=100.0 * (g_val / target - 1.0),
+        gradient_sims_to_reach_cma=r,
+        sims_ratio=(cma_res["n_sims"] / r) if r else (float("inf") if r == 0 else None),
+        milestones=milestones,
         note="simulations = scenario solves on the training batch; one gradient (all parameters) counts as one solve per scenario",
     )
 
