@@ -367,6 +367,14 @@ def test_rerun_same_seed_identical_and_trajectory_switch(base_run, tmp_path):
     ds, _, _ = base_run
     again = sw.run_sweep(cfg(), tmp_path / "again", progress=False, _print=False, plots=False)
     assert_same_dataset(again, ds)
+    rand = {"sweep": {"example": "ex1-feasible", "seed": 5, "samples": 3, "chunk": 2},
+            "set": {"t1": T1, "n_save": 31},
+            "axes": {"gamma[2,1]": {"kind": "uniform", "low": 2.0, "high": 3.0},
+                     "x0[1,1]": {"kind": "normal", "mean": 0.1, "std": 0.05, "low": 0.0, "high": 0.2}}}
+    r1 = sw.run_sweep(rand, tmp_path / "r1", progress=False, _print=False, plots=False)
+    r2 = sw.run_sweep(rand, tmp_path / "r2", progress=False, _print=False, plots=False)
+    assert_same_dataset(r1, r2)
+    assert len(np.unique(r1["gamma_2_1"].values)) == 3 and (r1["status"].values == 0).all()
     no_traj = sw.run_sweep(cfg(sweep__trajectories=False), tmp_path / "nt", progress=False, _print=False, plots=False)
     assert "e" not in no_traj and "y" not in no_traj
     np.testing.assert_array_equal(no_traj["ISE"].values, ds["ISE"].values)
