@@ -715,12 +715,13 @@ def summarize(ds, spec: Optional[SweepSpec] = None, worst: int = 5) -> dict:
             vals = ds[m].sel(output=o).values[okm]
             vals = vals[np.isfinite(vals)]
             out["metrics_ok_runs"][m][str(o)] = [float(np.quantile(vals, q)) for q in QUANTILES] if len(vals) else None
-    # worst runs: failures first (earliest failure first), then the largest max funnel ratio
     ratio = np.nanmax(np.where(np.isfinite(ds["max_funnel_ratio"].values), ds["max_funnel_ratio"].values, np.nan), axis=1) \
         if n else np.array([])
     ratio = np.where(np.isnan(ratio), np.inf, ratio)
     ft = np.where(okm, np.inf, ds["failure_time"].values)
-    order = np.lexsort((-ratio, ft, okm))
+    isen = np.nansum(ds["ISE_normalised"].values, axis=1) if n else np.array([])
+    # failures first (earliest first), then the largest max funnel ratio, then int (e/mu)^2
+    order = np.lexsort((-isen, -ratio, ft, okm))
     out["worst_runs"] = []
     for i in order[:worst]:
         out["worst_runs"].append({
@@ -728,6 +729,7 @@ def summarize(ds, spec: Optional[SweepSpec] = None, worst: int = 5) -> dict:
             "status": STATUS_NAMES[int(status[i])],
             "failure_time": None if okm[i] else float(ds["failure_time"].values[i]),
             "max_funnel_ratio": [float(x) for x in ds["max_funnel_ratio"].values[i]],
+            "ISE_normalised": [float(x) for x in ds["ISE_normalised"].values[i]],
             "inputs": {ds[v].attrs["parameter"]: float(ds[v].values[i]) for v in inputs},
         })
     return out
@@ -748,7 +750,8 @@ def format_table(summary: dict) -> str:
     for w in summary["worst_runs"]:
         ft = "" if w["failure_time"] is None else f" at t={w['failure_time']:.4g}s"
         ins = ", ".join(f"{k}={v:.4g}" for k, v in w["inputs"].items())
-        lines.append(f"  run {w['run']:>6}: {w['status']}{ft}  max|e|/bound={max(w['max_funnel_ratio']):.3f}  {ins}")
+        lines.append(f"  run {w['run']:>6}: {w['status']}{ft}  max|e|/bound={max(w['max_funnel_ratio']):.3f}  "
+                     f"sum int(e/mu)^2={sum(w['ISE_normalised']):.4g}  {ins}")
     return "\n".join(lines)
 
 
