@@ -59,7 +59,10 @@ def make_solver(name: str):
 
 
 def make_loop(cfg: Config) -> ClosedLoop:
-    return ClosedLoop(plant=cfg.example.plant, options=cfg.options)
+    """The closed loop for ``cfg``. Horizon and save-grid size are carried by ``ts``, not by the
+    loop, so they are reset to canonical values here: runs that differ only in t1 share one compile."""
+    canonical = Options()
+    return ClosedLoop(plant=cfg.example.plant, options=cfg.options.replace(t1=canonical.t1, n_save=canonical.n_save))
 
 
 def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=None) -> RawSolution:
