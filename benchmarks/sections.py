@@ -304,7 +304,7 @@ def solver_study(example: str, horizon: float, solvers, rtols, max_steps: int = 
     w = make_workload(example, horizon)
     loop, ts = w.loop, w.ts
 
-    def solve(params, rtol, atol, solver):
+    def solve(params, rtol, atol, solver, max_steps=max_steps):
         sol = diffrax.diffeqsolve(
             diffrax.ODETerm(loop.vector_field), solver, 0.0, ts[-1], w.cfg.options.dt0, loop.initial_state(params),
             args=params, saveat=diffrax.SaveAt(ts=ts), stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
@@ -313,7 +313,7 @@ def solver_study(example: str, horizon: float, solvers, rtols, max_steps: int = 
         return sol.ys, sol.stats["num_steps"], sol.stats["num_rejected_steps"], sol.result == diffrax.RESULTS.successful
 
     out = {"example": example, "horizon_s": horizon, "atol_over_rtol": 1e-2, "rows": []}
-    ref_fn = jax.jit(lambda p, r, a: solve(p, r, a, diffrax.Dopri8()))
+    ref_fn = jax.jit(lambda p, r, a: solve(p, r, a, diffrax.Dopri8(), max_steps=2_000_000))
     t0 = time.perf_counter()
     ys, n, _, ok = jax.block_until_ready(ref_fn(w.params, 1e-12, 1e-14))
     out["reference"] = {"solver": "dopri8", "rtol": 1e-12, "atol": 1e-14, "steps": int(n), "ok": bool(ok), "compile_plus_run_s": time.perf_counter() - t0}
