@@ -270,7 +270,11 @@ def markdown(res) -> str:
             L.append(f"| {r['solver']} | {r['rtol']:g} | {r['steps']} | {r['rejected']} | {_f(r['evals'])} | {_f(r['wall_s'])} | "
                      f"{_f(r['max_rel_error'])} | {_f(r.get('output_rel_error'))} | {_f(r['compile_s'])} |")
         rec = ss["recommendation"]
-        L += ["", f"Recommendation: **{rec.get('solver')}** (rtol {rec.get('rtol')}) -- {rec.get('rule', rec.get('reason'))}.", ""]
+        L += ["", f"Recommendation: **{rec.get('solver')}** (rtol {rec.get('rtol')}) -- {rec.get('rule', rec.get('reason'))}."]
+        sa = rec.get("state_accurate")
+        if sa:
+            L.append(f"Whole state: **{sa.get('solver')}** (rtol {sa.get('rtol')}) -- {sa['rule']}.")
+        L.append("")
     t = res.get("targets")
     if t:
         L += ["**Targets**", "", "| target | measured | met |", "|---|---|---|"]

@@ -372,5 +372,14 @@ def recommend(rows) -> dict:
     target = target_rows[0][key]
     good = [r for r in ok if r[key] <= 1.5 * target]
     best = min(good, key=lambda r: r["wall_s"])
-    return {"solver": best["solver"], "rtol": best["rtol"], "wall_s": best["wall_s"], "target_error": target,
-            "error": best[key], "rule": "fastest run with plant-output error <= 1.5x that of the default (tsit5, rtol=1e-6)"}
+    out = {"solver": best["solver"], "rtol": best["rtol"], "wall_s": best["wall_s"], "target_error": target,
+           "error": best[key], "rule": "fastest run with plant-output error <= 1.5x that of the default (tsit5, rtol=1e-6)"}
+    # the whole state (hysteresis output u, cost integrals) may converge far worse than the output
+    accurate = [r for r in ok if r["max_rel_error"] <= 1e-2]
+    if accurate:
+        a = min(accurate, key=lambda r: r["wall_s"])
+        out["state_accurate"] = {"solver": a["solver"], "rtol": a["rtol"], "wall_s": a["wall_s"], "state_error": a["max_rel_error"],
+                                 "rule": "fastest run with whole-state error <= 1e-2"}
+    else:
+        out["state_accurate"] = {"solver": None, "rule": "no run reached whole-state error <= 1e-2"}
+    return out
