@@ -56,7 +56,7 @@ def _run(compiled, args, repeat):
 def measure(doc: dict, repeat: int) -> dict:
     out = {}
     fwd_time = None
-    for adjoint in ("forward", "reverse"):
+    for adjoint in ("forward", "reverse"):   # results under "forward" / "reverse"; the plain objective under "objective"
         d = copy.deepcopy(doc)
         d["tune"]["adjoint"] = adjoint
         setup = T.build_setup(d)
@@ -79,7 +79,7 @@ def measure(doc: dict, repeat: int) -> dict:
             med, times = _run(c, (z, *common), repeat)
             raw = jax.jit(lambda p: jax.vmap(lambda q: ctrljax.solve_closed_loop(prob.loop, q, prob.ts).num_steps)(p))(batch)
             fwd_time = med
-            out["forward"] = dict(trace_s=tr, compile_s=co, run_s=med, runs_s=times, temp_bytes=mem,
+            out["objective"] = dict(trace_s=tr, compile_s=co, run_s=med, runs_s=times, temp_bytes=mem,
                                   num_steps=np.asarray(raw).tolist())
         c, tr, co, mem = _timed_compile(grad, z, *common)
         med, times = _run(c, (z, *common), repeat)

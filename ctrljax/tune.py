@@ -84,7 +84,7 @@ class TuneSettings:
     patience: int = 3               # validations without improvement before stopping
     min_delta: float = 1e-4         # relative improvement that counts
     seed: int = 0
-    adjoint: str = "forward"        # forward (diffrax.ForwardMode + jacfwd) | reverse (RecursiveCheckpointAdjoint)
+    adjoint: str = "auto"           # forward (diffrax.ForwardMode + jacfwd) | reverse (RecursiveCheckpointAdjoint) | auto
     cma_evaluations: int = 0        # candidate evaluations for the CMA-ES baseline (0: no baseline)
     cma_sigma0: float = 0.5
     cma_popsize: int = 6
@@ -301,8 +301,8 @@ def _check_settings(s: TuneSettings):
         _err(f"[tune] lr_final_fraction={s.lr_final_fraction!r}: must lie in (0, 1]")
     if s.lr_schedule not in ("constant", "cosine"):
         _err(f"[tune] lr_schedule={s.lr_schedule!r}: choose constant or cosine")
-    if s.adjoint not in ("forward", "reverse"):
-        _err(f"[tune] adjoint={s.adjoint!r}: choose forward (diffrax.ForwardMode) or reverse (RecursiveCheckpointAdjoint)")
+    if s.adjoint not in ("forward", "reverse", "auto"):
+        _err(f"[tune] adjoint={s.adjoint!r}: choose forward (diffrax.ForwardMode), reverse (RecursiveCheckpointAdjoint) or auto")
 
 
 def _make_scenarios(cfg: Config, sdoc: dict, which: str, trainables):
@@ -475,6 +475,17 @@ class _Static:
     failure_penalty: float
 
 
+#: "auto" uses forward mode up to this many trainable entries, reverse mode above (measured:
+#: ForwardMode costs ~2 + 1 forward solves per entry, reverse ~8 regardless; docs/tuning.md)
+AUTO_FORWARD_MAX = 6
+
+
+def resolve_adjoint(kind: str, n_trainable: int) -> str:
+    if kind == "auto":
+        return "forward" if n_trainable <= AUTO_FORWARD_MAX else "reverse"
+    return kind
+
+
 def _adjoint(kind: str):
     return diffrax.ForwardMode() if kind == "forward" else diffrax.RecursiveCheckpointAdjoint()
 
@@ -560,8 +571,9 @@ class Problem:
         self.ts = jnp.asarray(cfg.options.t1 * np.linspace(0.0, 1.0, cfg.options.n_save) ** setup.objective["grid_power"])
         self.lower, self.upper_safe = self.reparam.bounds()
         self.box = jnp.asarray(self.reparam.box)
+        self.adjoint = resolve_adjoint(setup.settings.adjoint, self.reparam.size)
         self.static = _Static(
-            self.loop, self.reparam.layout(), setup.settings.adjoint,
+            self.loop, self.reparam.layout(), self.adjoint,
             setup.objective["max_u_p"], setup.objective["margin_target"], setup.objective["failure_penalty"],
         )
         self.batches = {k: {n: jnp.asarray(v) for n, v in b.items()} for k, b in (("train", setup.train), ("val", setup.val))}
@@ -773,7 +785,7 @@ def tune(
     write_tuned_toml(out / "tuned.toml", setup, tuned, info=dict(best_iteration=state["best_iteration"], best_val_objective=state["best_val"]))
     metrics = _before_after(prob, z0, best_z, dense=figures)
     metrics.update(stop_reason=stop_reason, best_iteration=state["best_iteration"], best_val_objective=state["best_val"],
-                   n_sims_gradient=prob.n_sims, wall_s_gradient=state.get("wall_s", 0.0), adjoint=s.adjoint)
+                   n_sims_gradient=prob.n_sims, wall_s_gradient=state.get("wall_s", 0.0), adjoint=prob.adjoint)
     result = TuneResult(params=tuned, z=best_z, history=history, stop_reason=stop_reason, out_dir=out, metrics=metrics)
     run_cma = (s.cma_evaluations > 0) if baseline is None else baseline
     if run_cma:
