@@ -82,7 +82,18 @@ def flat_vector_field(w: Workload):
     def f(t, z):
         return ravel_pytree(loop.vector_field(jnp.asarray(t, dtype=jnp.float64), unravel(z), params))[0]
 
-    _FLAT_CACHE[key] = jax.jit(f)
+    jf = jax.jit(f)
+    if jax.default_backend() != "cpu":
+        # on a GPU machine the Python contenders still evaluate f on the CPU, as a user would
+        # (one kernel launch per evaluation from Python would only slow them down); untested here
+        cpu = jax.devices("cpu")[0]
+        fast = jf
+
+        def jf(t, z):
+            with jax.default_device(cpu):
+                return fast(t, z)
+
+    _FLAT_CACHE[key] = jf
     return _FLAT_CACHE[key]
 
 
