@@ -604,7 +604,11 @@ class Problem:
         aux = self.objective(z0, "train")
         if not np.any(aux["ok"]):
             _err("the initial parameters fail on every training scenario; shorten t1 or change init")
-        return np.maximum(np.abs(aux["terms"]), 1e-12)
+        norm = np.maximum(np.abs(aux["terms"]), 1e-12)
+        # the barrier is dimensionless (~1 at margin 0) and ~0 at sound gains: dividing by its
+        # initial value would turn it into a hard wall of arbitrary height, so it is not normalised
+        norm[TERMS.index("funnel_barrier")] = 1.0
+        return norm
 
 
 # ----------------------------------------------------------------------------- optimiser
