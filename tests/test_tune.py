@@ -122,8 +122,9 @@ def test_gradient_matches_central_differences():
     Tolerance: the solver's local error is controlled to rtol = 1e-9 (atol = 1e-11), so the
     objective (O(1), normalised) is reproduced to ~1e-8 between neighbouring z; with h = 1e-3 the
     difference quotient carries ~1e-8 / 1e-3 = 1e-5 of step-adaptation noise plus O(h^2) = 1e-6
-    truncation, against gradient entries of order 1e-2..1e-1: a relative error below 2e-3 is what
-    the tolerances justify (measured: ~1e-5)."""
+    truncation, against a gradient of norm ~0.04: ~3e-4 relative; the test allows 2e-3.
+    Measured (docs/tuning.md): 4.7e-5 (h = 1e-2), 2.1e-4 (1e-3), 7.4e-4 (1e-4), 5.6e-3 (1e-5) -- the
+    1/h growth of solver noise, as expected."""
     res = T.finite_difference_check(T.build_setup(cfg()), h=1e-3)
     assert np.all(np.isfinite(res["grad"]))
     assert np.linalg.norm(res["grad"]) > 1e-4
