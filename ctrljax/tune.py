@@ -1040,7 +1040,7 @@ def _plot_comparison(out: Path, history, cma_res):
     if cv:
         ax.plot(*zip(*cv), "^--", label="CMA-ES: validation of best")
     ax.set_xlabel("number of simulations (training-scenario solves)")
-    ax.set_ylabel("objective (normalised; 1 per unit weight at the initial gains)")
+    ax.set_ylabel("objective (normalised)")
     ax.set_yscale("log")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
