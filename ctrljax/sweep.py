@@ -589,7 +589,7 @@ def run_sweep(
             "devices": [str(d) for d in devs],
             "note": "wall time per chunk; the first chunk of a process includes compilation",
         }
-        atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2, allow_nan=True) + "\n")
+        atomic_write_text(out_dir / "summary.json", json.dumps(_no_nan(summary), indent=2, allow_nan=False) + "\n")
         if plots:
             write_plots(ds, spec, out_dir / "plots")
     except OSError as err:
@@ -597,6 +597,17 @@ def run_sweep(
     if _print:
         print(format_table(summary))
     return ds
+
+
+def _no_nan(x):
+    """Strict JSON: NaN / inf become null."""
+    if isinstance(x, dict):
+        return {k: _no_nan(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_no_nan(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
 
 
 def _progress(total, initial, failures, enabled):
