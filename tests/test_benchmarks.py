@@ -6,9 +6,13 @@ on an idle 2-core machine).
 """
 
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # `benchmarks` lives at the repo root
 
 pytest.importorskip("control")
 
