@@ -123,7 +123,9 @@ def test_default_controller_tracks_inside_funnel_over_20s(example):
 
 
 def test_printed_example1_is_not_trackable():
-    res = simulate("ex1", t1=3.0)
+    # max_steps bounded: past the fold the loop keeps e small by driving x_2 without bound and the
+    # step size collapses, so an unbounded run only burns steps
+    res = simulate("ex1", t1=3.0, overrides=["max_steps=100000"])
     # E6: the exact-tracking branch folds at t ~ 1.22 s; the loop cannot stay in the funnel past it
     assert res.status in ("funnel_violated", "non_finite", "max_steps"), res.status_detail
     assert 1.0 < res.status_time < 3.0
@@ -143,13 +145,30 @@ def test_infeasible_start_is_a_status():
 
 
 def test_printed_c_hat_law_decays():
-    # E4: both terms of (59) are <= 0 for c_hat > 0, so c_hat falls monotonically to the floor.
-    # It gets there within a fraction of a millisecond (v(0) ~ 10^2-10^3), after which the loop is
-    # too stiff to integrate: the horizon is short and max_steps bounded so the test stays fast.
-    res = simulate(
-        "ex1-feasible", overrides=["c_hat_law=printed", "c_hat0=0.05", "max_steps=200000", "n_save=21"], t1=2e-4
-    )
-    c = res.c_hat[~np.isnan(res.c_hat[:, 0])]
-    assert len(c) >= 2
-    assert np.all(np.diff(c, axis=0) <= 1e-12)
-    assert np.all(c[-1] < 0.05)
+    # E4: both terms of (59) are <= 0 for c_hat > 0, so c_hat can only fall, down to the projection
+    # floor. Checked on the law itself over random closed-loop states (integrating it is hopeless:
+    # it reaches the floor within microseconds and the loop then needs millions of steps).
+    from ctrljax.controller import c_hat_rate
+
+    cfg = load_config("ex1-feasible", overrides=["c_hat_law=printed"])
+    loop, params = make_loop(cfg), _params(cfg)
+    y0 = loop.initial_state(params)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        c_hat = jnp.asarray(rng.uniform(0.02, 5.0, size=2))
+        y = eqx_tree_at(y0, x_hat=y0.x_hat + jnp.asarray(rng.normal(0, 0.1, size=(2, 2))), c_hat=c_hat)
+        terms = loop.control(jnp.asarray(0.3), y, params)
+        rate = np.asarray(c_hat_rate(y, params, terms, loop.orders, loop.options))
+        assert np.all(rate < 0)
+        # with a_c > 0 the rate is at least a_c c_hat in magnitude
+        assert np.all(-rate >= np.asarray(params["a_c"] * c_hat) * (1 - 1e-12))
+    at_floor = eqx_tree_at(y0, c_hat=params["c_hat_min"])
+    terms = loop.control(jnp.asarray(0.3), at_floor, params)
+    np.testing.assert_array_equal(np.asarray(c_hat_rate(at_floor, params, terms, loop.orders, loop.options)), 0.0)
+
+
+def eqx_tree_at(y, **fields):
+    import equinox as eqx
+
+    names = list(fields)
+    return eqx.tree_at(lambda s: [getattr(s, n) for n in names], y, [fields[n] for n in names])
