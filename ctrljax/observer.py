@@ -24,7 +24,10 @@ def observer_matrix(l):
 
 def is_hurwitz(l) -> tuple[bool, np.ndarray]:
     """(Hurwitz?, eigenvalues) of the observer matrix for gains l (numpy, for validation)."""
-    eig = np.linalg.eigvals(observer_matrix(np.asarray(l, dtype=float)))
+    l = np.asarray(l, dtype=float)
+    A = np.eye(l.shape[0], k=1)
+    A[:, 0] -= l  # the observer matrix of (7), in numpy (validation runs eagerly, per call)
+    eig = np.linalg.eigvals(A)
     return bool(np.all(eig.real < 0)), eig
 
 
