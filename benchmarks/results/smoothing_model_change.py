@@ -1,3 +1,5 @@
+# Exploratory (benchmarks README, smoothing probe): how much does smoothing |dv/dt| with eps change the
+# model? Dopri8 rtol 1e-10 on ex1-feasible, 2 s, eps = 1 and 0.1 vs eps = 0. Run: PYTHONPATH=. .venv/bin/python benchmarks/results/smoothing_model_change.py
 import jax, jax.numpy as jnp, numpy as np, equinox as eqx, diffrax
 from benchmarks.common import make_workload
 w = make_workload("ex1-feasible", 2.0); loop, ts, params = w.loop, w.ts, w.params
