@@ -37,7 +37,7 @@ MODES = {
                   matmul_n=2048, repeats=3, min_time=0.5),
     "full": dict(examples=["ex1-feasible", "ex2"], horizon=2.0, batch_horizon=0.5,
                  batches=[4, 16, 64, 256, 1024, 4096], grad=True, grad_horizon=0.5, vf=True,
-                 solver_study=dict(horizon=2.0, solvers=["tsit5", "dopri5", "bosh3", "kvaerno5", "kencarp4"],
+                 solver_study=dict(horizon=2.0, solvers=["tsit5", "dopri5", "bosh3", "kvaerno5", "kvaerno4"],
                                    rtols=[1e-4, 1e-6, 1e-8]),
                  matmul_n=4096, repeats=3, min_time=1.0),
 }

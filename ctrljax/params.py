@@ -90,7 +90,7 @@ CONTROLLER_PARAM_SPECS: tuple[ParamSpec, ...] = (
 CONTROLLERS = ("paper", "lf-ppc", "lf-dsc")
 C_HAT_LAWS = ("fixed", "swapping", "output-error", "printed")
 READINGS = ("consistent", "printed")
-SOLVERS = ("tsit5", "dopri5", "dopri8", "kvaerno5", "kencarp4", "bosh3")
+SOLVERS = ("tsit5", "dopri5", "dopri8", "kvaerno5", "kvaerno4", "bosh3")
 
 
 @dataclass(frozen=True)

@@ -54,7 +54,7 @@ def make_solver(name: str):
         "dopri8": diffrax.Dopri8,
         "bosh3": diffrax.Bosh3,
         "kvaerno5": diffrax.Kvaerno5,
-        "kencarp4": diffrax.Kvaerno4,
+        "kvaerno4": diffrax.Kvaerno4,
     }[name]()
 
 
