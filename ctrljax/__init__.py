@@ -19,3 +19,8 @@ from .plant import NonstrictFeedbackPlant
 from .simulate import STATUS_NAMES, RawSolution, SimulationResult, make_loop, simulate, solve_closed_loop
 
 __version__ = "0.1.0"
+
+# tools on top of the closed loop (import xarray / optax lazily inside where heavy)
+from .feasibility import FeasibilityReport, reference_feasibility
+from .sweep import load_results, load_sweep, run_sweep
+from .tune import tune
