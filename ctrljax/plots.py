@@ -133,7 +133,7 @@ def plot_gain_function(path, o=10.0, m_bar=0.005, span=None) -> Path:
         ax.axvline(-m_bar, color="0.7", lw=0.6)
         ax.set_xlabel("i")
         ax.legend(fontsize=8)
-    fig.suptitle("Fig. 1: linear vs nonlinear gain")
+    fig.suptitle("Fig. 1: linear vs nonlinear gain", y=1.04)
     return _save(fig, Path(path))
 
 
