@@ -29,7 +29,9 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import ctrljax  # noqa: E402,F401
-from ctrljax import tune as T  # noqa: E402
+import importlib  # noqa: E402
+
+T = importlib.import_module("ctrljax.tune")  # the module; the package re-exports the function under the same name
 
 
 def _timed_compile(fn, *args):

@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 
 import ctrljax
-from ctrljax import tune as T
+import importlib
+
+T = importlib.import_module("ctrljax.tune")  # the module (ctrljax.tune is also the re-exported function)
 from ctrljax.params import ParameterError
 
 BASE = {
