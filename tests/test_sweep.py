@@ -21,6 +21,8 @@ padding or a lost parameter changes the results by 1e-3 or more.
 from __future__ import annotations
 
 import copy
+
+from conftest import edited_config
 import json
 import os
 import subprocess
@@ -54,14 +56,7 @@ BASE = {
 
 
 def cfg(**changes):
-    doc = copy.deepcopy(BASE)
-    for key, value in changes.items():
-        section, name = key.split("__")
-        if value is None:
-            doc[section].pop(name, None)
-        else:
-            doc[section][name] = value
-    return doc
+    return edited_config(BASE, **changes)
 
 
 def assert_same_dataset(a, b):

@@ -6,7 +6,8 @@ one validation scenario, gamma trainable, tight tolerances), so the objective an
 compile once for the whole module (compilation, not solving, dominates the run time).
 """
 
-import copy
+
+from conftest import edited_config
 import math
 
 import numpy as np
@@ -39,14 +40,7 @@ BASE = {
 
 
 def cfg(**changes):
-    doc = copy.deepcopy(BASE)
-    for dotted, value in changes.items():
-        section, key = dotted.split("__")
-        if value is None:
-            doc[section].pop(key, None)
-        else:
-            doc[section][key] = value
-    return doc
+    return edited_config(BASE, **changes)
 
 
 # ----------------------------------------------------------------- parametrisation (no solves)
