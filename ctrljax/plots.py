@@ -14,13 +14,13 @@ import numpy as np  # noqa: E402
 
 from .gain import gain_C, gain_C_f  # noqa: E402
 
-__all__ = ["write_figures", "plot_gain_function", "plot_feasibility"]
+__all__ = ["write_figures", "plot_gain_function", "plot_feasibility", "save_figure"]
 
 CONTROLLER_LABELS = {"paper": "proposed (NG + PPC)", "lf-ppc": "LF-PPC", "lf-dsc": "LF-DSC"}
 CONTROLLER_STYLES = {"paper": "-", "lf-ppc": "--", "lf-dsc": ":"}
 
 
-def _save(fig, path: Path) -> Path:
+def save_figure(fig, path: Path) -> Path:
     """Write atomically: temp file in the same folder, then rename."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".png")
@@ -56,7 +56,7 @@ def write_figures(results: dict, directory) -> list[Path]:
         ax.legend(loc="upper right")
     axes[-1, 0].set_xlabel("t [s]")
     fig.suptitle(f"{main.example}: tracking (paper Fig. {nums['tracking']})")
-    out.append(_save(fig, directory / f"fig{nums['tracking']:02d}_tracking.png"))
+    out.append(save_figure(fig, directory / f"fig{nums['tracking']:02d}_tracking.png"))
 
     fig, axes = plt.subplots(N, 1, figsize=(7, 2.8 * N), sharex=True, squeeze=False)
     for m in range(N):
@@ -70,7 +70,7 @@ def write_figures(results: dict, directory) -> list[Path]:
         ax.legend(loc="upper right", fontsize=8)
     axes[-1, 0].set_xlabel("t [s]")
     fig.suptitle(f"{main.example}: tracking errors in the funnel (paper Figs. {nums['error']}-{nums['error'] + 1})")
-    out.append(_save(fig, directory / f"fig{nums['error']:02d}-{nums['error'] + 1:02d}_errors.png"))
+    out.append(save_figure(fig, directory / f"fig{nums['error']:02d}-{nums['error'] + 1:02d}_errors.png"))
 
     for m in range(N):
         n = main.orders[m]
@@ -84,7 +84,7 @@ def write_figures(results: dict, directory) -> list[Path]:
         key = "states1" if m == 0 else "states2"
         num = nums[key] if m < 2 else nums["states2"]
         fig.suptitle(f"{main.example}: states and observer estimates, subsystem {m + 1} (paper Fig. {num})")
-        out.append(_save(fig, directory / f"fig{num:02d}_observer_subsystem{m + 1}.png"))
+        out.append(save_figure(fig, directory / f"fig{num:02d}_observer_subsystem{m + 1}.png"))
 
     fig, ax = plt.subplots(figsize=(7, 3))
     for m in range(N):
@@ -93,7 +93,7 @@ def write_figures(results: dict, directory) -> list[Path]:
     ax.set_xlabel("t [s]")
     ax.legend(fontsize=8)
     ax.set_title(f"{main.example}: NN weight norms (paper Fig. {nums['weights']})")
-    out.append(_save(fig, directory / f"fig{nums['weights']:02d}_weights.png"))
+    out.append(save_figure(fig, directory / f"fig{nums['weights']:02d}_weights.png"))
 
     fig, axes = plt.subplots(N, 1, figsize=(7, 2.6 * N), sharex=True, squeeze=False)
     for m in range(N):
@@ -103,7 +103,7 @@ def write_figures(results: dict, directory) -> list[Path]:
         ax.legend(loc="upper right")
     axes[-1, 0].set_xlabel("t [s]")
     fig.suptitle(f"{main.example}: control signals (paper Fig. {nums['control']})")
-    out.append(_save(fig, directory / f"fig{nums['control']:02d}_control.png"))
+    out.append(save_figure(fig, directory / f"fig{nums['control']:02d}_control.png"))
 
     fig, ax = plt.subplots(figsize=(7, 2.6))
     for m in range(N):
@@ -111,7 +111,7 @@ def write_figures(results: dict, directory) -> list[Path]:
     ax.set_xlabel("t [s]")
     ax.legend()
     ax.set_title(f"{main.example}: hysteresis-slope estimates")
-    out.append(_save(fig, directory / "c_hat.png"))
+    out.append(save_figure(fig, directory / "c_hat.png"))
 
     out.append(plot_gain_function(directory / "fig01_gain_function.png", o=float(main.params["o"]), m_bar=float(main.params["m_bar"])))
     return out
@@ -134,7 +134,7 @@ def plot_gain_function(path, o=10.0, m_bar=0.005, span=None) -> Path:
         ax.set_xlabel("i")
         ax.legend(fontsize=8)
     fig.suptitle("Fig. 1: linear vs nonlinear gain", y=1.04)
-    return _save(fig, Path(path))
+    return save_figure(fig, Path(path))
 
 
 def plot_feasibility(report, path) -> Path:
@@ -151,4 +151,4 @@ def plot_feasibility(report, path) -> Path:
         axes[0].set_title(f"{report.example}: branch folds at t = {report.fold_time:.3f} s")
     else:
         axes[0].set_title(f"{report.example}: trackable over [0, {report.horizon:g}] s")
-    return _save(fig, Path(path))
+    return save_figure(fig, Path(path))

@@ -1021,6 +1021,7 @@ def _train_batch(history):
 
 # ----------------------------------------------------------------------------- figures
 def _plot_comparison(out: Path, history, cma_res):
+    from .plots import save_figure
     import matplotlib
 
     matplotlib.use("Agg")
@@ -1045,13 +1046,11 @@ def _plot_comparison(out: Path, history, cma_res):
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    buf = _io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(out / "comparison.png", buf.getvalue())
+    save_figure(fig, out / "comparison.png")
 
 
 def _plot_before_after(out: Path, prob: Problem, z0, z1):
+    from .plots import save_figure
     import matplotlib
 
     matplotlib.use("Agg")
@@ -1082,10 +1081,7 @@ def _plot_before_after(out: Path, prob: Problem, z0, z1):
             a.grid(alpha=0.3)
             a.legend(fontsize=7)
     fig.tight_layout()
-    buf = _io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(out / "before_after.png", buf.getvalue())
+    save_figure(fig, out / "before_after.png")
 
 
 # ----------------------------------------------------------------------------- gradient check

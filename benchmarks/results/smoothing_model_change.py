@@ -4,9 +4,7 @@ import jax, jax.numpy as jnp, numpy as np, equinox as eqx, diffrax
 from benchmarks.common import make_workload
 w = make_workload("ex1-feasible", 2.0); loop, ts, params = w.loop, w.ts, w.params
 def vf(t, y, p, eps):
-    terms, tangent = jax.linearize(lambda tt, yy: loop.control(tt, yy, p), t, y)
-    dy = loop._rates_without_u(t, y, p, terms)
-    v_dot = tangent(jnp.ones_like(t), dy).v
+    terms, v_dot, dy = loop.control_rate(t, y, p)  # exact dv/dt, as in the vector field
     du = p["rho"] * jnp.sqrt(v_dot**2 + eps**2) * (p["c"] * terms.v - y.u) + p["D"] * v_dot
     return eqx.tree_at(lambda s: s.u, dy, du)
 @jax.jit
