@@ -772,7 +772,7 @@ def write_plots(ds, spec: SweepSpec, plot_dir: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .plots import _save
+    from .plots import save_figure
 
     paths = []
     outputs = [str(o) for o in ds["output"].values]
@@ -801,7 +801,7 @@ def write_plots(ds, spec: SweepSpec, plot_dir: Path) -> list[Path]:
             ax.set_ylim(-1.1 * float(p["mu0"]), 1.1 * float(p["mu0"]))
         axs[0, 0].set_title(f"{len(status)} runs: ok (blue), failed (red); funnel for e(0) >= 0 (solid) and < 0 (dashed)")
         axs[-1, 0].set_xlabel("t [s]")
-        paths.append(_save(fig, plot_dir / "funnel_envelope.png"))
+        paths.append(save_figure(fig, plot_dir / "funnel_envelope.png"))
     # histograms of the main metrics
     fig, axs = plt.subplots(len(outputs), len(MAIN_METRICS), figsize=(3.2 * len(MAIN_METRICS), 2.6 * len(outputs)), squeeze=False, layout="constrained")
     for m in range(len(outputs)):
@@ -812,7 +812,7 @@ def write_plots(ds, spec: SweepSpec, plot_dir: Path) -> list[Path]:
             if len(vals):
                 ax.hist(vals, bins=min(40, max(5, len(vals) // 5)))
             ax.set_title(f"{name} {outputs[m]}", fontsize=9)
-    paths.append(_save(fig, plot_dir / "metric_histograms.png"))
+    paths.append(save_figure(fig, plot_dir / "metric_histograms.png"))
     # each metric against each varied input
     for v in inputs:
         x = ds[v].values
@@ -827,7 +827,7 @@ def write_plots(ds, spec: SweepSpec, plot_dir: Path) -> list[Path]:
                     ax.scatter(x[~ok], np.where(np.isfinite(y[~ok]), y[~ok], np.nan), s=10, color="tab:red", marker="x", label="failed")
                 ax.set_title(f"{name} {outputs[m]}", fontsize=9)
                 ax.set_xlabel(ds[v].attrs["parameter"], fontsize=8)
-        paths.append(_save(fig, plot_dir / f"metrics_vs_{v}.png"))
+        paths.append(save_figure(fig, plot_dir / f"metrics_vs_{v}.png"))
     return paths
 
 
