@@ -30,7 +30,7 @@ bench-quick: $(STAMP)
 	$(PY) -m benchmarks.run --quick
 
 notebooks: $(STAMP)
-	$(PY) -m pip install -q jupyterlab
+	$(PY) -m pip install -q -e '.[notebooks]' jupyterlab
 	$(VENV)/bin/jupyter lab notebooks/
 
 clean:

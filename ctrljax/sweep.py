@@ -76,7 +76,6 @@ TOP_KEYS = ("sweep", "set", "axes")
 
 #: per-output scalar metrics, as in simulate's metrics.json
 METRIC_NAMES = ("max_funnel_ratio", "ISE", "IAE", "ISE_normalised", "control_energy", "final_abs_e", "max_abs_v", "max_abs_u")
-MAIN_METRICS = ("max_funnel_ratio", "ISE_normalised", "IAE", "control_energy", "max_abs_u")
 
 #: each trace of the chunk function appends (batch size, n_save); tests read it
 TRACE_LOG: list = []
@@ -767,67 +766,21 @@ def format_table(summary: dict) -> str:
 
 
 def write_plots(ds, spec: SweepSpec, plot_dir: Path) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    """The figures of :mod:`ctrljax.analysis`, saved into ``plot_dir``."""
+    from . import analysis
     from .plots import save_figure
 
     paths = []
-    outputs = [str(o) for o in ds["output"].values]
-    status = ds["status"].values
-    inputs = [v for v in ds.data_vars if ds[v].attrs.get("role") == "input"]
-    # funnel envelope with every run's error
     if "e" in ds:
-        t = ds["time"].values
-        fig, axs = plt.subplots(len(outputs), 1, figsize=(8, 2.6 * len(outputs)), sharex=True, squeeze=False, layout="constrained")
-        p = spec.base.params
-        funnel_swept = any(a.param in ("mu0", "mu_inf", "a", "k") for a in spec.axes)
-        for m, ax in enumerate(axs[:, 0]):
-            e = ds["e"].values[:, :, m]
-            if funnel_swept:
-                ax.set_ylabel(f"e{m + 1} (funnel swept: base funnel shown)")
-            for sign, style in ((1.0, "k-"), (-1.0, "k--")):
-                up, lo, _, _ = funnel_bounds(jnp.asarray(t), sign, p["mu0"], p["mu_inf"], p["a"], p["k"])
-                ax.plot(t, np.asarray(up), style, lw=1)
-                ax.plot(t, np.asarray(lo), style, lw=1)
-            ok = status == 0
-            if ok.any():
-                ax.plot(t, e[ok].T, color="tab:blue", alpha=max(0.03, min(0.5, 20 / ok.sum())), lw=0.7)
-            if (~ok).any():
-                ax.plot(t, e[~ok].T, color="tab:red", alpha=0.6, lw=0.7)
-            ax.set_ylabel(ax.get_ylabel() or f"e{m + 1}")
-            ax.set_ylim(-1.1 * float(p["mu0"]), 1.1 * float(p["mu0"]))
-        axs[0, 0].set_title(f"{len(status)} runs: ok (blue), failed (red); funnel for e(0) >= 0 (solid) and < 0 (dashed)")
-        axs[-1, 0].set_xlabel("t [s]")
-        paths.append(save_figure(fig, plot_dir / "funnel_envelope.png"))
-    # histograms of the main metrics
-    fig, axs = plt.subplots(len(outputs), len(MAIN_METRICS), figsize=(3.2 * len(MAIN_METRICS), 2.6 * len(outputs)), squeeze=False, layout="constrained")
-    for m in range(len(outputs)):
-        for j, name in enumerate(MAIN_METRICS):
-            vals = ds[name].values[:, m]
-            vals = vals[np.isfinite(vals)]
-            ax = axs[m, j]
-            if len(vals):
-                ax.hist(vals, bins=min(40, max(5, len(vals) // 5)))
-            ax.set_title(f"{name} {outputs[m]}", fontsize=9)
-    paths.append(save_figure(fig, plot_dir / "metric_histograms.png"))
-    # each metric against each varied input
+        paths.append(save_figure(analysis.envelope_figure(ds), plot_dir / "funnel_envelope.png"))
+    paths.append(save_figure(analysis.histogram_figure(ds), plot_dir / "metric_histograms.png"))
+    inputs = analysis.input_names(ds)
     for v in inputs:
-        x = ds[v].values
-        fig, axs = plt.subplots(len(outputs), len(MAIN_METRICS), figsize=(3.2 * len(MAIN_METRICS), 2.6 * len(outputs)), squeeze=False, layout="constrained")
-        for m in range(len(outputs)):
-            for j, name in enumerate(MAIN_METRICS):
-                ax = axs[m, j]
-                y = ds[name].values[:, m]
-                ok = status == 0
-                ax.scatter(x[ok], y[ok], s=6, color="tab:blue", label="ok")
-                if (~ok).any():
-                    ax.scatter(x[~ok], np.where(np.isfinite(y[~ok]), y[~ok], np.nan), s=10, color="tab:red", marker="x", label="failed")
-                ax.set_title(f"{name} {outputs[m]}", fontsize=9)
-                ax.set_xlabel(ds[v].attrs["parameter"], fontsize=8)
-        paths.append(save_figure(fig, plot_dir / f"metrics_vs_{v}.png"))
+        paths.append(save_figure(analysis.metrics_vs_input_figure(ds, v), plot_dir / f"metrics_vs_{v}.png"))
+    if inputs:
+        paths.append(save_figure(analysis.failure_map_figure(ds), plot_dir / "failure_map.png"))
+        if len(ds["run"]) >= 3:
+            paths.append(save_figure(analysis.sensitivity_figure(ds), plot_dir / "sensitivity.png"))
     return paths
 
 

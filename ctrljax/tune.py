@@ -25,7 +25,7 @@ import time
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Optional
+from typing import Any, Callable, Mapping, Optional
 
 import diffrax
 import equinox as eqx
@@ -678,7 +678,8 @@ def _check_hurwitz(reparam: Reparam, z, base, orders):
 
 
 def tune(
-    config, out_dir, resume: bool = False, progress: bool = True, baseline: Optional[bool] = None, figures: bool = True
+    config, out_dir, resume: bool = False, progress: bool = True, baseline: Optional[bool] = None, figures: bool = True,
+    callback: Optional[Callable[[str, dict], None]] = None,
 ) -> TuneResult:
     """Tune the trainable parameters by optax on the gradient through diffrax.
 
@@ -687,6 +688,10 @@ def tune(
     metrics on the objective's save grid instead of a fine uniform grid); with ``cma_evaluations > 0`` also the CMA-ES
     baseline (``cma_history.json``, ``comparison.png``). ``resume=True`` continues from the
     checkpoint along the same iterate trajectory.
+
+    ``callback(stage, record)`` is called after every gradient iteration (``stage="gradient"``,
+    the history record) and every CMA-ES generation (``stage="cma"``); e.g.
+    :class:`ctrljax.notebook.LiveObjective` redraws a plot of the objective in Jupyter.
     """
     import optax
 
@@ -729,7 +734,7 @@ def tune(
         aux, g = _evaluate(prob, z)
         rec = dict(
             iteration=it, objective=float(aux["J"]), grad_norm=float(np.linalg.norm(g)),
-            n_ok=int(np.sum(aux["ok"])), n_sims=prob.n_sims,
+            n_ok=int(np.sum(aux["ok"])), n_sims=prob.n_sims, train_sims=(it + 1) * prob.batch_size("train"),
             **{f"term_{k}": float(v) for k, v in zip(TERMS, aux["terms"])},
             params={k: v.tolist() for k, v in reparam.split(reparam.values_np(z)).items()},
         )
@@ -770,6 +775,8 @@ def tune(
         state.update(z=z, iteration=it + 1, history=history, stop_reason=stop_reason, n_sims=prob.n_sims)
         _save_checkpoint(ckpt, state, opt_state)
         _write_history(out, history)
+        if callback is not None:
+            callback("gradient", rec)
         if progress and hasattr(bar, "set_postfix"):
             bar.set_postfix(J=f"{rec['objective']:.4g}", val=f"{state['best_val']:.4g}" if state["best_val"] is not None else "-")
     if stop_reason is None:
@@ -793,7 +800,7 @@ def tune(
     result = TuneResult(params=tuned, z=best_z, history=history, stop_reason=stop_reason, out_dir=out, metrics=metrics)
     run_cma = (s.cma_evaluations > 0) if baseline is None else baseline
     if run_cma:
-        result.cma = cma_baseline(prob, z0, s, out, progress)
+        result.cma = cma_baseline(prob, z0, s, out, progress, callback)
         metrics["cma"] = {k: v for k, v in result.cma.items() if k != "history"}
         metrics["comparison"] = _compare(history, result.cma)
         if figures:
@@ -930,7 +937,8 @@ def _before_after(prob: Problem, z0, z1, dense: bool = True) -> dict:
 
 
 # ----------------------------------------------------------------------------- CMA-ES baseline
-def cma_baseline(prob: Problem, z0, settings: TuneSettings, out: Optional[Path] = None, progress: bool = False) -> dict:
+def cma_baseline(prob: Problem, z0, settings: TuneSettings, out: Optional[Path] = None, progress: bool = False,
+                 callback: Optional[Callable[[str, dict], None]] = None) -> dict:
     """CMA-ES (``cma``) on the same objective, parametrisation and training batch."""
     import cma
 
@@ -963,6 +971,8 @@ def cma_baseline(prob: Problem, z0, settings: TuneSettings, out: Optional[Path] 
             rec["val_objective"] = float(prob.objective(best_z, "val")["J"])
             prob.n_sims -= prob.batch_size("val")  # validation is not counted as search cost
         history.append(rec)
+        if callback is not None:
+            callback("cma", rec)
         gen += 1
         if n_eval >= settings.cma_evaluations:
             break
@@ -1021,18 +1031,14 @@ def _train_batch(history):
 
 # ----------------------------------------------------------------------------- figures
 def _plot_comparison(out: Path, history, cma_res):
-    from .plots import save_figure
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .plots import new_figure, save_figure
 
     b = _train_batch(history)
     g = [(r["iteration"] * b + b, r["objective"]) for r in history if "objective" in r]
     gv = [(r["iteration"] * b, r["val_objective"]) for r in history if "val_objective" in r]
     c = [(r["n_sims"], r["best_objective"]) for r in cma_res["history"]]
     cv = [(r["n_sims"], r["val_objective"]) for r in cma_res["history"] if "val_objective" in r]
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = new_figure(figsize=(7, 4), layout="tight")
     if g:
         ax.plot(*zip(*g), "-o", ms=3, label="gradient (optax Adam): train objective")
     if gv:
@@ -1045,24 +1051,18 @@ def _plot_comparison(out: Path, history, cma_res):
     ax.set_yscale("log")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
     save_figure(fig, out / "comparison.png")
 
 
 def _plot_before_after(out: Path, prob: Problem, z0, z1):
-    from .plots import save_figure
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from .funnel import funnel_bounds
+    from .plots import new_figure, save_figure
 
     loop = prob.loop
     ts = jnp.linspace(0.0, prob.setup.cfg.options.t1, prob.setup.objective["metrics_n_save"])
     tsn = np.asarray(ts)
     N = len(loop.orders)
-    fig, axes = plt.subplots(2, N, figsize=(5 * N, 6), squeeze=False)
+    fig, axes = new_figure(2, N, figsize=(5 * N, 6), layout="tight", squeeze=False)
     for label, z in (("paper values", z0), ("tuned", z1)):
         batch = _params_batch(prob, z, "val")
         raw, _, e = jax.tree_util.tree_map(np.asarray, _dense_batch(loop, batch, ts))
@@ -1080,7 +1080,6 @@ def _plot_before_after(out: Path, prob: Problem, z0, z1):
         for a in axes[:, m]:
             a.grid(alpha=0.3)
             a.legend(fontsize=7)
-    fig.tight_layout()
     save_figure(fig, out / "before_after.png")
 
 

@@ -129,10 +129,14 @@ def test_gradient_matches_central_differences():
 
 def test_steps_decrease_objective_and_outputs(tmp_path):
     doc = cfg(tune__cma_evaluations=4, tune__cma_popsize=2)
-    res = T.tune(doc, tmp_path, progress=False, figures=False)
+    calls = []
+    res = T.tune(doc, tmp_path, progress=False, figures=False, callback=lambda stage, rec: calls.append((stage, rec)))
     objs = [h["objective"] for h in res.history if "objective" in h]
     assert len(objs) == 3
     assert objs[-1] < objs[0]
+    # the callback saw every gradient iteration's record, then every CMA-ES generation
+    assert [r["objective"] for st, r in calls if st == "gradient"] == objs
+    assert [r for st, r in calls if st == "cma"] == res.cma["history"]
     for name in ("tuned.toml", "history.json", "history.csv", "metrics.json", "checkpoint.npz", "cma_history.json"):
         assert (tmp_path / name).exists(), name
     assert res.cma is not None and res.cma["evaluations"] == 4
