@@ -24,3 +24,5 @@ __version__ = "0.1.0"
 from .feasibility import FeasibilityReport, reference_feasibility
 from .sweep import load_results, load_sweep, run_sweep
 from .tune import tune
+from . import analysis, notebook, plots
+from .notebook import Explorer, LiveObjective, smoke_mode

@@ -1,7 +1,7 @@
 """Every notebook executes in smoke mode (CTRLJAX_SMOKE=1) and is committed without outputs."""
 
 import json
-import os
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -32,8 +32,12 @@ def test_notebook_executes_in_smoke_mode(path, tmp_path, monkeypatch):
     monkeypatch.setenv("CTRLJAX_SMOKE", "1")
     monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
     book = nbformat.read(path, as_version=4)
-    # runs in a scratch folder: whatever the notebook writes (out/notebooks/...) lands there
-    NotebookClient(book, timeout=CELL_TIMEOUT_S, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
+    # runs in a scratch folder: whatever the notebook writes (out/notebooks/...) lands there. The
+    # kernel's own stdout/stderr go to a file: under pytest-xdist the worker's stdio is its channel
+    # to the controller, and a kernel inheriting it would corrupt that channel.
+    client = NotebookClient(book, timeout=CELL_TIMEOUT_S, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}})
+    with open(tmp_path / "kernel.log", "wb") as log:
+        client.execute(stdin=subprocess.DEVNULL, stdout=log, stderr=log)
     outputs = [o for c in book.cells if c.cell_type == "code" for o in c.outputs]
     assert not [o for o in outputs if o.output_type == "error"]
     # the figures were rendered as images, not as "<Figure size ...>" text
