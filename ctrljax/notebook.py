@@ -150,10 +150,11 @@ class LiveObjective:
     """``tune(..., callback=LiveObjective())``: redraws the objective against simulations.
 
     In Jupyter the figure updates in place (one display handle); elsewhere each call prints a
-    line. ``every`` redraws on every n-th call only.
+    line. ``every`` redraws on every n-th call only; ``log`` (default: when the values span more
+    than a decade) draws the objective on a log scale.
     """
 
-    def __init__(self, every: int = 1, log: bool = True):
+    def __init__(self, every: int = 1, log: Optional[bool] = None):
         self.every, self.log = max(1, int(every)), log
         self.records = {"gradient": [], "cma": []}
         self._handle = None
@@ -188,8 +189,11 @@ class LiveObjective:
         if c:
             ax.plot([r["n_sims"] for r in c], [r["best_objective"] for r in c], "-", label="CMA-ES: best train")
         ax.set_xlabel("simulations (training-scenario solves)")
-        ax.set_ylabel("objective (1 = paper gains)")
-        if self.log:
+        ax.set_ylabel("objective (terms normalised at the paper's gains)")
+        vals = np.array([y for line in ax.get_lines() for y in line.get_ydata()], dtype=float)
+        vals = vals[np.isfinite(vals) & (vals > 0)]
+        log = self.log if self.log is not None else bool(len(vals) and vals.max() > 10 * vals.min())
+        if log:
             ax.set_yscale("log")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
