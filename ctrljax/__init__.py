@@ -24,5 +24,19 @@ __version__ = "0.1.0"
 from .feasibility import FeasibilityReport, reference_feasibility
 from .sweep import load_results, load_sweep, run_sweep
 from .tune import tune
-from . import analysis, notebook, plots
-from .notebook import Explorer, LiveObjective, smoke_mode
+
+# matplotlib-backed parts load on first use (PEP 562), so `import ctrljax` (CLI, sweeps) stays
+# free of matplotlib's ~0.5 s import: ctrljax.plots, ctrljax.analysis, ctrljax.notebook and
+# the notebook helpers re-exported below
+_LAZY_MODULES = ("analysis", "notebook", "plots")
+_LAZY_NAMES = {"Explorer": "notebook", "LiveObjective": "notebook", "smoke_mode": "notebook"}
+
+
+def __getattr__(name):
+    import importlib
+
+    if name in _LAZY_MODULES:
+        return importlib.import_module(f".{name}", __name__)
+    if name in _LAZY_NAMES:
+        return getattr(importlib.import_module(f".{_LAZY_NAMES[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
