@@ -136,14 +136,21 @@ class Explorer:
         redraw()
         return w.VBox([w.HBox(list(sliders.values()), layout=w.Layout(flex_flow="row wrap")), out])
 
-    def show(self):
-        """Display the sliders (ipywidgets) or, without them, the figure at the current values."""
-        try:
-            box = self.widget()
-        except ImportError:
-            print("ipywidgets is not installed: showing the start values; call .update(name=value) to re-run")
-            return _display(self.update())
-        return _display(box)
+    def show(self, widgets: Optional[bool] = None):
+        """Display the sliders (ipywidgets) or, without them, the figure at the current values.
+
+        ``widgets=None`` uses sliders except in smoke mode: headless execution (nbclient, CI)
+        has no widget front end, and nbclient can block on a cell's widget messages
+        (jupyter/nbclient#312), so smoke mode draws the static figure instead.
+        """
+        if widgets is None:
+            widgets = not smoke_mode()
+        if widgets:
+            try:
+                return _display(self.widget())
+            except ImportError:
+                print("ipywidgets is not installed: showing the start values; call .update(name=value) to re-run")
+        return _display(self.update())
 
 
 class LiveObjective:

@@ -33,8 +33,8 @@ def test_notebook_executes_in_smoke_mode(path, tmp_path, monkeypatch):
     monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
     book = nbformat.read(path, as_version=4)
     # runs in a scratch folder: whatever the notebook writes (out/notebooks/...) lands there. The
-    # kernel's own stdout/stderr go to a file: under pytest-xdist the worker's stdio is its channel
-    # to the controller, and a kernel inheriting it would corrupt that channel.
+    # kernel's own stdout/stderr go to a file there, not into the pytest-xdist worker's stdio
+    # (the worker's channel to the controller).
     client = NotebookClient(book, timeout=CELL_TIMEOUT_S, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}})
     with open(tmp_path / "kernel.log", "wb") as log:
         client.execute(stdin=subprocess.DEVNULL, stdout=log, stderr=log)
