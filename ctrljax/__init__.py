@@ -12,7 +12,7 @@ from .controller import ControlTerms, control_law
 from .examples import EXAMPLES, Example, get_example, register_example
 from .funnel import error_transform, funnel_bounds, performance_mu
 from .gain import gain_C, gain_C_d, gain_C_f, gain_C_h_plus
-from .hysteresis import backlash_closed_form, backlash_rate
+from .hysteresis import backlash_closed_form, backlash_from_memory, backlash_rate
 from .observer import is_hurwitz, lyapunov_P, observer_matrix
 from .params import Options, ParameterError
 from .plant import NonstrictFeedbackPlant

@@ -1,10 +1,25 @@
 """The closed loop: plant (1) + hysteresis (2) + observer (7) + controller (29)-(59),
 as one state PyTree and one vector field ``(t, y, params)`` for diffrax.
 
-Only y = x_{m,1} of the plant reaches the controller. The hysteresis input rate dv/dt is the
-exact derivative of the control law along the vector field: the law is linearised once
-(``jax.linearize``) and its tangent is evaluated in the direction of the state derivative
-(the law never reads u, so that derivative does not depend on du/dt).
+Only y = x_{m,1} of the plant reaches the controller. The hysteresis (2) has two formulations
+(``Options.hysteresis``):
+
+- ``"closed-form"`` (default): u is the closed form (3) evaluated from a memory point
+  (v_mem, u_mem) = (v, u) at the start of the current solver step, u = H(v; v_mem, u_mem)
+  (``backlash_from_memory``); :class:`MemoryRefresh` moves the memory point after every
+  accepted step. The vector field then needs no dv/dt. Exact for inputs that are monotone over
+  each step, i.e. it converges to (2) as the steps shrink.
+- ``"rate"``: u is an ODE state driven by (2), du/dt = rho |dv/dt| (c v - u) + D dv/dt, with
+  dv/dt the exact derivative of the control law along the vector field (the law is linearised
+  once with ``jax.linearize`` and its tangent is evaluated in the direction of the state
+  derivative; the law never reads u, so there is no circularity). The independent second
+  formulation, used by the reference runs.
+
+Why two: near e = 0 the control law's sensitivity to y is ~(4 + tau)/(mu_inf^2 varpi) (NOTES E5),
+~1e8 at the default constants, so dv/dt evaluated at a Runge-Kutta stage amplifies the stage's
+rounding and truncation errors by that factor, and the step-size controller, which sees them in
+u, takes 3-9x more steps than the rest of the state needs (benchmarks/README.md, "hysteresis
+formulation"). The closed form uses v itself, which is only as sensitive as the state.
 """
 
 from __future__ import annotations
@@ -17,12 +32,14 @@ import jax.numpy as jnp
 
 from .controller import ControlTerms, control_law, c_hat_rate, observer_nn_terms
 from .funnel import funnel_bounds, performance_mu
-from .hysteresis import backlash_rate
+import diffrax
+
+from .hysteresis import backlash_from_memory, backlash_rate
 from .observer import observer_rhs
 from .params import Options
 from .plant import NonstrictFeedbackPlant
 
-__all__ = ["State", "ClosedLoop", "BLOWUP_THRESHOLD"]
+__all__ = ["State", "ClosedLoop", "MemoryRefresh", "BLOWUP_THRESHOLD"]
 
 #: States beyond this magnitude are treated as non-finite (the run has diverged).
 BLOWUP_THRESHOLD = 1e8
@@ -42,7 +59,9 @@ class State(eqx.Module):
     c_hat: jax.Array     # hysteresis-slope estimates, (N,)
     xi: jax.Array        # swapping filter of v (c_hat "swapping" law), (N, n_max)
     zeta: jax.Array      # swapping filter of c_hat v, (N, n_max)
-    u: jax.Array         # hysteresis outputs u_m, (N,)
+    u: jax.Array         # hysteresis outputs u_m, (N,): the ODE state of (2) ("rate"), or u at the
+                         # memory point ("closed-form"; the saved trajectories carry u(t) itself)
+    v_mem: jax.Array     # hysteresis input at the memory point, (N,) ("closed-form" only)
     cost: jax.Array      # running integrals (N, 4), see COST_NAMES
 
 
@@ -105,6 +124,7 @@ class ClosedLoop(eqx.Module):
             xi=jnp.zeros((N, n_max)),
             zeta=jnp.zeros((N, n_max)),
             u=params["u0"],
+            v_mem=jnp.zeros((N,)),
             cost=jnp.zeros((N, len(COST_NAMES))),
         )
         # DSC filters start at their inputs, c_j(0) = alpha_{j-1}(0): alpha_j depends only
@@ -113,7 +133,9 @@ class ClosedLoop(eqx.Module):
             terms = self.control(jnp.asarray(0.0), y, params)
             c0 = jnp.concatenate([jnp.zeros((N, 1)), terms.alpha[:, :-1]], axis=1) * mask
             y = eqx.tree_at(lambda s: s.c_filter, y, c0.at[:, 0].set(0.0))
-        return y
+        # the hysteresis memory starts at (v(0), u(0))
+        v0 = self.control(jnp.asarray(0.0), y, params).v
+        return eqx.tree_at(lambda s: s.v_mem, y, v0)
 
     def step_mask(self):
         n_max = self.plant.max_order
@@ -128,10 +150,38 @@ class ClosedLoop(eqx.Module):
         v_dot = control_tangent(jnp.ones_like(t), dy).v
         return terms, v_dot, dy
 
+    def hysteresis_output(self, t, y: State, params, v=None):
+        """u(t) reaching the plant: the state of (2) ("rate"), or (3) from the memory point."""
+        if self.options.hysteresis == "rate":
+            return y.u
+        if v is None:
+            v = self.control(t, y, params).v
+        return backlash_from_memory(v, y.v_mem, y.u, params["rho"], params["c"], params["D"])  # (3)
+
+    def refresh_memory(self, t, y: State, params) -> State:
+        """Move the hysteresis memory point to (v(t), u(t)) ("closed-form"; identity for "rate")."""
+        if self.options.hysteresis == "rate":
+            return y
+        v = self.control(t, y, params).v
+        u = self.hysteresis_output(t, y, params, v)
+        return eqx.tree_at(lambda s: (s.u, s.v_mem), y, (u, v))
+
+    def with_hysteresis_output(self, ts, ys: State, params) -> State:
+        """Saved states with ``u`` replaced by u(t) (vmapped over the leading time axis)."""
+        if self.options.hysteresis == "rate":
+            return ys
+        u = jax.vmap(lambda t, y: self.hysteresis_output(t, y, params))(ts, ys)
+        return eqx.tree_at(lambda s: s.u, ys, u)
+
     def vector_field(self, t, y: State, params) -> State:
-        terms, v_dot, dy = self.control_rate(t, y, params)
-        du = backlash_rate(terms.v, v_dot, y.u, params["rho"], params["c"], params["D"])  # (2)
-        dy = eqx.tree_at(lambda s: s.u, dy, du)
+        if self.options.hysteresis == "rate":
+            terms, v_dot, dy = self.control_rate(t, y, params)
+            du = backlash_rate(terms.v, v_dot, y.u, params["rho"], params["c"], params["D"])  # (2)
+            dy = eqx.tree_at(lambda s: s.u, dy, du)
+        else:
+            terms = self.control(t, y, params)
+            u = self.hysteresis_output(t, y, params, terms.v)  # (3)
+            dy = self._rates_without_u(t, eqx.tree_at(lambda s: s.u, y, u), params, terms)
         frozen = self.infeasible_start(params)
         return jax.tree_util.tree_map(lambda a: jnp.where(frozen, 0.0, a), dy)
 
@@ -172,6 +222,7 @@ class ClosedLoop(eqx.Module):
             xi=dxi,
             zeta=dzeta,
             u=jnp.zeros_like(y.u),
+            v_mem=jnp.zeros_like(y.v_mem),
             cost=dcost,
         )
 
@@ -194,6 +245,53 @@ class ClosedLoop(eqx.Module):
         return jnp.any(jnp.abs(e) > self.options.e_max)
 
     def blown_up(self, t, y: State, params):
-        leaves = [y.x, y.x_hat, y.W, y.c_filter, y.c_hat, y.u, y.z, y.xi, y.zeta]
+        leaves = [y.x, y.x_hat, y.W, y.c_filter, y.c_hat, y.u, y.v_mem, y.z, y.xi, y.zeta]
         bad = [jnp.any(~jnp.isfinite(a)) | jnp.any(jnp.abs(a) > BLOWUP_THRESHOLD) for a in leaves]
         return jnp.any(jnp.stack(bad))
+
+
+class MemoryRefresh(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
+    """Wraps a diffrax solver; after each step, moves the hysteresis memory point of the
+    closed form (3) to the step's end (``ClosedLoop.refresh_memory``).
+
+    Inside a step the memory leaves have zero derivative, so the wrapped solver, its error
+    estimate and its dense output see a fixed memory point; a rejected step is discarded with
+    its refresh. At the step's end u = H(v; old memory) equals u of the new memory point, so the
+    first-same-as-last stage of the wrapped solver stays valid.
+    """
+
+    solver: diffrax.AbstractSolver
+    loop: "ClosedLoop"
+
+    @property
+    def term_structure(self):
+        return self.solver.term_structure
+
+    @property
+    def interpolation_cls(self):
+        return self.solver.interpolation_cls
+
+    @property
+    def term_compatible_contr_kwargs(self):
+        return self.solver.term_compatible_contr_kwargs
+
+    def order(self, terms):
+        return self.solver.order(terms)
+
+    def strong_order(self, terms):
+        return self.solver.strong_order(terms)
+
+    def error_order(self, terms):
+        return self.solver.error_order(terms)
+
+    def init(self, terms, t0, t1, y0, args):
+        return self.solver.init(terms, t0, t1, y0, args)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        y1, y_error, dense_info, solver_state, result = self.solver.step(
+            terms, t0, t1, y0, args, solver_state, made_jump
+        )
+        return self.loop.refresh_memory(t1, y1, args), y_error, dense_info, solver_state, result
+
+    def func(self, terms, t0, y0, args):
+        return self.solver.func(terms, t0, y0, args)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-__all__ = ["backlash_rate", "backlash_closed_form"]
+__all__ = ["backlash_rate", "backlash_closed_form", "backlash_from_memory"]
 
 
 def backlash_rate(v, v_dot, u, rho, c, D):
@@ -29,3 +29,19 @@ def backlash_closed_form(v, v0, u0, rho, c, D, direction):
     s = jnp.sign(direction)
     decay = jnp.exp(-rho * s * (v - v0))
     return c * v + (u0 - c * v0) * decay + (D - c) / (rho * s) * (1.0 - decay)
+
+
+def backlash_from_memory(v, v_mem, u_mem, rho, c, D):
+    """u at input v, from the memory point (v_mem, u_mem), by the closed form (3).
+
+    Exact for any input path that is monotone between v_mem and v (the direction of travel is
+    sign(v - v_mem)); continuous in v with a kink at v = v_mem, where it returns u_mem.
+    The closed loop refreshes (v_mem, u_mem) after every accepted solver step, so a path that
+    turns back is followed segment by segment; this replaces the rate |dv/dt| of (2) by
+    differences of v, which the control law gives directly.
+    """
+    dv = v - v_mem
+    s = jnp.where(dv >= 0, 1.0, -1.0)
+    decay = jnp.exp(-rho * jnp.abs(dv))
+    one_minus_decay = -jnp.expm1(-rho * jnp.abs(dv))
+    return c * v + (u_mem - c * v_mem) * decay + (D - c) * s * one_minus_decay / rho

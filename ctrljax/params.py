@@ -90,6 +90,7 @@ CONTROLLER_PARAM_SPECS: tuple[ParamSpec, ...] = (
 CONTROLLERS = ("paper", "lf-ppc", "lf-dsc")
 C_HAT_LAWS = ("fixed", "swapping", "output-error", "printed")
 READINGS = ("consistent", "printed")
+HYSTERESIS_FORMS = ("closed-form", "rate")
 SOLVERS = ("tsit5", "dopri5", "dopri8", "kvaerno5", "kvaerno4", "bosh3")
 
 
@@ -101,6 +102,7 @@ class Options:
     c_hat_law: str = "fixed"           # fixed | swapping | output-error | printed
     step1_term: str = "consistent"     # E1: consistent C_f/g or printed C_f/g^2
     last_step: str = "consistent"      # E2: consistent signs in (57) or printed ones
+    hysteresis: str = "closed-form"    # (3) from a per-step memory point, or the rate form (2)
     solver: str = "tsit5"
     rtol: float = 1e-6
     atol: float = 1e-8
@@ -116,6 +118,7 @@ class Options:
         _choice("step1_term", self.step1_term, READINGS)
         _choice("last_step", self.last_step, READINGS)
         _choice("solver", self.solver, SOLVERS)
+        _choice("hysteresis", self.hysteresis, HYSTERESIS_FORMS)
         for name in ("rtol", "atol", "t1", "dt0", "e_max"):
             val = getattr(self, name)
             if not (isinstance(val, (int, float)) and val > 0 and np.isfinite(val)):
@@ -143,6 +146,7 @@ OPTION_MEANINGS = {
     "c_hat_law": "hysteresis-slope estimate law: " + " | ".join(C_HAT_LAWS),
     "step1_term": "step-1 term of (29): consistent C_f/((1-F)^2 phi) or printed C_f/((1-F)^4 phi^2) (E1)",
     "last_step": "signs inside the bracket of (57): consistent or printed (E2)",
+    "hysteresis": "hysteresis formulation: closed-form (3) from a per-step memory point | rate (2) with exact dv/dt",
     "solver": "diffrax solver: " + " | ".join(SOLVERS),
     "rtol": "solver relative tolerance",
     "atol": "solver absolute tolerance",

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .closed_loop import COST_NAMES, ClosedLoop, State
+from .closed_loop import COST_NAMES, ClosedLoop, MemoryRefresh, State
 from .config import Config, load_config
 from .funnel import funnel_bounds, performance_mu
 from .params import Options
@@ -76,9 +76,12 @@ def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=Non
             lambda t, y, args, **kw: loop.diverged(t, y, args),
         )
     )
+    solver = make_solver(opt.solver)
+    if opt.hysteresis == "closed-form":
+        solver = MemoryRefresh(solver, loop)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(loop.vector_field),
-        make_solver(opt.solver),
+        solver,
         t0=0.0,
         t1=ts[-1],
         dt0=opt.dt0,
@@ -91,13 +94,13 @@ def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=Non
         throw=False,
         adjoint=adjoint if adjoint is not None else diffrax.RecursiveCheckpointAdjoint(),
     )
-    ys = jax.tree_util.tree_map(lambda a: a[:-1], sol.ys)
+    ys = loop.with_hysteresis_output(sol.ts[:-1], jax.tree_util.tree_map(lambda a: a[:-1], sol.ys), params)
     # after max_steps diffrax leaves t1's slot as inf: fall back to the last finite save point
     saved_ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a.reshape(a.shape[0], -1)), axis=1) for a in jax.tree_util.tree_leaves(ys)]), axis=0)
     last = jnp.max(jnp.where(saved_ok, jnp.arange(ts.shape[0]), 0))
     end_ok = jnp.isfinite(sol.ts[-1])
     t_end = jnp.where(end_ok, sol.ts[-1], ts[last])
-    y_end = jax.tree_util.tree_map(lambda a: jnp.where(end_ok, a[-1], a[last]), sol.ys)
+    y_end = jax.tree_util.tree_map(lambda a, b: jnp.where(end_ok, a[-1], b[last]), sol.ys, ys)
     funnel_hit, blowup, diverged = sol.event_mask
     result = sol.result
     status = jnp.where(
@@ -193,6 +196,23 @@ class SimulationResult:
         atomic_write_text(f"{directory}/metrics.json", json.dumps(self.metrics, indent=2) + "\n")
 
 
+def variation_rate(t, v, start_fraction=0.25):
+    """Total variation of ``v`` per second over [start_fraction * t[-1], t[-1]] (time on axis 0).
+
+    The smoothness measure of the control signal: a smooth loop tracking a 1 rad/s reference has
+    ~1, a chattering one 1e3-1e4. NaN where v is not finite over the whole window (an early stop).
+    Resolution-dependent: it can only see oscillations slower than the save grid.
+    """
+    t = np.asarray(t)
+    v = np.asarray(v, dtype=float)
+    t0 = start_fraction * t[-1]
+    sel = t >= t0
+    w = v[sel]
+    with np.errstate(invalid="ignore"):
+        tv = np.abs(np.diff(w, axis=0)).sum(axis=0) / (t[-1] - t[sel][0])
+    return np.where(np.isfinite(w).all(axis=0), tv, np.nan)
+
+
 def _metrics(res_arrays, raw: RawSolution, status: str, status_time: float, detail: str, wall: float, orders, cost_end):
     t = res_arrays["t"]
     ok = np.isfinite(res_arrays["e"]).all(axis=1)
@@ -221,12 +241,15 @@ def _metrics(res_arrays, raw: RawSolution, status: str, status_time: float, deta
                 "final_abs_e": float(np.abs(e[-1, m])) if len(e) else float("nan"),
                 "max_abs_v": float(np.max(np.abs(res_arrays["v"][ok][:, m]))) if len(e) else float("nan"),
                 "max_abs_u": float(np.max(np.abs(res_arrays["u"][ok][:, m]))) if len(e) else float("nan"),
+                "v_variation_rate": float(variation_rate(t, res_arrays["v"][:, m])),
                 "observer_error_rms": [float(np.sqrt(np.mean(x_err[:, m, j] ** 2))) for j in range(n)],
             }
         )
     out["metric_notes"] = (
         "ISE, IAE, ISE_normalised (int (e/mu)^2) and control_energy (int v^2) are integrated by the solver "
-        "up to t_end; max/final/RMS values are taken on the save grid."
+        "up to t_end; max/final/RMS values are taken on the save grid; v_variation_rate is the total "
+        "variation of v per second over the last three quarters of the horizon, on the save grid "
+        "(smoothness: ~1 for the smooth loop, 1e4 when it chatters; NaN if the run stopped before the window)."
     )
     return out
 

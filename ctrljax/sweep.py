@@ -57,7 +57,7 @@ from .funnel import funnel_bounds, performance_mu
 from .io import atomic_write_bytes, atomic_write_text
 from .params import OPTION_FIELDS, ParameterError
 from .sampling import Axis, build_design, parse_axis
-from .simulate import STATUS_NAMES, make_loop, solve_closed_loop
+from .simulate import STATUS_NAMES, make_loop, solve_closed_loop, variation_rate
 
 __all__ = ["SweepSpec", "load_sweep", "run_sweep", "add_cli", "SweepInterrupted", "METRIC_NAMES"]
 
@@ -75,7 +75,7 @@ SWEEP_KEYS = {
 TOP_KEYS = ("sweep", "set", "axes")
 
 #: per-output scalar metrics, as in simulate's metrics.json
-METRIC_NAMES = ("max_funnel_ratio", "ISE", "IAE", "ISE_normalised", "control_energy", "final_abs_e", "max_abs_v", "max_abs_u")
+METRIC_NAMES = ("max_funnel_ratio", "ISE", "IAE", "ISE_normalised", "control_energy", "final_abs_e", "max_abs_v", "max_abs_u", "v_variation_rate")
 
 #: each trace of the chunk function appends (batch size, n_save); tests read it
 TRACE_LOG: list = []
@@ -384,6 +384,7 @@ def _host_metrics(out: dict, ts: np.ndarray, orders) -> dict:
         "final_abs_e": np.where(ok.any(1)[:, None], np.abs(e[np.arange(B), last]), np.nan),
         "max_abs_v": masked_max(np.where(valid[..., None], out["v"], np.nan)),
         "max_abs_u": masked_max(np.where(valid[..., None], out["u"], np.nan)),
+        "v_variation_rate": variation_rate(ts, np.moveaxis(np.where(valid[..., None], out["v"], np.nan), 1, 0)),
     }
     for k, name in enumerate(COST_NAMES):
         res[name] = cost[..., k]
