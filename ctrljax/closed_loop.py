@@ -258,10 +258,20 @@ class MemoryRefresh(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolve
     estimate and its dense output see a fixed memory point; a rejected step is discarded with
     its refresh. At the step's end u = H(v; old memory) equals u of the new memory point, so the
     first-same-as-last stage of the wrapped solver stays valid.
+
+    Turning points. (3) from the step's start is exact only if v is monotone over the step. If v
+    turns back inside it, by an overshoot delta beyond the interval between v(t0) and v(t1), the
+    true u differs from the computed one by 2 rho |h| delta to first order (h = u - c v the
+    hysteresis memory: the branch slope D -+ rho h of (2) is taken one way instead of both). The
+    wrapper samples v on the step's dense output at ``probes`` interior points, estimates delta,
+    and reports 2 rho |h| delta as the error of u, so the step-size controller shrinks the steps
+    that contain a turning point until that error is within tolerance, as it would for any
+    other local error.
     """
 
     solver: diffrax.AbstractSolver
     loop: "ClosedLoop"
+    probes: tuple = eqx.field(static=True, default=(0.25, 0.5, 0.75))
 
     @property
     def term_structure(self):
@@ -291,7 +301,17 @@ class MemoryRefresh(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolve
         y1, y_error, dense_info, solver_state, result = self.solver.step(
             terms, t0, t1, y0, args, solver_state, made_jump
         )
-        return self.loop.refresh_memory(t1, y1, args), y_error, dense_info, solver_state, result
+        y1 = self.loop.refresh_memory(t1, y1, args)
+        # turning points inside the step: overshoot of v beyond [v(t0), v(t1)] on the dense output
+        interp = self.solver.interpolation_cls(t0=t0, t1=t1, **dense_info)
+        t_probe = t0 + (t1 - t0) * jnp.asarray(self.probes)
+        v_probe = jax.vmap(lambda t: self.loop.control(t, interp.evaluate(t), args).v)(t_probe)
+        lo, hi = jnp.minimum(y0.v_mem, y1.v_mem), jnp.maximum(y0.v_mem, y1.v_mem)
+        overshoot = jnp.max(jnp.maximum(jnp.maximum(v_probe - hi, lo - v_probe), 0.0), axis=0)
+        h_mem = y0.u - args["c"] * y0.v_mem
+        u_error = 2.0 * args["rho"] * jnp.abs(h_mem) * overshoot
+        y_error = eqx.tree_at(lambda s: s.u, y_error, u_error)
+        return y1, y_error, dense_info, solver_state, result
 
     def func(self, terms, t0, y0, args):
         return self.solver.func(terms, t0, y0, args)

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ctrljax import backlash_closed_form, backlash_rate
+from ctrljax import backlash_closed_form, backlash_from_memory, backlash_rate
 
 RHO, C, D = 1.0, 5.0, 0.5
 RTOL, ATOL = 1e-10, 1e-12
@@ -33,3 +33,43 @@ def test_closed_form_bound():
     v = jnp.linspace(0, 50, 11)
     u = backlash_closed_form(v, 0.0, 0.0, RHO, C, D, 1.0)
     np.testing.assert_allclose(u[-1] - C * v[-1], (D - C) / RHO, rtol=1e-12)
+
+
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+def test_memory_form_equals_closed_form_on_a_monotone_segment(direction):
+    # backlash_from_memory infers the direction from sign(v - v_mem); on a monotone segment it is (3)
+    v0, u0 = 0.3, -0.2
+    v = v0 + direction * jnp.linspace(0.0, 4.0, 41)
+    np.testing.assert_allclose(
+        backlash_from_memory(v, v0, u0, RHO, C, D), backlash_closed_form(v, v0, u0, RHO, C, D, direction), rtol=1e-13, atol=1e-13
+    )
+    # at the memory point it returns the memory value (to the rounding of c v0 + (u0 - c v0)),
+    # and it is continuous on either side
+    assert abs(float(backlash_from_memory(jnp.asarray(v0), v0, u0, RHO, C, D)) - u0) <= 4 * np.finfo(float).eps * (abs(u0) + C * v0)
+    eps = 1e-9
+    for s in (1.0, -1.0):
+        assert abs(float(backlash_from_memory(jnp.asarray(v0 + s * eps), v0, u0, RHO, C, D)) - u0) < 10 * eps
+
+
+def test_memory_refreshed_along_a_reversing_path_converges_to_the_rate_form():
+    # v(t) = sin(3t) + 0.3 sin(11t) turns back several times on [0, 3]. Refreshing the memory point
+    # (v_mem, u_mem) every h along the path (what MemoryRefresh does after each solver step) is exact
+    # between turning points, so its error is set by the steps that contain a turning point: it must
+    # fall at least linearly with h, towards the rate form (2) integrated at tight tolerance.
+    v = lambda t: jnp.sin(3 * t) + 0.3 * jnp.sin(11 * t)
+    v_dot = lambda t: 3 * jnp.cos(3 * t) + 3.3 * jnp.cos(11 * t)
+    t_end = 3.0
+    term = diffrax.ODETerm(lambda t, u, _: backlash_rate(v(t), v_dot(t), u, RHO, C, D))
+    # the rate form has kinks where v_dot = 0: a tight tolerance resolves them
+    ref = diffrax.diffeqsolve(term, diffrax.Dopri8(), 0.0, t_end, 1e-4, jnp.asarray(0.0),
+                              stepsize_controller=diffrax.PIDController(rtol=1e-12, atol=1e-14), max_steps=200_000).ys[-1]
+    errors = []
+    for n in (300, 3000, 30000):
+        ts = np.linspace(0.0, t_end, n + 1)
+        u_mem, v_mem = 0.0, float(v(0.0))
+        for t in ts[1:]:
+            vt = float(v(t))
+            u_mem, v_mem = float(backlash_from_memory(jnp.asarray(vt), v_mem, u_mem, RHO, C, D)), vt
+        errors.append(abs(u_mem - float(ref)))
+    assert errors[1] < errors[0] / 5 and errors[2] < errors[1] / 5, errors
+    assert errors[2] < 1e-4, errors
