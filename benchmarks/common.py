@@ -50,7 +50,14 @@ class Workload:
 
 
 def make_workload(example: str, horizon: float, n_save: int | None = None, **option_changes) -> Workload:
-    """Default controller and solver of ``example``, horizon ``horizon`` s, save grid every 10 ms."""
+    """Default controller and solver of ``example``, horizon ``horizon`` s, save grid every 10 ms.
+
+    The hysteresis is the rate form (2) unless ``hysteresis=`` says otherwise: the Python
+    contenders integrate one plain ODE ``f(t, z)``, and the closed form (3) needs its memory point
+    moved after every step (``ctrljax.closed_loop.MemoryRefresh``), which a generic solver does
+    not do. So every contender, ctrljax included, solves the same ODE here; what the closed form
+    gains is measured in ``benchmarks/convergence.py``."""
+    option_changes.setdefault("hysteresis", "rate")
     if n_save is None:
         n_save = max(int(round(horizon * 100)) + 1, 3)
     cfg = ctrljax.load_config(example).with_overrides([], t1=float(horizon), n_save=int(n_save), **option_changes)

@@ -43,7 +43,7 @@ REFERENCES = {
 CANDIDATES = {
     "default": [],
     "dopri8 1e-7": ["solver=dopri8", "rtol=1e-7", "atol=1e-9"],
-    "dopri8 1e-9": ["solver=dopri8", "rtol=1e-9", "atol=1e-11"],
+    "dopri8 1e-8": ["solver=dopri8", "rtol=1e-8", "atol=1e-10"],
     "dopri5 1e-8": ["solver=dopri5", "rtol=1e-8", "atol=1e-10"],
     "tsit5 1e-6": ["solver=tsit5", "rtol=1e-6", "atol=1e-8"],
     "tsit5 1e-8": ["solver=tsit5", "rtol=1e-8", "atol=1e-10"],

@@ -278,6 +278,12 @@ class MemoryRefresh(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolve
         return self.solver.term_structure
 
     @property
+    def scan_kind(self):
+        # diffrax reads (and, if None, edits) `scan_kind` of Runge-Kutta solvers; solve_closed_loop
+        # sets it on the wrapped solver, so it is never None here
+        return self.solver.scan_kind
+
+    @property
     def interpolation_cls(self):
         return self.solver.interpolation_cls
 

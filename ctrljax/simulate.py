@@ -78,6 +78,11 @@ def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=Non
     )
     solver = make_solver(opt.solver)
     if opt.hysteresis == "closed-form":
+        # diffrax picks the Runge-Kutta stage loop from the adjoint by editing the solver's
+        # `scan_kind`, which a wrapper does not have: set it on the wrapped solver as diffrax would
+        if getattr(solver, "scan_kind", "set") is None:
+            kind = "lax" if isinstance(adjoint, diffrax.ForwardMode) else "bounded"
+            solver = eqx.tree_at(lambda s: s.scan_kind, solver, kind, is_leaf=lambda x: x is None)
         solver = MemoryRefresh(solver, loop)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(loop.vector_field),

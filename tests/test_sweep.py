@@ -14,8 +14,11 @@ contracting horizon: states and e get E_TOL = 10 (atol + rtol Y_MAX). Derived me
 bound that follows from it: |e|/bound -> E_TOL / min mu; IAE = int |e| -> t1 E_TOL;
 ISE = int e^2 -> 2 IAE E_TOL; int (e/mu)^2 -> 2 IAE E_TOL / min mu^2 (each plus 10 rtol for
 the cost states' own error control). The control v is a high-gain function of e
-(max|v| / max|e| ~ 80 here), so v-derived metrics get 100 rtol relative. A wrong row, a wrong
-padding or a lost parameter changes the results by 1e-3 or more.
+(max|v| / max|e| = 88 here, measured: V_GAIN = 100), so |delta v| <= V_GAIN E_TOL and the
+v-derived metrics get: max|v| -> V_GAIN E_TOL, max|u| (u ~ c v) -> c V_GAIN E_TOL,
+int v^2 -> 2 sqrt(t1 int v^2) V_GAIN E_TOL (Cauchy-Schwarz), TV/s of v -> 2 (grid points in
+the window) V_GAIN E_TOL / window (each plus 10 rtol relative). A wrong row, a wrong padding or
+a lost parameter changes the results by 1e-3 or more.
 """
 
 from __future__ import annotations
@@ -38,16 +41,18 @@ from ctrljax.params import ParameterError
 from ctrljax import sweep as sw
 from ctrljax.sampling import build_design, latin_hypercube, parse_axis
 
-RTOL, ATOL = 1e-6, 1e-8  # the example's solver tolerances (checked below)
+RTOL, ATOL = 1e-6, 1e-8  # set below (looser than the examples' defaults: the bounds need few steps)
 T1, Y_MAX = 0.3, 1.0
 E_TOL = 10 * (ATOL + RTOL * Y_MAX)
 MU_MIN = 0.25            # mu(t) >= mu(0.3) = 0.281 on [0, 0.3]
+V_GAIN, C_HYST = 100.0, 5.0   # max|v|/max|e| (88 measured at the defaults), hysteresis slope c
+N_SAVE = 31
 X0 = [0.1, 0.25, 0.9, 0.0, 0.15]     # 0.9 >= mu0 = 0.5: infeasible start
 GAMMA = [1.5, 1.0, 1.5, 2.0, 1.2]
 
 BASE = {
     "sweep": {"example": "ex1-feasible", "seed": 3, "chunk": 2, "trajectory_points": 11},
-    "set": {"t1": 0.3, "n_save": 31},
+    "set": {"t1": 0.3, "n_save": 31, "rtol": RTOL, "atol": ATOL},
     "axes": {
         "x0[1,1]": {"kind": "list", "values": X0},
         "gamma[1,1]": {"kind": "list", "values": GAMMA},
@@ -81,8 +86,16 @@ def tolerance(name, want, iae):
         return 10 * RTOL, 2 * iae * E_TOL
     if name == "ISE_normalised":
         return 10 * RTOL, 2 * iae * E_TOL / MU_MIN**2
-    if name in ("control_energy", "max_abs_v", "max_abs_u"):
-        return 100 * RTOL, 0.0
+    dv = V_GAIN * E_TOL
+    if name == "max_abs_v":
+        return 10 * RTOL, dv
+    if name == "max_abs_u":
+        return 10 * RTOL, C_HYST * dv
+    if name == "control_energy":
+        return 10 * RTOL, 2 * np.sqrt(T1 * np.abs(want)) * dv
+    if name == "v_variation_rate":
+        window_points = int(np.ceil(0.75 * (N_SAVE - 1))) + 1
+        return 10 * RTOL, 2 * window_points * dv / (0.75 * T1)
     raise KeyError(name)
 
 
@@ -182,7 +195,7 @@ def test_lhs_is_stratified_and_seeded():
     assert not np.array_equal(sw.load_sweep(doc).design["x0[1,1]"], a["x0[1,1]"])
 
 
-def test_example_solver_tolerances_are_the_ones_the_tests_assume():
+def test_sweep_solver_tolerances_are_the_ones_the_tests_assume():
     o = sw.load_sweep(cfg()).base.options
     assert (o.rtol, o.atol, o.t1, o.n_save) == (RTOL, ATOL, 0.3, 31)
 
@@ -342,7 +355,7 @@ def test_failed_run_marked_and_others_unaffected(base_run, tmp_path):
 def test_vmapped_equals_one_by_one(base_run):
     ds, _, _ = base_run
     for i in (1, 2, 4):
-        r = ctrljax.simulate("ex1-feasible", overrides=[f"x0[1,1]={X0[i]}", f"gamma[1,1]={GAMMA[i]}"], t1=T1, n_save=31)
+        r = ctrljax.simulate("ex1-feasible", overrides=[f"x0[1,1]={X0[i]}", f"gamma[1,1]={GAMMA[i]}", f"rtol={RTOL}", f"atol={ATOL}"], t1=T1, n_save=31)
         assert r.status == ds["status_name"].values[i]
         row = ds.isel(run=i)
         iae = row["IAE"].values
@@ -363,7 +376,7 @@ def test_rerun_same_seed_identical_and_trajectory_switch(base_run, tmp_path):
     again = sw.run_sweep(cfg(), tmp_path / "again", progress=False, _print=False, plots=False)
     assert_same_dataset(again, ds)
     rand = {"sweep": {"example": "ex1-feasible", "seed": 5, "samples": 3, "chunk": 2},
-            "set": {"t1": T1, "n_save": 31},
+            "set": {"t1": T1, "n_save": 31, "rtol": RTOL, "atol": ATOL},
             "axes": {"gamma[2,1]": {"kind": "uniform", "low": 2.0, "high": 3.0},
                      "x0[1,1]": {"kind": "normal", "mean": 0.1, "std": 0.05, "low": 0.0, "high": 0.2}}}
     r1 = sw.run_sweep(rand, tmp_path / "r1", progress=False, _print=False, plots=False)

@@ -65,7 +65,7 @@ def test_reparam_round_trip_and_bounds():
 
 
 def test_config_trainables_and_layout():
-    setup = T.build_setup(cfg(trainable__varpi={"lower": 1e-3, "upper": 0.1}))
+    setup = T.build_setup(cfg(trainable__varpi={"lower": 1e-4, "upper": 2.5e-3}))
     names = [t.name for t in setup.trainables]
     assert names == ["gamma", "varpi"]
     gamma, varpi = setup.trainables
@@ -112,19 +112,47 @@ def test_cli_bad_input_exit_code(tmp_path):
 
 
 # ----------------------------------------------------------------- solve-based tests
+def _with_hysteresis(form):
+    doc = cfg()
+    doc["tune"]["set"] = [f"hysteresis={form}"]
+    return doc
+
+
 def test_gradient_matches_central_differences():
-    """ForwardMode gradient vs central differences in z, float64, t1 = 0.1 s.
+    """ForwardMode gradient vs central differences in z, float64, t1 = 0.1 s, rate form (2).
 
     Tolerance: the solver's local error is controlled to rtol = 1e-9 (atol = 1e-11), so the
     objective (O(1), normalised) is reproduced to ~1e-8 between neighbouring z; with h = 1e-3 the
     difference quotient carries ~1e-8 / 1e-3 = 1e-5 of step-adaptation noise plus O(h^2) = 1e-6
     truncation, against a gradient of norm ~0.04: ~3e-4 relative; the test allows 2e-3.
-    Measured (docs/tuning.md): 4.7e-5 (h = 1e-2), 2.1e-4 (1e-3), 7.4e-4 (1e-4), 5.6e-3 (1e-5) -- the
-    1/h growth of solver noise, as expected."""
-    res = T.finite_difference_check(T.build_setup(cfg()), h=1e-3)
+    Measured: 1.1e-5 (h = 1e-2), 1.3e-5 (1e-3), 8.1e-5 (1e-4).
+
+    The rate form is used here because its objective is the smoother function of z: the
+    closed form's per-step memory point and turning-point error estimate make the accepted step
+    sequence, and so the objective, jump by ~1e-7 between neighbouring z, so central
+    differences need h >= 1e-2 there (measured rel. error 1.2e-3 at h = 1e-2, 2.9e-3 at 1e-3,
+    4.4e-2 at 1e-4: the 1/h growth of that noise). Its AD gradient is checked against this one
+    below."""
+    res = T.finite_difference_check(T.build_setup(_with_hysteresis("rate")), h=1e-3)
     assert np.all(np.isfinite(res["grad"]))
     assert np.linalg.norm(res["grad"]) > 1e-4
     assert res["rel_error"] < 2e-3, res
+
+
+def test_gradient_agrees_across_hysteresis_formulations():
+    """The default (closed form (3), per-step memory) and the rate form (2) are two
+    discretisations of one ODE, each solved to rtol 1e-9: their objectives and AD gradients
+    differ by the solutions' global error (measured 6e-5 relative); the test allows 1e-3 (the
+    size of a real error in either derivative, e.g. a missing memory term, is O(1))."""
+    g = {}
+    for form in ("closed-form", "rate"):
+        prob = T.Problem(T.build_setup(_with_hysteresis(form)))
+        z = prob.reparam.init_z()
+        prob.set_norm(prob.initial_norm(z))
+        aux, g[form] = prob.value_and_grad(z)
+        assert np.all(np.isfinite(g[form]))
+    rel = np.linalg.norm(g["closed-form"] - g["rate"]) / np.linalg.norm(g["rate"])
+    assert rel < 1e-3, (rel, g)
 
 
 def test_steps_decrease_objective_and_outputs(tmp_path):
