@@ -1,59 +1,82 @@
-"""Regenerate the README's results tables from real runs: python scripts/results_table.py OUT.json [--t1 T]
+"""The README's results tables, from real runs: ``python scripts/results_table.py [--out FILE] [--max-steps N]``.
 
-Each row is one `ctrljax.simulate` call; the table lists status, steps and the main metrics.
+Each row is one ``ctrljax.simulate`` call at the example's defaults plus the row's overrides
+(20 s unless the row says otherwise); the JSON (default ``benchmarks/results/results-table.json``)
+keeps every number, and ``scripts/readme_tables.py`` writes the README's tables from it.
 """
+
+from __future__ import annotations
 
 import argparse
 import json
 import sys
 import time
+from pathlib import Path
+
+import numpy as np
 
 import ctrljax
+from ctrljax.io import atomic_write_text
 
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_OUT = ROOT / "benchmarks" / "results" / "results-table.json"
+
+#: (group, label, example, controller, overrides)
 CASES = [
-    # (label, example, controller, overrides, horizon key)
-    ("ex1-feasible, c_hat law printed (59), c_hat0=0.05", "ex1-feasible", "paper", ["c_hat_law=printed", "c_hat0=0.05"], "short"),
-    ("ex1-feasible, output-error law, c_hat0=0.05", "ex1-feasible", "paper", ["c_hat_law=output-error", "c_hat0=0.05"], "short"),
-    ("ex1-feasible, swapping law, c_hat0=0.05", "ex1-feasible", "paper", ["c_hat_law=swapping", "c_hat0=0.05"], "short"),
-    ("ex1-feasible, fixed c_hat=0.05 (printed value)", "ex1-feasible", "paper", ["c_hat0=0.05"], "short"),
-    ("ex1-feasible, output-error law, c_hat0=5", "ex1-feasible", "paper", ["c_hat_law=output-error"], "short"),
-    ("ex1-feasible, printed step-1 term (E1)", "ex1-feasible", "paper", ["step1_term=printed"], "short"),
-    ("ex1-feasible, printed signs in (57) (E2)", "ex1-feasible", "paper", ["last_step=printed"], "short"),
-    ("ex2, c_hat law printed (59), c_hat0=0.1", "ex2", "paper", ["c_hat_law=printed", "c_hat0=0.1"], "short"),
-    ("ex2, output-error law, c_hat0=5", "ex2", "paper", ["c_hat_law=output-error"], "short"),
-    ("ex2, LF-PPC", "ex2", "lf-ppc", [], "short"),
-    ("ex2, LF-DSC", "ex2", "lf-dsc", [], "short"),
-    ("ex1 as printed (3 s)", "ex1", "paper", ["t1=3.0"], "short"),
+    ("default", "ex1-feasible / paper (NG + PPC)", "ex1-feasible", "paper", []),
+    ("default", "ex1-feasible / LF-PPC", "ex1-feasible", "lf-ppc", []),
+    ("default", "ex1-feasible / LF-DSC", "ex1-feasible", "lf-dsc", []),
+    ("default", "ex2 / paper (NG + PPC)", "ex2", "paper", []),
+    ("default", "ex2 / LF-PPC", "ex2", "lf-ppc", []),
+    ("default", "ex2 / LF-DSC", "ex2", "lf-dsc", []),
+    ("choices", "ex1-feasible, previous default varpi = 0.01, mu_inf = 0.015 (E11: limit cycle)", "ex1-feasible", "paper",
+     ["varpi=0.01", "mu_inf=0.015"]),
+    ("choices", "ex1-feasible, mu_inf = 0.015 (the formula, E10) with the rule varpi = 4.5e-5", "ex1-feasible", "paper",
+     ["mu_inf=0.015", "varpi=4.5e-5"]),
+    ("choices", "ex2, previous default varpi = 0.01, mu_inf = 0.015", "ex2", "paper", ["varpi=0.01", "mu_inf=0.015"]),
+    ("choices", "ex1 as printed (reference not trackable after 1.22 s, E6)", "ex1", "paper", []),
+    ("errata", "ex1-feasible, c_hat law printed (59), c_hat0 = 0.05", "ex1-feasible", "paper", ["c_hat_law=printed", "c_hat0=0.05"]),
+    ("errata", "ex1-feasible, output-error law, c_hat0 = 0.05", "ex1-feasible", "paper", ["c_hat_law=output-error", "c_hat0=0.05"]),
+    ("errata", "ex1-feasible, swapping law, c_hat0 = 0.05", "ex1-feasible", "paper", ["c_hat_law=swapping", "c_hat0=0.05"]),
+    ("errata", "ex1-feasible, fixed c_hat = 0.05 (printed value)", "ex1-feasible", "paper", ["c_hat0=0.05"]),
+    ("errata", "ex1-feasible, printed step-1 term (E1)", "ex1-feasible", "paper", ["step1_term=printed"]),
+    ("errata", "ex1-feasible, printed signs in (57) (E2)", "ex1-feasible", "paper", ["last_step=printed"]),
+    ("errata", "ex2, c_hat law printed (59), c_hat0 = 0.1", "ex2", "paper", ["c_hat_law=printed", "c_hat0=0.1"]),
 ]
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("out")
-    ap.add_argument("--t1", type=float, default=1.0)
-    ap.add_argument("--max-steps", type=int, default=300_000, help="bound per run, so stiff cases end in minutes")
-    ap.add_argument("--skip", type=int, default=0, help="skip the first SKIP cases")
-    args = ap.parse_args()
-    rows = []
-    for label, ex, ctrl, sets, _ in CASES[args.skip :]:
+def row_of(res, group, label, example, controller, sets, wall) -> dict:
+    m = res.metrics
+    c_hat = res.c_hat[~np.isnan(res.c_hat[:, 0])]
+    return {
+        "group": group, "case": label, "example": example, "controller": controller, "overrides": sets,
+        "t1": res.options.t1, "status": res.status, "status_time": res.status_time, "detail": res.status_detail,
+        "num_steps": m["num_steps"], "wall_s": round(wall, 1),
+        **{k: [o[k] for o in m["outputs"]] for k in ("max_funnel_ratio", "final_abs_e", "max_abs_u", "v_variation_rate",
+                                                   "ISE_normalised", "control_energy")},
+        "observer_error_rms_x2": [o["observer_error_rms"][1] for o in m["outputs"]],
+        "c_hat_end": [float(x) for x in c_hat[-1]] if len(c_hat) else None,
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    ap.add_argument("--max-steps", type=int, default=200_000, help="bound per run, so stalling cases end in minutes")
+    ap.add_argument("--only", choices=["default", "choices", "errata"], help="run one group, keep the others' rows")
+    args = ap.parse_args(argv)
+    rows = json.loads(args.out.read_text())["rows"] if args.only and args.out.exists() else []
+    rows = [r for r in rows if r["group"] != args.only]
+    for group, label, ex, ctrl, sets in CASES:
+        if args.only and group != args.only:
+            continue
         start = time.perf_counter()
-        sets = sets + [f"max_steps={args.max_steps}"]
-        own_horizon = any(x.startswith("t1=") for x in sets)
-        res = ctrljax.simulate(ex, controller=ctrl, overrides=sets, t1=None if own_horizon else args.t1)
-        m = res.metrics
-        row = {
-            "case": label, "example": ex, "controller": ctrl, "overrides": sets, "t1": res.options.t1,
-            "status": res.status, "detail": res.status_detail, "num_steps": m["num_steps"],
-            "wall_s": round(time.perf_counter() - start, 1),
-            "max_funnel_ratio": [o["max_funnel_ratio"] for o in m["outputs"]],
-            "final_abs_e": [o["final_abs_e"] for o in m["outputs"]],
-            "max_abs_u": [o["max_abs_u"] for o in m["outputs"]],
-            "c_hat_end": [float(x) for x in res.c_hat[~__import__("numpy").isnan(res.c_hat[:, 0])][-1]],
-        }
+        res = ctrljax.simulate(ex, controller=ctrl, overrides=sets + [f"max_steps={args.max_steps}"])
+        row = row_of(res, group, label, ex, ctrl, sets, time.perf_counter() - start)
         rows.append(row)
         print(json.dumps(row), flush=True)
-        with open(args.out, "w") as fh:
-            json.dump(rows, fh, indent=1)
+        atomic_write_text(args.out, json.dumps({"doc": __doc__, "max_steps": args.max_steps, "rows": rows}, indent=1) + "\n")
+    return 0
 
 
 if __name__ == "__main__":

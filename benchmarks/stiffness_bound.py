@@ -1,0 +1,153 @@
+"""How few steps can an explicit solver take? The Jacobian eigenvalues along the default run (issue 10).
+
+Along each example's default 20 s run, every 0.1 s: the eigenvalues lambda_i of the Jacobian of
+the vector field (jax.jacfwd), and the largest step h_max(t) with |R(h lambda_i)| <= 1 for every
+i, R the stability function of the solver's Butcher tableau, R(z) = 1 + z b^T (I - z A)^{-1} 1.
+No explicit Runge-Kutta step longer than h_max(t) is stable there, so
+N_min = int_0^T dt / h_max(t) bounds the number of accepted steps from below, whatever the
+tolerance. Printed next to the steps the run took. Implicit solvers are not bounded this way,
+but diffrax's Kvaerno5 is measured on the same run from t = 3 s: its Newton iteration does not
+converge at useful steps (the control law's sensitivity to y is ~1e7: NOTES E5), see the output.
+
+    python -m benchmarks.stiffness_bound [--examples ex1-feasible ex2] [--dt 0.1]
+
+Writes ``benchmarks/results/stiffness-bound.json`` and ``stiffness-bound.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+import ctrljax
+from ctrljax.io import atomic_write_text
+from ctrljax.plots import new_figure, save_figure
+from ctrljax.simulate import make_solver
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def stability_function(tableau):
+    """R(z) of an explicit Runge-Kutta tableau (vectorised over complex z)."""
+    s = len(tableau.c) + 1
+    A = np.zeros((s, s))
+    for i, row in enumerate(tableau.a_lower):
+        A[i + 1, : len(row)] = row
+    b = np.asarray(tableau.b_sol)
+    one = np.ones(s)
+
+    def R(z):
+        z = np.atleast_1d(z)
+        return np.array([1.0 + zz * b @ np.linalg.solve(np.eye(s) - zz * A, one) for zz in z])
+
+    return R
+
+
+def max_stable_step(R, eigenvalues, h_hi=1.0):
+    """Largest h (to 1 %) with |R(h lambda)| <= 1 for all eigenvalues, scanning h upwards."""
+    lam = eigenvalues[np.abs(eigenvalues) > 1e-9]
+    if lam.size == 0:
+        return h_hi
+    h = 1e-9
+    while h < h_hi:
+        if np.any(np.abs(R(h * 1.01 * lam)) > 1.0 + 1e-12):
+            return h
+        h *= 1.01
+    return h_hi
+
+
+def run(example: str, dt: float, solver_names=("dopri8", "tsit5")) -> dict:
+    res = ctrljax.simulate(example)  # the default run: its own step count
+    cfg = ctrljax.load_config(example).with_overrides([], n_save=int(round(res.options.t1 / dt)) + 1)
+    loop = ctrljax.make_loop(cfg)
+    params = {k: jnp.asarray(v) for k, v in cfg.params.items()}
+    ts = jnp.linspace(0.0, cfg.options.t1, cfg.options.n_save)
+    raw = ctrljax.solve_closed_loop(loop, params, ts)
+    y_at = lambda i: jax.tree_util.tree_map(lambda a: a[i], raw.ys)
+    z0, unravel = ravel_pytree(y_at(0))
+    jac = jax.jit(lambda t, z: jax.jacfwd(lambda zz: ravel_pytree(loop.vector_field(t, unravel(zz), params))[0])(z))
+    stab = {name: stability_function(type(make_solver(name)).tableau) for name in solver_names}
+    rows = []
+    for i in range(len(ts)):
+        z, _ = ravel_pytree(y_at(i))
+        ev = np.linalg.eigvals(np.asarray(jac(ts[i], z)))
+        row = {"t": float(ts[i]), "max_abs_eig": float(np.max(np.abs(ev))),
+               "max_real": float(np.max(ev.real)),
+               "fastest": [complex(x).__repr__() for x in ev[np.argsort(-np.abs(ev))[:4]]]}
+        for name, R in stab.items():
+            row[f"h_max_{name}"] = max_stable_step(R, ev)
+        rows.append(row)
+    t = np.array([r["t"] for r in rows])
+    out = {"example": example, "default_steps": res.metrics["num_steps"], "solver": res.options.solver,
+           "rtol": res.options.rtol, "rows": rows}
+    for name in solver_names:
+        h = np.array([r[f"h_max_{name}"] for r in rows])
+        out[f"N_min_{name}"] = float(np.trapezoid(1.0 / h, t))
+    out["implicit_probe"] = implicit_probe(loop, params, y_at(int(round(3.0 / dt))), 3.0)
+    return out
+
+
+def implicit_probe(loop, params, y0, t0, t1=3.5, max_steps=5000):
+    """Kvaerno5 from the default run's state at t0: steps, result, smallest and median step."""
+    solver = diffrax.Kvaerno5()
+    start = time.perf_counter()
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(loop.vector_field), solver, t0, t1, 1e-4, y0, args=params,
+        saveat=diffrax.SaveAt(steps=True),
+        stepsize_controller=diffrax.PIDController(rtol=loop.options.rtol, atol=loop.options.atol),
+        max_steps=max_steps, throw=False)
+    ts = np.asarray(sol.ts)
+    ts = ts[np.isfinite(ts)]
+    h = np.diff(np.concatenate([[t0], ts]))
+    return {"solver": "kvaerno5 (rate-free closed-form vector field, memory point held)", "t0": t0, "t1": t1,
+            "num_steps": int(sol.stats["num_steps"]), "num_accepted": int(sol.stats["num_accepted_steps"]),
+            "result": str(sol.result), "reached_t": float(ts[-1]) if len(ts) else t0,
+            "median_step": float(np.median(h)) if len(h) else None, "wall_s": time.perf_counter() - start}
+
+
+def figure(docs):
+    fig, axes = new_figure(2, 1, figsize=(8, 6.5), sharex=True)
+    for d in docs:
+        t = [r["t"] for r in d["rows"]]
+        axes[0].semilogy(t, [r["max_abs_eig"] for r in d["rows"]], label=d["example"])
+        for name in ("dopri8", "tsit5"):
+            axes[1].semilogy(t, [r[f"h_max_{name}"] for r in d["rows"]],
+                             label=f"{d['example']} {name}: N_min = {d[f'N_min_{name}']:,.0f}")
+    axes[0].set_ylabel("max |eigenvalue| of the Jacobian [1/s]")
+    axes[1].set_ylabel("largest stable explicit step [s]")
+    axes[1].set_xlabel("t [s]")
+    for ax in axes:
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    return fig
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--examples", nargs="+", default=["ex1-feasible", "ex2"])
+    ap.add_argument("--dt", type=float, default=0.1)
+    args = ap.parse_args(argv)
+    docs = []
+    for ex in args.examples:
+        d = run(ex, args.dt)
+        docs.append(d)
+        print(f"{ex}: default {d['default_steps']:,} steps; stability bound N_min dopri8 {d['N_min_dopri8']:,.0f}, "
+              f"tsit5 {d['N_min_tsit5']:,.0f}; kvaerno5 probe: {d['implicit_probe']}", flush=True)
+    RESULTS.mkdir(exist_ok=True)
+    atomic_write_text(RESULTS / "stiffness-bound.json", json.dumps({"doc": __doc__, "examples": docs}, indent=1) + "\n")
+    save_figure(figure(docs), RESULTS / "stiffness-bound.png")
+    print(f"wrote {RESULTS / 'stiffness-bound.json'} and .png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

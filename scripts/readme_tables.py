@@ -1,0 +1,144 @@
+"""Write the README's generated tables from the result files: ``python scripts/readme_tables.py [--check]``.
+
+Every block between ``<!-- BEGIN generated:NAME -->`` and ``<!-- END generated:NAME -->`` in
+README.md is replaced by the table NAME built from:
+
+- ``results``: benchmarks/results/results-table.json (``scripts/results_table.py``);
+- ``convergence``: benchmarks/results/convergence.json (``python -m benchmarks.convergence``);
+- ``smoothness``: benchmarks/results/smoothness-map.json (``python -m benchmarks.smoothness_map``);
+- ``stiffness``: benchmarks/results/stiffness-bound.json (``python -m benchmarks.stiffness_bound``).
+
+``--check`` exits 1 if the README is not what the result files say (nothing is written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+README = ROOT / "README.md"
+
+
+def _g(x, digits=3):
+    if x is None:
+        return "–"
+    if isinstance(x, float) and x != x:
+        return "nan"
+    return f"{x:.{digits}g}"
+
+
+def _pair(values, digits=3):
+    return ", ".join(_g(v, digits) for v in values)
+
+
+def _status(r):
+    if r["status"] == "ok":
+        return "ok"
+    return f"{r['status']} at t = {r['status_time']:.3g} s"
+
+
+def results_table(doc, group) -> str:
+    head = ("| case | t1 | status | steps | max \\|e\\|/bound | final \\|e\\| | max \\|u\\| | TV/s of v (last 3/4) "
+            "| ∫(e/μ)² | ĉ at end |")
+    lines = [head, "|" + "---|" * 10]
+    for r in (r for r in doc["rows"] if r["group"] == group):
+        lines.append(
+            f"| {r['case']} | {r['t1']:g} s | {_status(r)} | {r['num_steps']:,} | {_pair(r['max_funnel_ratio'])} | "
+            f"{_pair(r['final_abs_e'], 2)} | {_pair(r['max_abs_u'])} | {_pair(r['v_variation_rate'])} | "
+            f"{_pair(r['ISE_normalised'])} | {_pair(r['c_hat_end'] or [])} |")
+    return "\n".join(lines)
+
+
+def convergence_table(doc) -> str:
+    sig = ("y", "e", "v", "u", "x_hat")
+    head = "| example | run | steps | " + " | ".join(f"{k} max (rms)" for k in sig) + " | costs |"
+    lines = [f"Horizon {doc['horizon_s']:g} s, errors on a {doc['save_dt_s'] * 1e3:g} ms grid relative to "
+             "`ref-closed-form` (Dopri8, rtol 1e-10); `max` = max_t |a − b| / max_t |b|, `rms` the same in RMS; "
+             "costs = max over the four integrals and outputs of |a/b − 1|.", "", head, "|" + "---|" * (head.count("|") - 1)]
+    for ex, d in doc["examples"].items():
+        agree = d["reference_agreement"]
+        ref_rate = d["references"]["ref-rate"]["num_steps"]
+        lines.append(f"| {ex} | `ref-rate` (rate form (2), Dopri8 1e-10) | {ref_rate:,} | "
+                     + " | ".join(f"{agree[k + '_max']:.1e} ({agree[k + '_rms']:.1e})" for k in sig) + f" | {agree['cost_max']:.1e} |")
+        for name, r in d["candidates"].items():
+            e = r.get("vs_ref_closed_form")
+            cells = (" | ".join(f"{e[k + '_max']:.1e} ({e[k + '_rms']:.1e})" for k in sig) + f" | {e['cost_max']:.1e}") if e \
+                else " | ".join(["–"] * 6)
+            lines.append(f"| {ex} | {name} | {r['num_steps']:,} | {cells} |")
+    return "\n".join(lines)
+
+
+def smoothness_table(doc) -> str:
+    varpi = doc["varpi"]
+    head = "| example | μ∞ | K = (4+τ)/μ∞² [1/s] | " + " | ".join(f"ϖ = {v:g}" for v in varpi) + " |"
+    lines = [f"TV/s of v (max over outputs) on [{doc['window'][0]:g}, {doc['window'][1]:g}] s of a "
+             f"{doc['horizon_s']:g} s run, {doc['save_dt_s'] * 1e3:g} ms grid; in brackets ϖK.", "",
+             head, "|" + "---|" * (head.count("|") - 1)]
+    for ex, d in doc["examples"].items():
+        for mu in doc["mu_inf"]:
+            cells = []
+            for v in varpi:
+                c = next(c for c in d["cells"] if c["varpi"] == v and c["mu_inf"] == mu)
+                tv = max(c["v_variation_rate"]) if c["status"] == "ok" else c["status"]
+                cells.append(f"{_g(tv, 2)} ({c['varpi_times_K']:.2g})")
+            K = cells and next(c for c in d["cells"] if c["mu_inf"] == mu)["varpi_times_K"] / next(
+                c for c in d["cells"] if c["mu_inf"] == mu)["varpi"]
+            lines.append(f"| {ex} | {mu:g} | {K:,.0f} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def stiffness_table(doc) -> str:
+    lines = ["| example | default run (solver, rtol) | steps taken | stability bound N_min, Dopri8 | N_min, Tsit5 "
+             "| max \\|λ\\| after 1 s | Kvaerno5 from t = 3 s |", "|" + "---|" * 7]
+    for d in doc["examples"]:
+        late = max(r["max_abs_eig"] for r in d["rows"] if r["t"] >= 1.0)
+        p = d["implicit_probe"]
+        probe = f"{p['num_steps']:,} steps reach t = {p['reached_t']:.4g} s (median step {p['median_step']:.1e} s)"
+        lines.append(f"| {d['example']} | {d['solver']}, {d['rtol']:g} | {d['default_steps']:,} | {d['N_min_dopri8']:,.0f} | "
+                     f"{d['N_min_tsit5']:,.0f} | {late:,.0f} | {probe} |")
+    return "\n".join(lines)
+
+
+BUILDERS = {
+    "results-default": ("results-table.json", lambda d: results_table(d, "default")),
+    "results-choices": ("results-table.json", lambda d: results_table(d, "choices")),
+    "results-errata": ("results-table.json", lambda d: results_table(d, "errata")),
+    "convergence": ("convergence.json", convergence_table),
+    "smoothness": ("smoothness-map.json", smoothness_table),
+    "stiffness": ("stiffness-bound.json", stiffness_table),
+}
+
+
+def render(text: str) -> str:
+    def block(m):
+        name = m.group(1)
+        src, build = BUILDERS[name]
+        doc = json.loads((RESULTS / src).read_text())
+        return f"<!-- BEGIN generated:{name} (scripts/readme_tables.py from benchmarks/results/{src}) -->\n{build(doc)}\n<!-- END generated:{name} -->"
+
+    return re.sub(r"<!-- BEGIN generated:([\w-]+)[^>]*-->.*?<!-- END generated:\1 -->", block, text, flags=re.S)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true")
+    args = ap.parse_args(argv)
+    old = README.read_text()
+    new = render(old)
+    if args.check:
+        return 0 if new == old else 1
+    if new != old:
+        tmp = README.with_suffix(".md.tmp")
+        tmp.write_text(new)
+        tmp.replace(README)
+    print("README.md tables up to date" if new == old else "README.md tables rewritten")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,61 @@
+"""The default run is converged (issue 10): against a tight reference of the same formulation and
+against the independent rate formulation (2), on the first second of ex1-feasible.
+
+The full 20 s study is ``python -m benchmarks.convergence`` (README "Numerics"); this is the
+part that fits the test budget. Criterion (the issue's): max_t |a - b| / max_t |b| <= 1e-3 for
+y, e, v, u, x_hat, and |a/b - 1| <= 1e-3 for each cost integral. The default controls the
+local error to rtol 1e-9; over one second of a contracting loop the global error is a modest
+multiple of that, so 1e-3 leaves room only for the turning-point and formulation effects the
+test is there to catch (a closed form without the turning-point error estimate was 1.5e-3 off
+in u on this horizon, measured while building it).
+"""
+
+import numpy as np
+import pytest
+
+import ctrljax
+
+T1, N_SAVE = 1.0, 1001
+SIGNALS = ("y", "e", "v", "u", "x_hat")
+COSTS = ("ISE", "IAE", "ISE_normalised", "control_energy")
+
+
+def _run(*sets):
+    return ctrljax.simulate("ex1-feasible", overrides=list(sets) + [f"n_save={N_SAVE}"], t1=T1)
+
+
+def _errors(a, b):
+    out = {k: float(np.max(np.abs(getattr(a, k) - getattr(b, k))) / np.max(np.abs(getattr(b, k)))) for k in SIGNALS}
+    ca = np.array([[o[k] for k in COSTS] for o in a.metrics["outputs"]])
+    cb = np.array([[o[k] for k in COSTS] for o in b.metrics["outputs"]])
+    out["costs"] = float(np.max(np.abs(ca / cb - 1.0)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return {
+        "default": _run(),
+        "ref-closed-form": _run("solver=dopri8", "rtol=1e-11", "atol=1e-13"),
+        "ref-rate": _run("hysteresis=rate", "solver=dopri8", "rtol=1e-10", "atol=1e-12"),
+    }
+
+
+@pytest.mark.parametrize("ref", ["ref-closed-form", "ref-rate"])
+def test_default_is_converged(runs, ref):
+    assert all(r.status == "ok" for r in runs.values())
+    err = _errors(runs["default"], runs[ref])
+    assert max(err.values()) <= 1e-3, err
+
+
+def test_the_two_references_agree(runs):
+    err = _errors(runs["ref-rate"], runs["ref-closed-form"])
+    assert max(err.values()) <= 1e-3, err
+
+
+def test_closed_form_takes_fewer_steps_than_the_rate_form_at_equal_tolerance(runs):
+    rate = _run("hysteresis=rate")
+    assert rate.status == "ok"
+    assert runs["default"].metrics["num_steps"] < rate.metrics["num_steps"]
+    err = _errors(rate, runs["ref-closed-form"])
+    assert max(err.values()) <= 1e-3, err
