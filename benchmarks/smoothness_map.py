@@ -1,11 +1,10 @@
 """The evidence for the DSC filter constant varpi (issue 10): a varpi x mu_inf map of smoothness.
 
 For each example, one ``ctrljax sweep`` over a grid of varpi (all subsystems and steps) and
-mu_inf, from the paper's initial state, closed-form hysteresis, Tsit5 at the example's
-tolerances. Per cell: total variation of v per second over the last three quarters of the
-horizon (``v_variation_rate``, on a 0.5 ms save grid), max |u|, max |e|/bound, status, solver
-steps. The x axis of the figure is also shown as varpi * K with K = (4 + tau) / mu_inf^2, the
-step-1 loop gain at the funnel's final width (NOTES E5): if the smooth/chattering boundary sits
+mu_inf, from the paper's initial state, closed-form hysteresis, Tsit5 at rtol 1e-6 (``SOLVER``).
+Per cell: total variation of v per second over the last three quarters of the horizon
+(``v_variation_rate``, on a 0.5 ms save grid), max |u|, max |e|/bound, status, solver steps.
+The x axis of the figure is also shown as varpi * K with K = (4 + tau) / mu_inf^2, the step-1 loop gain at the funnel's final width (NOTES E5): if the smooth/chattering boundary sits
 at one value of varpi * K for every mu_inf, the rule "varpi = kappa / K" is confirmed.
 
     python -m benchmarks.smoothness_map [--horizon 8] [--out out/smoothness-map]
@@ -31,19 +30,23 @@ RESULTS = Path(__file__).resolve().parent / "results"
 VARPI = [3e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2]
 MU_INF = [0.015, 0.025, 0.05]
 EXAMPLES = ("ex1-feasible", "ex2")
+#: The map classifies TV/s of ~1 (smooth) against 1e3-1e4 (limit cycle); Tsit5 at rtol 1e-6 does
+#: that at a fraction of the default's cost in the chattering cells (the default solver and
+#: tolerance are what the convergence study checks, at the chosen constants).
+SOLVER = {"solver": "tsit5", "rtol": 1e-6, "atol": 1e-8}
 
 
 def sweep_config(example: str, horizon: float, varpi, mu_inf, save_dt: float) -> dict:
     return {
         "sweep": {"description": f"{example}: varpi x mu_inf smoothness map", "example": example,
                   "controller": "paper", "seed": 0, "chunk": len(varpi) * len(mu_inf), "trajectories": False},
-        "set": {"t1": horizon, "n_save": int(round(horizon / save_dt)) + 1, "max_steps": 1_000_000},
+        "set": {"t1": horizon, "n_save": int(round(horizon / save_dt)) + 1, "max_steps": 1_000_000, **SOLVER},
         "axes": {"varpi": {"kind": "grid", "values": list(varpi)}, "mu_inf": {"kind": "grid", "values": list(mu_inf)}},
     }
 
 
 def run(horizon: float, out: Path, varpi=VARPI, mu_inf=MU_INF, save_dt=5e-4, examples=EXAMPLES) -> dict:
-    doc = {"horizon_s": horizon, "save_dt_s": save_dt, "window": [horizon / 4, horizon],
+    doc = {"horizon_s": horizon, "save_dt_s": save_dt, "window": [horizon / 4, horizon], "solver": SOLVER,
            "varpi": list(varpi), "mu_inf": list(mu_inf), "examples": {}}
     for ex in examples:
         t0 = time.perf_counter()

@@ -2,7 +2,7 @@
 
 Along each example's default 20 s run, every 0.1 s: the eigenvalues lambda_i of the Jacobian of
 the vector field (jax.jacfwd), and the largest step h_max(t) with |R(h lambda_i)| <= 1 for every
-i, R the stability function of the solver's Butcher tableau, R(z) = 1 + z b^T (I - z A)^{-1} 1.
+i with Re lambda_i < 0, R the stability function of the solver's Butcher tableau, R(z) = 1 + z b^T (I - z A)^{-1} 1.
 No explicit Runge-Kutta step longer than h_max(t) is stable there, so
 N_min = int_0^T dt / h_max(t) bounds the number of accepted steps from below, whatever the
 tolerance. Printed next to the steps the run took. Implicit solvers are not bounded this way,
@@ -53,8 +53,10 @@ def stability_function(tableau):
 
 
 def max_stable_step(R, eigenvalues, h_hi=1.0):
-    """Largest h (to 1 %) with |R(h lambda)| <= 1 for all eigenvalues, scanning h upwards."""
-    lam = eigenvalues[np.abs(eigenvalues) > 1e-9]
+    """Largest h (to 1 %) with |R(h lambda)| <= 1 for every decaying mode (Re lambda < 0),
+    scanning h upwards. Growing modes (Re lambda >= 0, where the exact solution grows as well)
+    do not bound the step this way and are left out."""
+    lam = eigenvalues[(np.abs(eigenvalues) > 1e-9) & (eigenvalues.real < 0)]
     if lam.size == 0:
         return h_hi
     h = 1e-9
