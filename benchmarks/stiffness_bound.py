@@ -5,7 +5,9 @@ the vector field (jax.jacfwd), and the largest step h_max(t) with |R(h lambda_i)
 i with Re lambda_i < 0, R the stability function of the solver's Butcher tableau, R(z) = 1 + z b^T (I - z A)^{-1} 1.
 No explicit Runge-Kutta step longer than h_max(t) is stable there, so
 N_min = int_0^T dt / h_max(t) bounds the number of accepted steps from below, whatever the
-tolerance. Printed next to the steps the run took. Implicit solvers are not bounded this way,
+tolerance. Also int_0^T max_i |lambda_i| dt, the number of time constants of the fastest mode in
+the horizon: where the solution has content on that time scale (the loop acts at its own
+bandwidth), an accurate solver needs about one step per time constant, stable or not. Printed next to the steps the run took. Implicit solvers are not bounded this way,
 but diffrax's Kvaerno5 is measured on the same run from t = 3 s: its Newton iteration does not
 converge at useful steps (the control law's sensitivity to y is ~1e7: NOTES E5), see the output.
 
@@ -94,6 +96,9 @@ def run(example: str, dt: float, solver_names=("dopri8", "tsit5")) -> dict:
     for name in solver_names:
         h = np.array([r[f"h_max_{name}"] for r in rows])
         out[f"N_min_{name}"] = float(np.trapezoid(1.0 / h, t))
+    # how many time constants of the fastest mode the horizon holds: an accurate solve of a
+    # solution that has content on that time scale needs about one step per time constant
+    out["fast_time_constants"] = float(np.trapezoid([r["max_abs_eig"] for r in rows], t))
     out["implicit_probe"] = implicit_probe(loop, params, y_at(int(round(3.0 / dt))), 3.0)
     return out
 

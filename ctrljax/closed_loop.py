@@ -146,7 +146,8 @@ class ClosedLoop(eqx.Module):
         """(control terms, dv/dt, state derivative without du/dt): dv/dt is the exact
         directional derivative of the control law along the vector field (forward-mode AD)."""
         terms, control_tangent = jax.linearize(lambda tt, yy: self.control(tt, yy, params), t, y)
-        dy = self._rates_without_u(t, y, params, terms)
+        y_u = eqx.tree_at(lambda s: s.u, y, self.hysteresis_output(t, y, params, terms.v))  # u(t) in either form
+        dy = self._rates_without_u(t, y_u, params, terms)
         v_dot = control_tangent(jnp.ones_like(t), dy).v
         return terms, v_dot, dy
 

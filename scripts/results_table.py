@@ -21,6 +21,9 @@ from ctrljax.io import atomic_write_text
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "benchmarks" / "results" / "results-table.json"
 
+#: the defaults before issue 10
+PREVIOUS = ["varpi=0.01", "mu_inf=0.015", "hysteresis=rate", "solver=tsit5", "rtol=1e-6", "atol=1e-8"]
+
 #: (group, label, example, controller, overrides)
 CASES = [
     ("default", "ex1-feasible / paper (NG + PPC)", "ex1-feasible", "paper", []),
@@ -29,11 +32,11 @@ CASES = [
     ("default", "ex2 / paper (NG + PPC)", "ex2", "paper", []),
     ("default", "ex2 / LF-PPC", "ex2", "lf-ppc", []),
     ("default", "ex2 / LF-DSC", "ex2", "lf-dsc", []),
-    ("choices", "ex1-feasible, previous default varpi = 0.01, mu_inf = 0.015 (E11: limit cycle)", "ex1-feasible", "paper",
-     ["varpi=0.01", "mu_inf=0.015"]),
+    ("choices", "ex1-feasible, previous default: varpi = 0.01, mu_inf = 0.015, rate form, Tsit5 1e-6 (E11: limit cycle)",
+     "ex1-feasible", "paper", PREVIOUS),
     ("choices", "ex1-feasible, mu_inf = 0.015 (the formula, E10) with the rule varpi = 4.5e-5", "ex1-feasible", "paper",
      ["mu_inf=0.015", "varpi=4.5e-5"]),
-    ("choices", "ex2, previous default varpi = 0.01, mu_inf = 0.015", "ex2", "paper", ["varpi=0.01", "mu_inf=0.015"]),
+    ("choices", "ex2, previous default (as above)", "ex2", "paper", PREVIOUS),
     ("choices", "ex1 as printed (reference not trackable after 1.22 s, E6)", "ex1", "paper", []),
     ("errata", "ex1-feasible, c_hat law printed (59), c_hat0 = 0.05", "ex1-feasible", "paper", ["c_hat_law=printed", "c_hat0=0.05"]),
     ("errata", "ex1-feasible, output-error law, c_hat0 = 0.05", "ex1-feasible", "paper", ["c_hat_law=output-error", "c_hat0=0.05"]),
