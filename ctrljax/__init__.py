@@ -6,7 +6,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 from .basis import rbf_basis
-from .closed_loop import ClosedLoop, State
+from .closed_loop import ClosedLoop, MemoryRefresh, State
 from .config import Config, load_config, param_table
 from .controller import ControlTerms, control_law
 from .examples import EXAMPLES, Example, get_example, register_example
@@ -16,7 +16,7 @@ from .hysteresis import backlash_closed_form, backlash_from_memory, backlash_rat
 from .observer import is_hurwitz, lyapunov_P, observer_matrix
 from .params import Options, ParameterError
 from .plant import NonstrictFeedbackPlant
-from .simulate import STATUS_NAMES, RawSolution, SimulationResult, make_loop, simulate, solve_closed_loop
+from .simulate import STATUS_NAMES, RawSolution, SimulationResult, make_loop, simulate, solve_closed_loop, variation_rate
 
 __version__ = "0.1.0"
 

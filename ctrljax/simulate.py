@@ -32,6 +32,7 @@ __all__ = [
     "solve_closed_loop",
     "simulate",
     "SimulationResult",
+    "variation_rate",
 ]
 
 #: run status codes (the order is the code)

@@ -172,3 +172,17 @@ def eqx_tree_at(y, **fields):
 
     names = list(fields)
     return eqx.tree_at(lambda s: [getattr(s, n) for n in names], y, [fields[n] for n in names])
+
+
+def test_variation_rate_matches_closed_form():
+    # v = sin(w t) on [0, 4 pi / w]: over the last three quarters, [pi/w, 4 pi/w], it sweeps three
+    # half-periods, each of total variation 2, in 3 pi / w seconds: TV/s = 2 w / pi. On a grid that
+    # hits the extrema exactly the sum of |dv| is exact up to rounding.
+    w = 3.0
+    t = np.linspace(0.0, 4 * np.pi / w, 4001)
+    v = np.stack([np.sin(w * t), 2 * np.sin(w * t)], axis=1)
+    np.testing.assert_allclose(ctrljax.variation_rate(t, v), [2 * w / np.pi, 4 * w / np.pi], rtol=1e-9)
+    v_bad = v.copy()
+    v_bad[-5, 1] = np.nan
+    out = ctrljax.variation_rate(t, v_bad)
+    assert np.isfinite(out[0]) and np.isnan(out[1])
