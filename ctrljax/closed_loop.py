@@ -15,25 +15,24 @@ Only y = x_{m,1} of the plant reaches the controller. The hysteresis (2) has two
   derivative; the law never reads u, so there is no circularity). The independent second
   formulation, used by the reference runs.
 
-Why two: near e = 0 the control law's sensitivity to y is ~(4 + tau)/(mu_inf^2 varpi) (NOTES E5),
-~1e8 at the default constants, so dv/dt evaluated at a Runge-Kutta stage amplifies the stage's
-rounding and truncation errors by that factor, and the step-size controller, which sees them in
-u, takes 3-9x more steps than the rest of the state needs (benchmarks/README.md, "hysteresis
-formulation"). The closed form uses v itself, which is only as sensitive as the state.
+Why two: near e = 0 the control law's sensitivity to y is ~(4 + tau)/(mu_inf^2 varpi c_hat)
+(NOTES E5), ~1e6 at the default constants, so dv/dt evaluated at a Runge-Kutta stage amplifies
+the stage's rounding and truncation errors by that factor, and the step-size controller, which sees them in
+u, takes several times more steps than the rest of the state needs (README "Numerics", the
+convergence table). The closed form uses v itself, which is only as sensitive as the state.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 from .controller import ControlTerms, control_law, c_hat_rate, observer_nn_terms
 from .funnel import funnel_bounds, performance_mu
-import diffrax
-
 from .hysteresis import backlash_from_memory, backlash_rate
 from .observer import observer_rhs
 from .params import Options

@@ -27,8 +27,8 @@ def backlash_rate(v, v_dot, u, rho, c, D):
 def backlash_closed_form(v, v0, u0, rho, c, D, direction):
     """u(v) of eq. (3) on a monotone segment starting at (v0, u0); direction = sign(dv/dt)."""
     s = jnp.sign(direction)
-    decay = jnp.exp(-rho * s * (v - v0))
-    return c * v + (u0 - c * v0) * decay + (D - c) / (rho * s) * (1.0 - decay)
+    x = -rho * s * (v - v0)
+    return c * v + (u0 - c * v0) * jnp.exp(x) - (D - c) / (rho * s) * jnp.expm1(x)
 
 
 def backlash_from_memory(v, v_mem, u_mem, rho, c, D):
@@ -40,8 +40,4 @@ def backlash_from_memory(v, v_mem, u_mem, rho, c, D):
     turns back is followed segment by segment; this replaces the rate |dv/dt| of (2) by
     differences of v, which the control law gives directly.
     """
-    dv = v - v_mem
-    s = jnp.where(dv >= 0, 1.0, -1.0)
-    decay = jnp.exp(-rho * jnp.abs(dv))
-    one_minus_decay = -jnp.expm1(-rho * jnp.abs(dv))
-    return c * v + (u_mem - c * v_mem) * decay + (D - c) * s * one_minus_decay / rho
+    return backlash_closed_form(v, v_mem, u_mem, rho, c, D, jnp.where(v >= v_mem, 1.0, -1.0))

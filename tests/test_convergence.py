@@ -10,14 +10,17 @@ test is there to catch (a closed form without the turning-point error estimate w
 in u on this horizon, measured while building it).
 """
 
-import numpy as np
+import sys
+from pathlib import Path
+
 import pytest
 
 import ctrljax
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # `benchmarks` lives at the repo root
+from benchmarks.convergence import SIGNALS, errors  # noqa: E402  (the 20 s study's own error measure)
+
 T1, N_SAVE = 1.0, 1001
-SIGNALS = ("y", "e", "v", "u", "x_hat")
-COSTS = ("ISE", "IAE", "ISE_normalised", "control_energy")
 
 
 def _run(*sets):
@@ -25,11 +28,9 @@ def _run(*sets):
 
 
 def _errors(a, b):
-    out = {k: float(np.max(np.abs(getattr(a, k) - getattr(b, k))) / np.max(np.abs(getattr(b, k)))) for k in SIGNALS}
-    ca = np.array([[o[k] for k in COSTS] for o in a.metrics["outputs"]])
-    cb = np.array([[o[k] for k in COSTS] for o in b.metrics["outputs"]])
-    out["costs"] = float(np.max(np.abs(ca / cb - 1.0)))
-    return out
+    """max-norm errors per signal and the largest cost-integral error (the issue's criterion)."""
+    err = errors(a, b)
+    return {**{k: err[f"{k}_max"] for k in SIGNALS}, "costs": err["cost_max"]}
 
 
 @pytest.fixture(scope="module")
