@@ -8,10 +8,11 @@ STAMP := $(VENV)/.installed
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml
+# constraints.txt pins every dependency to the versions the README's numbers were measured with
+$(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[test]'
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -30,7 +31,7 @@ bench-quick: $(STAMP)
 	$(PY) -m benchmarks.run --quick
 
 notebooks: $(STAMP)
-	$(PY) -m pip install -q -e '.[notebooks]' jupyterlab
+	$(PY) -m pip install -q -c constraints.txt -e '.[notebooks]' jupyterlab
 	$(VENV)/bin/jupyter lab notebooks/
 
 clean:

@@ -1,42 +1,79 @@
 """ctrljax: a JAX differentiable simulator of adaptive NN prescribed-performance control
-(observer-based DSC for nonstrict-feedback MIMO systems with backlash-like hysteresis)."""
+(observer-based DSC for nonstrict-feedback MIMO systems with backlash-like hysteresis).
 
-import jax
+Re-exports only, loaded on first use (PEP 562): ``import ctrljax`` imports neither JAX nor
+matplotlib, so ``ctrljax --help`` and ``--version`` answer at once. Reaching a numerical name
+switches JAX to float64 first (``ctrljax/_float64.py``; README, "Float64").
+"""
 
-jax.config.update("jax_enable_x64", True)
+import importlib
+import sys
+import types
+from importlib.metadata import PackageNotFoundError, version as _dist_version
 
-from .basis import rbf_basis
-from .closed_loop import ClosedLoop, MemoryRefresh, State
-from .config import Config, load_config, param_table
-from .controller import ControlTerms, control_law
-from .examples import EXAMPLES, Example, get_example, register_example
-from .funnel import error_transform, funnel_bounds, performance_mu
-from .gain import gain_C, gain_C_d, gain_C_f, gain_C_h_plus
-from .hysteresis import backlash_closed_form, backlash_from_memory, backlash_rate
-from .observer import is_hurwitz, lyapunov_P, observer_matrix
-from .params import Options, ParameterError
-from .plant import NonstrictFeedbackPlant
-from .simulate import STATUS_NAMES, RawSolution, SimulationResult, make_loop, simulate, solve_closed_loop, variation_rate
+try:
+    __version__ = _dist_version("ctrljax")  # the one place: pyproject.toml's [project] version
+except PackageNotFoundError:  # a source tree that was never installed
+    __version__ = "0+unknown"
 
-__version__ = "0.1.0"
+#: public name -> module that defines it
+_EXPORTS = {
+    "rbf_basis": "basis",
+    "ClosedLoop": "closed_loop", "MemoryRefresh": "closed_loop", "State": "closed_loop",
+    "Config": "config", "load_config": "config", "param_table": "config",
+    "ControlTerms": "controller", "control_law": "controller",
+    "EXAMPLES": "examples", "Example": "examples", "get_example": "examples", "register_example": "examples",
+    "FeasibilityReport": "feasibility", "reference_feasibility": "feasibility",
+    "error_transform": "funnel", "funnel_bounds": "funnel", "performance_mu": "funnel",
+    "gain_C": "gain", "gain_C_d": "gain", "gain_C_f": "gain", "gain_C_h_plus": "gain",
+    "backlash_closed_form": "hysteresis", "backlash_from_memory": "hysteresis", "backlash_rate": "hysteresis",
+    "is_hurwitz": "observer", "lyapunov_P": "observer", "observer_matrix": "observer",
+    "Options": "params", "ParameterError": "params",
+    "NonstrictFeedbackPlant": "plant",
+    "STATUS_NAMES": "simulate", "RawSolution": "simulate", "SimulationResult": "simulate", "make_loop": "simulate",
+    "simulate": "simulate", "solve_closed_loop": "simulate", "variation_rate": "simulate",
+    "load_results": "sweep", "load_sweep": "sweep", "run_sweep": "sweep",
+    "tune": "tune",
+    "Explorer": "notebook", "LiveObjective": "notebook", "smoke_mode": "notebook",
+}
+#: submodules reachable as attributes (``ctrljax.plots``, ``ctrljax.sweep``)
+_MODULES = (
+    "analysis", "basis", "cli", "closed_loop", "config", "controller", "examples", "feasibility", "funnel", "gain",
+    "hysteresis", "io", "notebook", "observer", "params", "plant", "plots", "sampling", "sweep",
+)
+#: names of functions that are also module names: the attribute is the function
+_FUNCTIONS_NAMED_LIKE_MODULES = ("simulate", "tune")
 
-# tools on top of the closed loop (import xarray / optax lazily inside where heavy)
-from .feasibility import FeasibilityReport, reference_feasibility
-from .sweep import load_results, load_sweep, run_sweep
-from .tune import tune
-
-# matplotlib-backed parts load on first use (PEP 562), so `import ctrljax` (CLI, sweeps) stays
-# free of matplotlib's ~0.5 s import: ctrljax.plots, ctrljax.analysis, ctrljax.notebook and
-# the notebook helpers re-exported below
-_LAZY_MODULES = ("analysis", "notebook", "plots")
-_LAZY_NAMES = {"Explorer": "notebook", "LiveObjective": "notebook", "smoke_mode": "notebook"}
+__all__ = sorted(_EXPORTS) + ["__version__"]
 
 
 def __getattr__(name):
-    import importlib
+    if name in _EXPORTS:
+        from . import _float64  # noqa: F401  before any numerics load
 
-    if name in _LAZY_MODULES:
-        return importlib.import_module(f".{name}", __name__)
-    if name in _LAZY_NAMES:
-        return getattr(importlib.import_module(f".{_LAZY_NAMES[name]}", __name__), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    elif name in _MODULES:
+        from . import _float64  # noqa: F401
+
+        value = importlib.import_module(f".{name}", __name__)
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS) | set(_MODULES))
+
+
+class _Package(types.ModuleType):
+    """Keeps ``ctrljax.simulate`` / ``ctrljax.tune`` the functions: importing the module of the
+    same name sets the package attribute to the module, which is ignored here."""
+
+    def __setattr__(self, name, value):
+        if name in _FUNCTIONS_NAMED_LIKE_MODULES and isinstance(value, types.ModuleType):
+            return
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package

@@ -1,14 +1,14 @@
-"""Command line: ``ctrljax simulate | params | feasibility`` (+ ``sweep``, ``tune`` where installed).
+"""Command line: ``ctrljax simulate | params | feasibility | sweep | tune``.
 
 Bad input exits with code 2 and one line naming the parameter, the value and the fix; an
 output folder is written through a temporary sibling and renamed, so nothing partial is left.
+Building the parser imports nothing heavy: JAX, the sweep and the tuner load inside the
+sub-command that needs them, so ``--help`` and ``--version`` answer at once.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
-import importlib.util
 import json
 import os
 import shutil
@@ -17,9 +17,6 @@ import tempfile
 from pathlib import Path
 
 from .params import CONTROLLERS, ParameterError
-
-#: modules that add their own sub-command through ``add_cli(subparsers)``
-PLUGIN_MODULES = ("ctrljax.sweep", "ctrljax.tune")
 
 
 class CLIError(Exception):
@@ -138,8 +135,43 @@ def cmd_feasibility(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from .sweep import run_sweep
+
+    if args.chunk is not None and args.chunk <= 0:
+        raise ParameterError(f"--chunk {args.chunk}: must be an integer >= 1 (runs per vmapped solve)")
+    run_sweep(args.config, args.out, resume=args.resume, chunk=args.chunk, devices=args.devices, progress=not args.no_progress,
+              plots=not args.no_plots)
+    print(f"wrote {args.out}/results.nc, summary.json" + ("" if args.no_plots else " and plots/"))
+    return 0
+
+
+def cmd_tune(args) -> int:
+    from .tune import tune
+
+    res = tune(args.config, args.out, resume=args.resume, progress=not args.no_progress,
+               baseline=False if args.no_baseline else None)
+    v = res.metrics["validation"]
+    print(f"ctrljax tune: {res.stop_reason}")
+    print(
+        f"validation objective {v['before']['objective']:.4g} -> {v['after']['objective']:.4g}; "
+        f"ISE_normalised {v['before']['ISE_normalised']:.4g} -> {v['after']['ISE_normalised']:.4g} "
+        f"({v['change']['ISE_normalised_pct']:+.1f}%); max|u| {v['before']['max_abs_u']:.4g} -> "
+        f"{v['after']['max_abs_u']:.4g} ({v['change']['max_abs_u_pct']:+.1f}%)"
+    )
+    if res.cma is not None:
+        c = res.metrics["comparison"]
+        print(f"CMA-ES: final validation objective {c['cma_final_val_objective']:.4g} after {c['cma_sims']} simulations; "
+              f"gradient reached it after {c['gradient_sims_to_reach_cma']} simulations")
+    print(f"wrote {res.out_dir}/tuned.toml, history.json, history.csv, metrics.json, figures")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     parser = _Parser(prog="ctrljax", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"ctrljax {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p = sub.add_parser("simulate", help="run one closed loop (or all three controllers) and write results")
     _add_common(p)
@@ -155,9 +187,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--t1", type=float, default=None)
     p.add_argument("--out", default=None)
     p.set_defaults(func=cmd_feasibility)
-    for name in PLUGIN_MODULES:
-        if importlib.util.find_spec(name) is not None:
-            importlib.import_module(name).add_cli(sub)
+    p = sub.add_parser("sweep", help="batched Monte Carlo / grid sweep from a TOML config (see docs/sweeps.md)")
+    p.add_argument("config", help="sweep config TOML (see sweeps/)")
+    p.add_argument("--out", required=True, help="output folder (refused if it exists, unless --resume)")
+    p.add_argument("--resume", action="store_true", help="continue a sweep in --out, skipping finished chunks")
+    p.add_argument("--chunk", type=int, default=None, help="runs per vmapped solve (default: [sweep].chunk or 64)")
+    p.add_argument("--devices", type=int, default=None, help="number of local JAX devices to shard over (default: all)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.set_defaults(func=cmd_sweep)
+    p = sub.add_parser("tune", help="tune design parameters by gradient through diffrax (optax), with a CMA-ES baseline")
+    p.add_argument("config", help="tuning config TOML (see sweeps/tune_ex1_feasible.toml)")
+    p.add_argument("--out", required=True, help="output folder (checkpoint, history, tuned.toml, figures)")
+    p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
+    p.add_argument("--no-baseline", action="store_true", help="skip the CMA-ES baseline even if the config asks for it")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_tune)
     return parser
 
 

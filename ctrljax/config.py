@@ -16,6 +16,7 @@ from typing import Any, Iterable, Mapping, Optional
 
 import numpy as np
 
+from . import _float64  # noqa: F401  (ctrljax computes in float64; README, "Float64")
 from .examples import Example, get_example
 from .observer import is_hurwitz
 from .params import (

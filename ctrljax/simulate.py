@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _float64  # noqa: F401  (ctrljax computes in float64; README, "Float64")
 from .closed_loop import COST_NAMES, ClosedLoop, MemoryRefresh, State
 from .config import Config, load_config
 from .funnel import funnel_bounds, performance_mu

@@ -51,6 +51,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _float64  # noqa: F401  (ctrljax computes in float64; README, "Float64")
 from .closed_loop import COST_NAMES, ClosedLoop
 from .config import Config, load_config, validate
 from .funnel import funnel_bounds, performance_mu
@@ -59,7 +60,7 @@ from .params import OPTION_FIELDS, ParameterError
 from .sampling import Axis, build_design, parse_axis
 from .simulate import STATUS_NAMES, make_loop, solve_closed_loop, variation_rate
 
-__all__ = ["SweepSpec", "load_sweep", "run_sweep", "add_cli", "SweepInterrupted", "METRIC_NAMES"]
+__all__ = ["SweepSpec", "load_sweep", "run_sweep", "SweepInterrupted", "METRIC_NAMES"]
 
 SWEEP_KEYS = {
     "example": "base example: ex1 | ex1-feasible | ex2",
@@ -783,27 +784,3 @@ def write_plots(ds, spec: SweepSpec, plot_dir: Path) -> list[Path]:
         if len(ds["run"]) >= 3:
             paths.append(save_figure(analysis.sensitivity_figure(ds), plot_dir / "sensitivity.png"))
     return paths
-
-
-# ----------------------------------------------------------------------------------------
-# CLI
-# ----------------------------------------------------------------------------------------
-def add_cli(subparsers) -> None:
-    p = subparsers.add_parser("sweep", help="batched Monte Carlo / grid sweep from a TOML config (see docs/sweeps.md)")
-    p.add_argument("config", help="sweep config TOML (see sweeps/)")
-    p.add_argument("--out", required=True, help="output folder (refused if it exists, unless --resume)")
-    p.add_argument("--resume", action="store_true", help="continue a sweep in --out, skipping finished chunks")
-    p.add_argument("--chunk", type=int, default=None, help="runs per vmapped solve (default: [sweep].chunk or 64)")
-    p.add_argument("--devices", type=int, default=None, help="number of local JAX devices to shard over (default: all)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--no-plots", action="store_true", help="skip the figures")
-    p.set_defaults(func=cmd_sweep)
-
-
-def cmd_sweep(args) -> int:
-    if args.chunk is not None and args.chunk <= 0:
-        raise ParameterError(f"--chunk {args.chunk}: must be an integer >= 1 (runs per vmapped solve)")
-    run_sweep(args.config, args.out, resume=args.resume, chunk=args.chunk, devices=args.devices, progress=not args.no_progress,
-              plots=not args.no_plots)
-    print(f"wrote {args.out}/results.nc, summary.json" + ("" if args.no_plots else " and plots/"))
-    return 0

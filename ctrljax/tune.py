@@ -15,7 +15,6 @@ per-term values, each divided by its value at the initial parameters on the trai
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import io as _io
@@ -33,6 +32,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _float64  # noqa: F401  (ctrljax computes in float64; README, "Float64")
+from ._optional import require
 from .config import Config, load_config, validate
 from .io import atomic_write_bytes, atomic_write_text
 from .observer import is_hurwitz
@@ -49,7 +50,6 @@ __all__ = [
     "build_setup",
     "tune",
     "cma_baseline",
-    "add_cli",
 ]
 
 #: objective terms, in the order of the weight vector
@@ -613,7 +613,7 @@ class Problem:
 
 # ----------------------------------------------------------------------------- optimiser
 def make_optimizer(settings: TuneSettings):
-    import optax
+    optax = require("optax", "tune", "tuning")
 
     if settings.lr_schedule == "cosine":
         lr = optax.cosine_decay_schedule(settings.learning_rate, settings.iterations, alpha=settings.lr_final_fraction)
@@ -693,9 +693,12 @@ def tune(
     the history record) and every CMA-ES generation (``stage="cma"``); e.g.
     :class:`ctrljax.notebook.LiveObjective` redraws a plot of the objective in Jupyter.
     """
-    import optax
-
+    optax = require("optax", "tune", "tuning")
+    require("tomli_w", "tune", "writing tuned.toml")  # checked now, not after the run
     setup = build_setup(config)
+    run_cma = (setup.settings.cma_evaluations > 0) if baseline is None else baseline
+    if run_cma:
+        require("cma", "tune", "the CMA-ES baseline")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     s = setup.settings
@@ -798,7 +801,6 @@ def tune(
     metrics.update(stop_reason=stop_reason, best_iteration=state["best_iteration"], best_val_objective=state["best_val"],
                    n_sims_gradient=prob.n_sims, wall_s_gradient=state.get("wall_s", 0.0), adjoint=prob.adjoint)
     result = TuneResult(params=tuned, z=best_z, history=history, stop_reason=stop_reason, out_dir=out, metrics=metrics)
-    run_cma = (s.cma_evaluations > 0) if baseline is None else baseline
     if run_cma:
         result.cma = cma_baseline(prob, z0, s, out, progress, callback)
         metrics["cma"] = {k: v for k, v in result.cma.items() if k != "history"}
@@ -843,7 +845,7 @@ def write_tuned_toml(path, setup: TuneSetup, tuned: dict, info: Optional[dict] =
     """Tuned parameters as a TOML for ``ctrljax simulate --config`` (and sweeps): one section
     ``[tuned]`` with full arrays; the options the tuning changed (controller, c_hat_law) in
     ``[options]``; horizon and tolerances are left to the example."""
-    import tomli_w
+    tomli_w = require("tomli_w", "tune", "writing tuned.toml")
 
     ex_default = load_config(setup.cfg.example.name)
     doc = {}
@@ -940,7 +942,7 @@ def _before_after(prob: Problem, z0, z1, dense: bool = True) -> dict:
 def cma_baseline(prob: Problem, z0, settings: TuneSettings, out: Optional[Path] = None, progress: bool = False,
                  callback: Optional[Callable[[str, dict], None]] = None) -> dict:
     """CMA-ES (``cma``) on the same objective, parametrisation and training batch."""
-    import cma
+    cma = require("cma", "tune", "the CMA-ES baseline")
 
     start_sims = prob.n_sims
     es = cma.CMAEvolutionStrategy(
@@ -1098,33 +1100,3 @@ def finite_difference_check(setup_or_config, z=None, h: float = 1e-4, which: str
         fd[i] = (prob.objective(z + e)["J"] - prob.objective(z - e)["J"]) / (2 * h)
     rel = np.linalg.norm(g - fd) / max(np.linalg.norm(fd), 1e-300)
     return dict(grad=g, fd=fd, rel_error=float(rel), objective=float(aux["J"]))
-
-
-# ----------------------------------------------------------------------------- CLI
-def add_cli(subparsers) -> None:
-    p = subparsers.add_parser("tune", help="tune design parameters by gradient through diffrax (optax), with a CMA-ES baseline")
-    p.add_argument("config", help="tuning config TOML (see sweeps/tune_ex1_feasible.toml)")
-    p.add_argument("--out", required=True, help="output folder (checkpoint, history, tuned.toml, figures)")
-    p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
-    p.add_argument("--no-baseline", action="store_true", help="skip the CMA-ES baseline even if the config asks for it")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_tune)
-
-
-def _cmd_tune(args) -> int:
-    res = tune(args.config, args.out, resume=args.resume, progress=not args.no_progress,
-               baseline=False if args.no_baseline else None)
-    v = res.metrics["validation"]
-    print(f"ctrljax tune: {res.stop_reason}")
-    print(
-        f"validation objective {v['before']['objective']:.4g} -> {v['after']['objective']:.4g}; "
-        f"ISE_normalised {v['before']['ISE_normalised']:.4g} -> {v['after']['ISE_normalised']:.4g} "
-        f"({v['change']['ISE_normalised_pct']:+.1f}%); max|u| {v['before']['max_abs_u']:.4g} -> "
-        f"{v['after']['max_abs_u']:.4g} ({v['change']['max_abs_u_pct']:+.1f}%)"
-    )
-    if res.cma is not None:
-        c = res.metrics["comparison"]
-        print(f"CMA-ES: final validation objective {c['cma_final_val_objective']:.4g} after {c['cma_sims']} simulations; "
-              f"gradient reached it after {c['gradient_sims_to_reach_cma']} simulations")
-    print(f"wrote {res.out_dir}/tuned.toml, history.json, history.csv, metrics.json, figures")
-    return 0
