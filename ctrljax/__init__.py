@@ -30,7 +30,8 @@ _EXPORTS = {
     "is_hurwitz": "observer", "lyapunov_P": "observer", "observer_matrix": "observer",
     "Options": "params", "ParameterError": "params",
     "NonstrictFeedbackPlant": "plant",
-    "STATUS_NAMES": "simulate", "RawSolution": "simulate", "SimulationResult": "simulate", "make_loop": "simulate",
+    "RunStatus": "status", "STATUS_NAMES": "status", "STATUS_MESSAGES": "status",
+    "RawSolution": "simulate", "SimulationResult": "simulate", "make_loop": "simulate",
     "simulate": "simulate", "solve_closed_loop": "simulate", "variation_rate": "simulate",
     "load_results": "sweep", "load_sweep": "sweep", "run_sweep": "sweep",
     "tune": "tune",
@@ -39,7 +40,7 @@ _EXPORTS = {
 #: submodules reachable as attributes (``ctrljax.plots``, ``ctrljax.sweep``)
 _MODULES = (
     "analysis", "basis", "cli", "closed_loop", "config", "controller", "examples", "feasibility", "funnel", "gain",
-    "hysteresis", "io", "notebook", "observer", "params", "plant", "plots", "sampling", "sweep",
+    "hysteresis", "io", "metrics", "notebook", "observer", "params", "plant", "plots", "sampling", "status", "sweep",
 )
 #: names of functions that are also module names: the attribute is the function
 _FUNCTIONS_NAMED_LIKE_MODULES = ("simulate", "tune")

@@ -69,10 +69,13 @@ def cmd_simulate(args) -> int:
         figures = write_figures(results, staging)
         _commit_dir(staging, out)
         print(f"wrote {out}/trajectory.npz, metrics.json and {len(figures)} figures")
-        return 0
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
+    failed = [res for res in results.values() if not res.success]
+    for res in failed:
+        print(f"ctrljax: {res.options.controller}: {res.status}: {res.status_message}", file=sys.stderr)
+    return 1 if (args.strict and failed) else 0
 
 
 def _print_summary(res) -> None:
@@ -178,6 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", default="paper", choices=list(CONTROLLERS) + ["all"])
     p.add_argument("--t1", type=float, default=None, help="horizon in seconds (default: the example's, 20 s)")
     p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--strict", action="store_true", help="exit 1 when a run did not end ok (results are still written)")
     p.set_defaults(func=cmd_simulate)
     p = sub.add_parser("params", help="list every parameter with its value and meaning")
     _add_common(p)

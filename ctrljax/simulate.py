@@ -2,7 +2,7 @@
 
 ``solve_closed_loop(loop, params, ts)`` is the pure, jittable, vmappable core used by
 ``simulate``, sweeps and tuning: it returns a :class:`RawSolution` (states at ``ts``,
-final time, status code, step count). ``simulate(...)`` wraps it for one run and returns a
+final time, a :class:`~ctrljax.status.RunStatus`, step count). ``simulate(...)`` wraps it for one run and returns a
 :class:`SimulationResult` with labelled numpy arrays, the status and the metrics.
 """
 
@@ -24,9 +24,10 @@ from .closed_loop import COST_NAMES, ClosedLoop, MemoryRefresh, State
 from .config import Config, load_config
 from .funnel import funnel_bounds, performance_mu
 from .params import Options
+from .status import STATUS_MESSAGES, STATUS_NAMES, RunStatus
 
 __all__ = [
-    "STATUS_NAMES",
+    "STATUS_NAMES",  # re-exported from ctrljax.status (older imports read it here)
     "RawSolution",
     "make_loop",
     "make_solver",
@@ -36,17 +37,18 @@ __all__ = [
     "variation_rate",
 ]
 
-#: run status codes (the order is the code)
-STATUS_NAMES = ("ok", "funnel_violated", "non_finite", "max_steps", "infeasible_start", "solver_failed", "diverged")
-
-
 class RawSolution(eqx.Module):
     ts: jax.Array        # (T,) save times
     ys: State            # states at ts (inf after an early stop)
     t_end: jax.Array     # time the solve stopped
     y_end: State         # state at t_end
-    status: jax.Array    # index into STATUS_NAMES
+    result: RunStatus    # how the run ended
     num_steps: jax.Array
+
+    @property
+    def status(self) -> jax.Array:
+        """The integer code of ``result`` (index into ``STATUS_NAMES``), as stored in files."""
+        return self.result._value
 
 
 def make_solver(name: str):
@@ -108,25 +110,17 @@ def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=Non
     end_ok = jnp.isfinite(sol.ts[-1])
     t_end = jnp.where(end_ok, sol.ts[-1], ts[last])
     y_end = jax.tree_util.tree_map(lambda a, b: jnp.where(end_ok, a[-1], b[last]), sol.ys, ys)
-    funnel_hit, blowup, diverged = sol.event_mask
-    result = sol.result
-    status = jnp.where(
-        loop.infeasible_start(params),
-        4,
-        jnp.where(
-            result == diffrax.RESULTS.event_occurred,
-            jnp.where(blowup, 2, jnp.where(diverged, 6, 1)),
-            jnp.where(
-                result == diffrax.RESULTS.successful,
-                0,
-                jnp.where(result == diffrax.RESULTS.max_steps_reached, 3, 5),
-            ),
-        ),
-    )
+    _, blowup, diverged = sol.event_mask
+    solver_result = sol.result
+    result = RunStatus.where(solver_result == diffrax.RESULTS.successful, RunStatus.ok, RunStatus.solver_failed)
+    result = RunStatus.where(solver_result == diffrax.RESULTS.max_steps_reached, RunStatus.max_steps, result)
+    stopped_by = RunStatus.where(blowup, RunStatus.non_finite, RunStatus.where(diverged, RunStatus.diverged, RunStatus.funnel_violated))
+    result = RunStatus.where(solver_result == diffrax.RESULTS.event_occurred, stopped_by, result)
     # a solve that "succeeded" into a non-finite state is reported as non-finite
     finite_end = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in jax.tree_util.tree_leaves(y_end)]))
-    status = jnp.where((status == 0) & ~finite_end, 2, status)
-    return RawSolution(ts=ts, ys=ys, t_end=t_end, y_end=y_end, status=status, num_steps=sol.stats["num_steps"])
+    result = RunStatus.where((result == RunStatus.ok) & ~finite_end, RunStatus.non_finite, result)
+    result = RunStatus.where(loop.infeasible_start(params), RunStatus.infeasible_start, result)
+    return RawSolution(ts=ts, ys=ys, t_end=t_end, y_end=y_end, result=result, num_steps=sol.stats["num_steps"])
 
 
 @eqx.filter_jit
@@ -155,7 +149,9 @@ class SimulationResult:
     """One closed-loop run, python-control style: ``.t .y .x .u`` plus status and metrics.
 
     Arrays are time first, then subsystem, then step: ``x[t, m, j]``; entries after an early
-    stop are NaN. ``status`` is one of STATUS_NAMES; ``success`` is ``status == "ok"``.
+    stop are NaN. ``status`` is one of STATUS_NAMES; ``success`` is ``status == "ok"``;
+    ``status_message`` says what the status means and what to change, ``status_detail`` when and
+    with which values it happened.
     """
 
     example: str
@@ -177,6 +173,7 @@ class SimulationResult:
     status: str
     status_time: float
     status_detail: str
+    status_message: str
     metrics: dict
     orders: tuple
 
@@ -230,6 +227,7 @@ def _metrics(res_arrays, raw: RawSolution, status: str, status_time: float, deta
         "status": status,
         "status_time": status_time,
         "status_detail": detail,
+        "status_message": STATUS_MESSAGES[STATUS_NAMES.index(status)],
         "t_end": float(raw.t_end),
         "num_steps": int(raw.num_steps),
         "wall_time_s": wall,
@@ -367,6 +365,7 @@ def simulate(
         status=status,
         status_time=t_end,
         status_detail=detail,
+        status_message=metrics["status_message"],
         metrics=metrics,
         orders=loop.orders,
         **arrays,

@@ -58,7 +58,8 @@ from .funnel import funnel_bounds, performance_mu
 from .io import atomic_write_bytes, atomic_write_text
 from .params import OPTION_FIELDS, ParameterError
 from .sampling import Axis, build_design, parse_axis
-from .simulate import STATUS_NAMES, make_loop, solve_closed_loop, variation_rate
+from .simulate import make_loop, solve_closed_loop, variation_rate
+from .status import STATUS_MESSAGES, STATUS_NAMES, code, is_ok
 
 __all__ = ["SweepSpec", "load_sweep", "run_sweep", "SweepInterrupted", "METRIC_NAMES"]
 
@@ -363,7 +364,7 @@ def _host_metrics(out: dict, ts: np.ndarray, orders) -> dict:
     status = out["status"].astype(np.int64)
     t_end = out["t_end"]
     valid = ts[None, :] <= t_end[:, None] + 1e-12
-    infeasible = status == STATUS_NAMES.index("infeasible_start")
+    infeasible = status == code("infeasible_start")
     valid[infeasible] = False
     valid[infeasible, 0] = True
     x = np.where(valid[..., None, None], out["x"], np.nan)
@@ -396,7 +397,7 @@ def _host_metrics(out: dict, ts: np.ndarray, orders) -> dict:
     rms = np.where(cnt > 0, rms, np.nan)
     step_exists = np.array([[j < n for j in range(n_max)] for n in orders])
     res["observer_error_rms"] = np.where(step_exists[None], rms, np.nan)
-    failure_time = np.where(status == 0, np.nan, np.where(infeasible, 0.0, t_end))
+    failure_time = np.where(is_ok(status), np.nan, np.where(infeasible, 0.0, t_end))
     res.update(status=status.astype(np.int8), failure_time=failure_time, t_end=t_end, num_steps=out["num_steps"].astype(np.int64))
     res["_e"] = e
     res["_y"] = x[..., 0]
@@ -552,7 +553,7 @@ def run_sweep(
                 d = _read_chunk(_chunk_path(out_dir, k), rows)
                 if d is not None:
                     done[k] = d
-    failures = sum(int(np.sum(d["status"] != 0)) for d in done.values())
+    failures = sum(int(np.sum(~is_ok(d["status"]))) for d in done.values())
     bar = _progress(n, sum(len(chunk_rows[k]) for k in done), failures, progress)
     new = 0
     try:
@@ -573,7 +574,7 @@ def run_sweep(
                 ) from None
             done[k] = _read_chunk(_chunk_path(out_dir, k), rows)
             new += 1
-            failures += int(np.sum(res["status"] != 0))
+            failures += int(np.sum(~is_ok(res["status"])))
             if bar is not None:
                 bar.update(len(rows))
                 bar.set_postfix(failures=failures, chunk=f"{wall:.1f}s")
@@ -639,6 +640,8 @@ def _assemble(spec: SweepSpec, chunks: list[dict], ts_np: np.ndarray, keep) -> "
     data["status"] = ("run", cat("status"), {
         "flag_values": np.arange(len(STATUS_NAMES), dtype=np.int8), "flag_meanings": " ".join(STATUS_NAMES)})
     data["status_name"] = ("run", np.array([STATUS_NAMES[s] for s in cat("status")], dtype=object))
+    data["status_message"] = ("run", np.array([STATUS_MESSAGES[s] for s in cat("status")], dtype=object),
+                              {"long_name": "what the status means and what to change"})
     data["failure_time"] = ("run", cat("failure_time"), {"units": "s", "note": "NaN for ok runs; 0 for infeasible_start"})
     data["t_end"] = ("run", cat("t_end"), {"units": "s"})
     data["num_steps"] = ("run", cat("num_steps"))
@@ -712,11 +715,12 @@ def summarize(ds, spec: Optional[SweepSpec] = None, worst: int = 5) -> dict:
     status = ds["status"].values
     n = len(status)
     counts = {name: int(np.sum(status == i)) for i, name in enumerate(STATUS_NAMES)}
-    okm = status == 0
+    okm = is_ok(status)
     inputs = [v for v in ds.data_vars if ds[v].attrs.get("role") == "input"]
     out = {
         "n_runs": n,
         "status_counts": counts,
+        "status_messages": {name: STATUS_MESSAGES[code(name)] for name, k in counts.items() if k and name != "ok"},
         "success_rate": counts["ok"] / n if n else float("nan"),
         "quantiles": [f"q{int(q * 100):02d}" for q in QUANTILES],
         "metrics_ok_runs": {},

@@ -38,7 +38,8 @@ from .config import Config, load_config, validate
 from .io import atomic_write_bytes, atomic_write_text
 from .observer import is_hurwitz
 from .params import OPTION_FIELDS, ParameterError
-from .simulate import STATUS_NAMES, make_loop, solve_closed_loop
+from .simulate import make_loop, solve_closed_loop
+from .status import STATUS_NAMES, RunStatus
 
 __all__ = [
     "TERMS",
@@ -498,7 +499,7 @@ def _scenario(z, lower, upper_safe, box, params, ts, static: _Static):
     flat = jnp.where(box, x_box, x_half)
     params = _insert(params, flat, static.layout)
     raw = solve_closed_loop(loop, params, ts, adjoint=_adjoint(static.adjoint))
-    ok = raw.status == 0
+    ok = raw.result == RunStatus.ok
     fin = lambda a: jnp.where(jnp.isfinite(a), a, 0.0)
     ys = jax.tree_util.tree_map(fin, raw.ys)
     cost = fin(raw.y_end.cost)
