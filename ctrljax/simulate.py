@@ -20,9 +20,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _float64  # noqa: F401  (ctrljax computes in float64; README, "Float64")
-from .closed_loop import COST_NAMES, ClosedLoop, MemoryRefresh, State
+from .closed_loop import ClosedLoop, MemoryRefresh, State
 from .config import Config, load_config
-from .funnel import funnel_bounds, performance_mu
+from .metrics import METRIC_NAMES, METRIC_NOTES, run_metrics, signals, valid_rows, variation_rate
 from .params import Options
 from .status import STATUS_MESSAGES, STATUS_NAMES, RunStatus
 
@@ -34,7 +34,7 @@ __all__ = [
     "solve_closed_loop",
     "simulate",
     "SimulationResult",
-    "variation_rate",
+    "variation_rate",  # re-exported from ctrljax.metrics
 ]
 
 class RawSolution(eqx.Module):
@@ -129,19 +129,10 @@ def _solve_jit(loop, params, ts):
 
 
 @eqx.filter_jit
-def _signals(loop: ClosedLoop, params, ts, ys: State):
-    """Controller signals on the save grid (vmapped over time)."""
-
-    def one(t, y):
-        terms = loop.control(t, y, params)
-        yd, _ = loop.reference(t, params)
-        upper, lower, _, _ = funnel_bounds(
-            t, loop.initial_error_sign(params), params["mu0"], params["mu_inf"], params["a"], params["k"]
-        )
-        mu, _ = performance_mu(t, params["mu0"], params["mu_inf"], params["a"])
-        return dict(v=terms.v, y_ref=yd, e=terms.e, upper=upper, lower=lower, mu=mu, s=terms.s)
-
-    return jax.vmap(one)(ts, ys)
+def _signals_and_metrics(loop: ClosedLoop, params, raw: RawSolution):
+    """Controller signals on the save grid and the run's metrics (ctrljax.metrics)."""
+    sig = signals(loop, params, raw.ts, raw.ys)
+    return sig, run_metrics(loop, params, raw, sig)
 
 
 @dataclass
@@ -200,29 +191,8 @@ class SimulationResult:
         atomic_write_text(f"{directory}/metrics.json", json.dumps(self.metrics, indent=2) + "\n")
 
 
-def variation_rate(t, v, start_fraction=0.25):
-    """Total variation of ``v`` per second over [start_fraction * t[-1], t[-1]] (time on axis 0).
-
-    The smoothness measure of the control signal: a smooth loop tracking a 1 rad/s reference has
-    ~1, a chattering one 1e3-1e4. NaN where v is not finite over the whole window (an early stop).
-    Resolution-dependent: it can only see oscillations slower than the save grid.
-    """
-    t = np.asarray(t)
-    v = np.asarray(v, dtype=float)
-    t0 = start_fraction * t[-1]
-    sel = t >= t0
-    w = v[sel]
-    with np.errstate(invalid="ignore"):
-        tv = np.abs(np.diff(w, axis=0)).sum(axis=0) / (t[-1] - t[sel][0])
-    return np.where(np.isfinite(w).all(axis=0), tv, np.nan)
-
-
-def _metrics(res_arrays, raw: RawSolution, status: str, status_time: float, detail: str, wall: float, orders, cost_end):
-    t = res_arrays["t"]
-    ok = np.isfinite(res_arrays["e"]).all(axis=1)
-    e, upper, lower = res_arrays["e"][ok], res_arrays["bound_upper"][ok], res_arrays["bound_lower"][ok]
-    ratio = np.where(e >= 0, e / upper, e / lower)
-    x_err = res_arrays["x"][ok] - res_arrays["x_hat"][ok]
+def _metrics_json(metrics: dict, raw: RawSolution, status: str, status_time: float, detail: str, wall: float, orders) -> dict:
+    """metrics.json: the status, and per output the metrics of ctrljax.metrics as floats."""
     out = {
         "status": status,
         "status_time": status_time,
@@ -234,28 +204,11 @@ def _metrics(res_arrays, raw: RawSolution, status: str, status_time: float, deta
         "outputs": [],
     }
     for m, n in enumerate(orders):
-        ok_cost = np.all(np.isfinite(cost_end[m]))
-        out["outputs"].append(
-            {
-                "output": f"y{m + 1}",
-                "max_funnel_ratio": float(np.max(np.abs(ratio[:, m]))) if len(ratio) else float("nan"),
-                "ISE": float(cost_end[m, 0]) if ok_cost else float("nan"),
-                "IAE": float(cost_end[m, 1]) if ok_cost else float("nan"),
-                "ISE_normalised": float(cost_end[m, 2]) if ok_cost else float("nan"),
-                "control_energy": float(cost_end[m, 3]) if ok_cost else float("nan"),
-                "final_abs_e": float(np.abs(e[-1, m])) if len(e) else float("nan"),
-                "max_abs_v": float(np.max(np.abs(res_arrays["v"][ok][:, m]))) if len(e) else float("nan"),
-                "max_abs_u": float(np.max(np.abs(res_arrays["u"][ok][:, m]))) if len(e) else float("nan"),
-                "v_variation_rate": float(variation_rate(t, res_arrays["v"][:, m])),
-                "observer_error_rms": [float(np.sqrt(np.mean(x_err[:, m, j] ** 2))) for j in range(n)],
-            }
-        )
-    out["metric_notes"] = (
-        "ISE, IAE, ISE_normalised (int (e/mu)^2) and control_energy (int v^2) are integrated by the solver "
-        "up to t_end; max/final/RMS values are taken on the save grid; v_variation_rate is the total "
-        "variation of v per second over the last three quarters of the horizon, on the save grid "
-        "(smoothness: ~1 for the smooth loop, 1e4 when it chatters; NaN if the run stopped before the window)."
-    )
+        entry = {"output": f"y{m + 1}"}
+        entry.update({name: float(metrics[name][m]) for name in METRIC_NAMES})
+        entry["observer_error_rms"] = [float(r) for r in metrics["observer_error_rms"][m, :n]]
+        out["outputs"].append(entry)
+    out["metric_notes"] = METRIC_NOTES
     return out
 
 
@@ -325,12 +278,9 @@ def simulate(
     wall = time.perf_counter() - start
     status = STATUS_NAMES[int(raw.status)]
     t_end = float(raw.t_end)
-    sig = jax.tree_util.tree_map(np.asarray, _signals(loop, params, ts, raw.ys))
+    sig, run = jax.tree_util.tree_map(np.asarray, _signals_and_metrics(loop, params, raw))
     ys = jax.tree_util.tree_map(np.asarray, raw.ys)
-    valid = np.asarray(ts) <= t_end + 1e-12
-    if status == "infeasible_start":
-        valid[:] = False
-        valid[0] = True
+    valid = np.asarray(valid_rows(ts, raw.t_end, status == "infeasible_start"))
 
     def masked(a):
         a = np.array(a, dtype=float)
@@ -353,8 +303,7 @@ def simulate(
         s=masked(sig["s"]),
     )
     detail = _status_detail(status, t_end, raw.y_end, loop, params)
-    cost_end = np.asarray(raw.y_end.cost)
-    metrics = _metrics(arrays, raw, status, t_end if status != "ok" else float("nan"), detail, wall, loop.orders, cost_end)
+    metrics = _metrics_json(run, raw, status, t_end if status != "ok" else float("nan"), detail, wall, loop.orders)
     metrics["example"] = cfg.example.name
     metrics["controller"] = cfg.options.controller
     metrics["c_hat_law"] = cfg.options.c_hat_law

@@ -52,13 +52,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _float64  # noqa: F401  (ctrljax computes in float64; README, "Float64")
-from .closed_loop import COST_NAMES, ClosedLoop
+from .closed_loop import ClosedLoop
 from .config import Config, load_config, validate
-from .funnel import funnel_bounds, performance_mu
 from .io import atomic_write_bytes, atomic_write_text
+from .metrics import METRIC_NAMES, METRIC_NOTES, run_metrics, signals, valid_rows
 from .params import OPTION_FIELDS, ParameterError
 from .sampling import Axis, build_design, parse_axis
-from .simulate import make_loop, solve_closed_loop, variation_rate
+from .simulate import make_loop, solve_closed_loop
 from .status import STATUS_MESSAGES, STATUS_NAMES, code, is_ok
 
 __all__ = ["SweepSpec", "load_sweep", "run_sweep", "SweepInterrupted", "METRIC_NAMES"]
@@ -75,9 +75,6 @@ SWEEP_KEYS = {
     "description": "free text: what the sweep answers",
 }
 TOP_KEYS = ("sweep", "set", "axes")
-
-#: per-output scalar metrics, as in simulate's metrics.json
-METRIC_NAMES = ("max_funnel_ratio", "ISE", "IAE", "ISE_normalised", "control_energy", "final_abs_e", "max_abs_v", "max_abs_u", "v_variation_rate")
 
 #: each trace of the chunk function appends (batch size, n_save); tests read it
 TRACE_LOG: list = []
@@ -313,20 +310,13 @@ def _canonical_loop(cfg: Config) -> ClosedLoop:
 
 
 def _one_run(loop: ClosedLoop, p: dict, ts):
+    """One run's status, metrics (ctrljax.metrics) and e, y on the save grid (NaN after t_end)."""
     raw = solve_closed_loop(loop, p, ts)
-    sign = loop.initial_error_sign(p)
-
-    def signals(t, y):
-        terms = loop.control(t, y, p)
-        yd, _ = loop.reference(t, p)
-        upper, lower, _, _ = funnel_bounds(t, sign, p["mu0"], p["mu_inf"], p["a"], p["k"])
-        return yd, upper, lower, terms.v
-
-    y_ref, upper, lower, v = jax.vmap(signals)(ts, raw.ys)
-    return dict(
-        status=raw.status, t_end=raw.t_end, num_steps=raw.num_steps, cost=raw.y_end.cost,
-        x=raw.ys.x, x_hat=raw.ys.x_hat, u=raw.ys.u, y_ref=y_ref, upper=upper, lower=lower, v=v,
-    )
+    sig = signals(loop, p, ts, raw.ys)
+    valid = valid_rows(ts, raw.t_end, loop.infeasible_start(p))
+    y = jnp.where(valid[:, None], raw.ys.x[:, :, 0], jnp.nan)
+    return dict(status=raw.status, t_end=raw.t_end, num_steps=raw.num_steps, e=y - sig["y_ref"], y=y,
+                **run_metrics(loop, p, raw, sig))
 
 
 @eqx.filter_jit
@@ -357,51 +347,14 @@ def _place(params: dict, ts, devs):
     return jax.device_put(params, NamedSharding(mesh, P("batch"))), jax.device_put(ts, NamedSharding(mesh, P()))
 
 
-def _host_metrics(out: dict, ts: np.ndarray, orders) -> dict:
-    """Per-run metrics on the save grid, the same definitions as simulate's metrics.json."""
-    B, T, N = out["y_ref"].shape
-    n_max = out["x"].shape[-1]
+def _host_record(out: dict) -> dict:
+    """Chunk arrays as stored: status codes, failure time (NaN for ok, 0 for an infeasible start)."""
     status = out["status"].astype(np.int64)
-    t_end = out["t_end"]
-    valid = ts[None, :] <= t_end[:, None] + 1e-12
-    infeasible = status == code("infeasible_start")
-    valid[infeasible] = False
-    valid[infeasible, 0] = True
-    x = np.where(valid[..., None, None], out["x"], np.nan)
-    e = x[..., 0] - out["y_ref"]
-    ok = np.isfinite(e).all(axis=2)  # (B, T), as simulate: rows with every output finite
-    upper, lower = out["upper"], out["lower"]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ratio = np.abs(np.where(e >= 0, e / upper, e / lower))
-    def masked_max(a):
-        a = np.where(ok[..., None], np.abs(a), -np.inf)
-        m = a.max(axis=1)
-        return np.where(np.isfinite(m), m, np.nan)
-    last = np.where(ok.any(1), T - 1 - np.argmax(ok[:, ::-1], axis=1), 0)
-    cost = out["cost"]
-    cost_ok = np.isfinite(cost).all(axis=2, keepdims=True)
-    cost = np.where(cost_ok, cost, np.nan)
-    res = {
-        "max_funnel_ratio": masked_max(ratio),
-        "final_abs_e": np.where(ok.any(1)[:, None], np.abs(e[np.arange(B), last]), np.nan),
-        "max_abs_v": masked_max(np.where(valid[..., None], out["v"], np.nan)),
-        "max_abs_u": masked_max(np.where(valid[..., None], out["u"], np.nan)),
-        "v_variation_rate": variation_rate(ts, np.moveaxis(np.where(valid[..., None], out["v"], np.nan), 1, 0)),
-    }
-    for k, name in enumerate(COST_NAMES):
-        res[name] = cost[..., k]
-    x_err = np.where(ok[..., None, None], x - np.where(valid[..., None, None], out["x_hat"], np.nan), np.nan)
-    cnt = ok.sum(1)[:, None, None]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rms = np.sqrt(np.nansum(x_err**2, axis=1) / cnt)
-    rms = np.where(cnt > 0, rms, np.nan)
-    step_exists = np.array([[j < n for j in range(n_max)] for n in orders])
-    res["observer_error_rms"] = np.where(step_exists[None], rms, np.nan)
-    failure_time = np.where(is_ok(status), np.nan, np.where(infeasible, 0.0, t_end))
-    res.update(status=status.astype(np.int8), failure_time=failure_time, t_end=t_end, num_steps=out["num_steps"].astype(np.int64))
-    res["_e"] = e
-    res["_y"] = x[..., 0]
-    return res
+    failure_time = np.where(is_ok(status), np.nan, np.where(status == code("infeasible_start"), 0.0, out["t_end"]))
+    rec = {k: v for k, v in out.items() if k not in ("e", "y")}
+    rec.update(status=status.astype(np.int8), failure_time=failure_time, num_steps=out["num_steps"].astype(np.int64))
+    rec["_e"], rec["_y"] = out["e"], out["y"]
+    return rec
 
 
 def _run_chunk(loop, spec: SweepSpec, rows: np.ndarray, ts_np: np.ndarray, devs) -> dict:
@@ -412,7 +365,7 @@ def _run_chunk(loop, spec: SweepSpec, rows: np.ndarray, ts_np: np.ndarray, devs)
     p_dev, ts_dev = _place(params, jnp.asarray(ts_np), devs)
     out = _solve_chunk(loop, p_dev, ts_dev)
     out = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_real], jax.block_until_ready(out))
-    return _host_metrics(out, ts_np, spec.base.example.plant.orders)
+    return _host_record(out)
 
 
 # ----------------------------------------------------------------------------------------
@@ -666,8 +619,7 @@ def _assemble(spec: SweepSpec, chunks: list[dict], ts_np: np.ndarray, keep) -> "
         "ctrljax_version": __version__,
         "sweep_config": json.dumps(spec.identity()["doc"]),
         "funnel": json.dumps({k: float(p[k]) for k in ("mu0", "mu_inf", "a", "k")}),
-        "metric_notes": "ISE, IAE, ISE_normalised (int (e/mu)^2) and control_energy (int v^2) are integrated by the "
-        "solver up to t_end; max/final/RMS values are taken on the save grid (n_save points)",
+        "metric_notes": METRIC_NOTES,
     }
     return xr.Dataset(data, coords=coords, attrs=attrs)
 

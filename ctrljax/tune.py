@@ -38,6 +38,7 @@ from .config import Config, load_config, validate
 from .io import atomic_write_bytes, atomic_write_text
 from .observer import is_hurwitz
 from .params import OPTION_FIELDS, ParameterError
+from .metrics import run_metrics, signals
 from .simulate import make_loop, solve_closed_loop
 from .status import STATUS_NAMES, RunStatus
 
@@ -492,7 +493,7 @@ def _adjoint(kind: str):
 
 
 def _scenario(z, lower, upper_safe, box, params, ts, static: _Static):
-    """Objective terms of one scenario, plus the hard metrics on the save grid."""
+    """Objective terms of one scenario, whether it ended ok, and its end time."""
     loop = static.loop
     x_box = lower + (upper_safe - lower) * jax.nn.sigmoid(z)
     x_half = lower + jax.nn.softplus(z)
@@ -518,21 +519,11 @@ def _scenario(z, lower, upper_safe, box, params, ts, static: _Static):
     barrier = jnp.sum(tw * (jax.nn.softplus(k * (tgt - margin)) / k / tgt) ** 2)
     obs = jnp.sum(tw * jnp.sum(((ys.x - ys.x_hat) * mask) ** 2, axis=(1, 2)))
     terms = jnp.stack([jnp.sum(cost[:, 2]), jnp.sum(cost[:, 1]), jnp.sum(cost[:, 3]), max_u_smooth, barrier, obs])
-    hard = dict(
-        max_abs_u=jnp.max(jnp.abs(ys.u)),
-        min_margin=jnp.min(margin),
-        ISE_normalised=terms[0],
-        control_energy=terms[2],
-        IAE=terms[1],
-        status=raw.status,
-        t_end=raw.t_end,
-        num_steps=raw.num_steps,
-    )
-    return terms, ok, jax.lax.stop_gradient(raw.t_end), hard
+    return terms, ok, jax.lax.stop_gradient(raw.t_end)
 
 
 def _batch_objective(z, lower, upper_safe, box, batch, ts, weights, norm, static: _Static):
-    terms, ok, t_end, hard = jax.vmap(_scenario, in_axes=(None, None, None, None, 0, None, None))(
+    terms, ok, t_end = jax.vmap(_scenario, in_axes=(None, None, None, None, 0, None, None))(
         z, lower, upper_safe, box, batch, ts, static
     )
     per = jnp.sum(weights * terms / norm, axis=1)
@@ -542,7 +533,7 @@ def _batch_objective(z, lower, upper_safe, box, batch, ts, weights, norm, static
     J = jnp.mean(per)
     okf = ok.astype(float)
     mean_terms = jnp.sum(terms * okf[:, None], axis=0) / jnp.maximum(jnp.sum(okf), 1.0)
-    return J, dict(J=J, terms=mean_terms, per_scenario=per, ok=ok, hard=hard)
+    return J, dict(J=J, terms=mean_terms, per_scenario=per, ok=ok)
 
 
 @eqx.filter_jit
@@ -869,14 +860,15 @@ def write_tuned_toml(path, setup: TuneSetup, tuned: dict, info: Optional[dict] =
 
 
 @eqx.filter_jit
-def _dense_batch(loop, batch, ts):
-    """Forward solves of a scenario batch on a fine uniform grid (metrics and figures)."""
+def _report_batch(loop, batch, ts):
+    """Forward solves of a scenario batch on the grid ``ts``: solution, funnel margin, e and the
+    run metrics (ctrljax.metrics), for the report and the figures."""
 
     def one(params):
         raw = solve_closed_loop(loop, params, ts)
+        sig = signals(loop, params, ts, raw.ys)
         margin = jax.vmap(lambda t, y: loop.funnel_margin(t, y, params))(ts, raw.ys)
-        e = raw.ys.x[:, :, 0] - jax.vmap(lambda t: loop.reference(t, params)[0])(ts)
-        return raw, margin, e
+        return raw, margin, raw.ys.x[:, :, 0] - sig["y_ref"], run_metrics(loop, params, raw, sig)
 
     return jax.vmap(one)(batch)
 
@@ -897,37 +889,31 @@ def _before_after(prob: Problem, z0, z1, dense: bool = True) -> dict:
     [0, t1] (forward solves, default adjoint); otherwise on the objective's save grid. The
     integrals (ISE_normalised, IAE, control_energy) are the solver's running integrals either way."""
     out = {}
-    n_dense = prob.setup.objective["metrics_n_save"]
-    ts_dense = jnp.linspace(0.0, prob.setup.cfg.options.t1, n_dense)
+    if dense:
+        n_dense = prob.setup.objective["metrics_n_save"]
+        ts = jnp.linspace(0.0, prob.setup.cfg.options.t1, n_dense)
+        grid = f"uniform grid of {n_dense} points over [0, {prob.setup.cfg.options.t1}] s"
+    else:
+        ts = prob.ts
+        grid = f"objective save grid ({prob.ts.shape[0]} points, power {prob.setup.objective['grid_power']})"
     for label, z in (("before", z0), ("after", z1)):
         aux = prob.objective(z, "val")
-        hard = aux["hard"]
+        raw, margin, _, m = jax.tree_util.tree_map(np.asarray, _report_batch(prob.loop, _params_batch(prob, z, "val"), ts))
+        max_u = np.max(m["max_abs_u"], axis=1)  # per scenario, over outputs
         rec = dict(
             objective=float(aux["J"]),
             n_ok=int(np.sum(aux["ok"])),
             terms={k: float(v) for k, v in zip(TERMS, aux["terms"])},
-            ISE_normalised=float(np.mean(hard["ISE_normalised"])),
-            IAE=float(np.mean(hard["IAE"])),
-            control_energy=float(np.mean(hard["control_energy"])),
-            max_abs_u=float(np.max(hard["max_abs_u"])),
-            min_funnel_margin=float(np.min(hard["min_margin"])),
-            metrics_grid=f"objective save grid ({prob.ts.shape[0]} points, power {prob.setup.objective['grid_power']})",
-            status=[STATUS_NAMES[int(s)] for s in hard["status"]],
+            ISE_normalised=float(np.mean(np.sum(m["ISE_normalised"], axis=1))),
+            IAE=float(np.mean(np.sum(m["IAE"], axis=1))),
+            control_energy=float(np.mean(np.sum(m["control_energy"], axis=1))),
+            max_abs_u=float(np.max(max_u)),
+            max_abs_u_per_scenario=max_u.tolist(),
+            min_funnel_margin=float(np.nanmin(margin)),
+            metrics_grid=grid,
+            status=[STATUS_NAMES[int(s)] for s in raw.status],
             params={k: v.tolist() for k, v in prob.reparam.split(prob.reparam.values_np(z)).items()},
         )
-        if dense:
-            raw, margin, _ = jax.tree_util.tree_map(np.asarray, _dense_batch(prob.loop, _params_batch(prob, z, "val"), ts_dense))
-            cost = raw.y_end.cost
-            rec.update(
-                ISE_normalised=float(np.mean(np.sum(cost[:, :, 2], axis=1))),
-                IAE=float(np.mean(np.sum(cost[:, :, 1], axis=1))),
-                control_energy=float(np.mean(np.sum(cost[:, :, 3], axis=1))),
-                max_abs_u=float(np.nanmax(np.abs(raw.ys.u))),
-                max_abs_u_per_scenario=np.nanmax(np.abs(raw.ys.u), axis=(1, 2)).tolist(),
-                min_funnel_margin=float(np.nanmin(margin)),
-                metrics_grid=f"uniform grid of {n_dense} points over [0, {prob.setup.cfg.options.t1}] s",
-                status=[STATUS_NAMES[int(s)] for s in raw.status],
-            )
         out[label] = rec
     b, a = out["before"], out["after"]
     out["change"] = dict(
@@ -1068,7 +1054,7 @@ def _plot_before_after(out: Path, prob: Problem, z0, z1):
     fig, axes = new_figure(2, N, figsize=(5 * N, 6), layout="tight", squeeze=False)
     for label, z in (("paper values", z0), ("tuned", z1)):
         batch = _params_batch(prob, z, "val")
-        raw, _, e = jax.tree_util.tree_map(np.asarray, _dense_batch(loop, batch, ts))
+        raw, _, e, _ = jax.tree_util.tree_map(np.asarray, _report_batch(loop, batch, ts))
         for m in range(N):
             axes[0, m].plot(tsn, e[0, :, m], label=f"e, {label}")
             axes[1, m].plot(tsn, raw.ys.u[0, :, m], label=f"u, {label}")

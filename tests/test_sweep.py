@@ -353,6 +353,8 @@ def test_failed_run_marked_and_others_unaffected(base_run, tmp_path):
 
 
 def test_vmapped_equals_one_by_one(base_run):
+    """The batching: each row of the vmapped, padded chunks is the run simulate() solves alone.
+    (Both read the metrics from ctrljax.metrics.run_metrics, pinned by test_metrics.py.)"""
     ds, _, _ = base_run
     for i in (1, 2, 4):
         r = ctrljax.simulate("ex1-feasible", overrides=[f"x0[1,1]={X0[i]}", f"gamma[1,1]={GAMMA[i]}", f"rtol={RTOL}", f"atol={ATOL}"], t1=T1, n_save=31)

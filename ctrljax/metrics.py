@@ -1,0 +1,130 @@
+"""Run metrics: the one definition behind ``metrics.json``, the sweep dataset and the tuner's report.
+
+Pure JAX on one run (jit, vmap): :func:`run_metrics` takes a :class:`~ctrljax.simulate.RawSolution`
+and returns, per output m,
+
+- ``max_funnel_ratio``: max over the save grid of |e| / bound, the bound on e's side
+  (``upper`` for e >= 0, ``-lower`` for e < 0; < 1 inside the funnel);
+- ``ISE``, ``IAE``, ``ISE_normalised`` (int (e/mu)^2), ``control_energy`` (int v^2): the solver's
+  running integrals up to ``t_end`` (the ``cost`` state, ``closed_loop.COST_NAMES``), NaN if not finite;
+- ``final_abs_e``: |e| at the last save point used; ``max_abs_v``, ``max_abs_u``: max |v|, |u| there;
+- ``v_variation_rate``: :func:`variation_rate` of v (smoothness);
+- ``observer_error_rms`` (per output and step, NaN for steps a subsystem does not have):
+  sqrt(mean (x - x_hat)^2).
+
+"The save grid" is the save points up to ``t_end`` (only t = 0 for an infeasible start) at which
+every output's e is finite; a metric with no such point is NaN.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _float64  # noqa: F401  (ctrljax computes in float64; README, "Float64")
+from .closed_loop import COST_NAMES
+from .funnel import funnel_bounds, performance_mu
+
+__all__ = ["METRIC_NAMES", "METRIC_NOTES", "signals", "valid_rows", "trajectory_metrics", "run_metrics", "variation_rate"]
+
+#: per-output scalar metrics (plus ``observer_error_rms``, per output and step)
+METRIC_NAMES = ("max_funnel_ratio", "ISE", "IAE", "ISE_normalised", "control_energy", "final_abs_e", "max_abs_v", "max_abs_u", "v_variation_rate")
+
+METRIC_NOTES = (
+    "ISE, IAE, ISE_normalised (int (e/mu)^2) and control_energy (int v^2) are integrated by the solver "
+    "up to t_end; max/final/RMS values are taken on the save grid; v_variation_rate is the total "
+    "variation of v per second over the last three quarters of the horizon, on the save grid "
+    "(smoothness: ~1 for the smooth loop, 1e4 when it chatters; NaN if the run stopped before the window)."
+)
+
+
+def _variation_rate(t, v, start_fraction=0.25):
+    t = jnp.asarray(t)
+    v = jnp.asarray(v, dtype=float)
+    in_window = t >= start_fraction * t[-1]                    # monotone: a suffix of the grid
+    t_first = jnp.min(jnp.where(in_window, t, jnp.inf))
+    shape = (-1,) + (1,) * (v.ndim - 1)
+    steps = jnp.where(in_window[:-1].reshape(shape), jnp.abs(jnp.diff(v, axis=0)), 0.0)
+    tv = jnp.sum(steps, axis=0) / (t[-1] - t_first)
+    finite = jnp.all(jnp.where(in_window.reshape(shape), jnp.isfinite(v), True), axis=0)
+    return jnp.where(finite, tv, jnp.nan)
+
+
+def variation_rate(t, v, start_fraction=0.25):
+    """Total variation of ``v`` per second over [start_fraction * t[-1], t[-1]] (time on axis 0).
+
+    The smoothness measure of the control signal: a smooth loop tracking a 1 rad/s reference has
+    ~1, a chattering one 1e3-1e4. NaN where v is not finite over the whole window (an early stop).
+    Resolution-dependent: it can only see oscillations slower than the save grid.
+    """
+    return np.asarray(_variation_rate(t, v, start_fraction))
+
+
+def signals(loop, params, ts, ys) -> dict:
+    """Controller and funnel signals on the save grid: y_ref, e, upper, lower, mu, v, s (time first)."""
+    sign = loop.initial_error_sign(params)
+
+    def one(t, y):
+        terms = loop.control(t, y, params)
+        y_ref, _ = loop.reference(t, params)
+        upper, lower, _, _ = funnel_bounds(t, sign, params["mu0"], params["mu_inf"], params["a"], params["k"])
+        mu, _ = performance_mu(t, params["mu0"], params["mu_inf"], params["a"])
+        return dict(y_ref=y_ref, e=terms.e, upper=upper, lower=lower, mu=mu, v=terms.v, s=terms.s)
+
+    return jax.vmap(one)(ts, ys)
+
+
+def valid_rows(ts, t_end, infeasible_start):
+    """Save points the run reached: t <= t_end, or only t = 0 for an infeasible start."""
+    reached = ts <= t_end + 1e-12
+    return jnp.where(infeasible_start, jnp.arange(ts.shape[0]) == 0, reached)
+
+
+def trajectory_metrics(ts, valid, x, x_hat, u, v, y_ref, upper, lower, cost_end, step_exists) -> dict:
+    """The metrics of one run from its save-grid arrays (time first): ``x``, ``x_hat`` (T, N, n_max),
+    ``u``, ``v``, ``y_ref``, ``upper``, ``lower`` (T, N); ``valid`` (T,) the points reached;
+    ``cost_end`` (N, 4) the running integrals at t_end; ``step_exists`` (N, n_max)."""
+    nan = jnp.nan
+    row = valid[:, None]
+    x = jnp.where(row[..., None], x, nan)
+    x_hat = jnp.where(row[..., None], x_hat, nan)
+    u, v = jnp.where(row, u, nan), jnp.where(row, v, nan)
+    e = x[:, :, 0] - y_ref
+    used = jnp.all(jnp.isfinite(e), axis=1)                     # (T,) every output finite
+    any_used = jnp.any(used)
+
+    def max_abs(a):
+        m = jnp.max(jnp.where(used[:, None], jnp.abs(a), -jnp.inf), axis=0)
+        return jnp.where(any_used, m, nan)
+
+    safe = lambda a: jnp.where(used[:, None], a, 1.0)           # no 0/0 on unused rows
+    ratio = jnp.where(e >= 0, e / safe(upper), e / safe(lower))
+    last = jnp.max(jnp.where(used, jnp.arange(ts.shape[0]), 0))
+    cost_ok = jnp.all(jnp.isfinite(cost_end), axis=1, keepdims=True)
+    cost = jnp.where(cost_ok, cost_end, nan)
+    err2 = jnp.where(used[:, None, None], (x - x_hat) ** 2, 0.0)
+    count = jnp.sum(used)
+    rms = jnp.sqrt(jnp.sum(err2, axis=0) / jnp.maximum(count, 1))
+    out = {
+        "max_funnel_ratio": max_abs(ratio),
+        "final_abs_e": jnp.where(any_used, jnp.abs(e[last]), nan),
+        "max_abs_v": max_abs(v),
+        "max_abs_u": max_abs(u),
+        "v_variation_rate": _variation_rate(ts, v),
+        "observer_error_rms": jnp.where(step_exists & (count > 0), rms, nan),
+    }
+    for k, name in enumerate(COST_NAMES):
+        out[name] = cost[:, k]
+    return out
+
+
+def run_metrics(loop, params, raw, sig=None) -> dict:
+    """:func:`trajectory_metrics` of a ``solve_closed_loop`` result (jit / vmap over runs);
+    ``sig``: its :func:`signals`, if already computed."""
+    sig = signals(loop, params, raw.ts, raw.ys) if sig is None else sig
+    valid = valid_rows(raw.ts, raw.t_end, loop.infeasible_start(params))
+    return trajectory_metrics(
+        raw.ts, valid, raw.ys.x, raw.ys.x_hat, raw.ys.u, sig["v"], sig["y_ref"], sig["upper"], sig["lower"],
+        raw.y_end.cost, loop.step_mask() > 0,
+    )

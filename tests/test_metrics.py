@@ -1,0 +1,103 @@
+"""ctrljax.metrics against closed forms on synthetic trajectories (no solves).
+
+One definition serves metrics.json, the sweep dataset and the tuner's report; these tests pin
+what it computes. The grid t = linspace(0, 2 pi / w, 4 k + 1) holds the extrema of sin(w t) and
+the start of the variation window (t1 / 4) exactly, so every value below is exact up to rounding.
+"""
+
+import jax
+import numpy as np
+import pytest
+
+from ctrljax.closed_loop import COST_NAMES
+from ctrljax.metrics import METRIC_NAMES, trajectory_metrics, valid_rows
+
+W = 3.0
+T1 = 2 * np.pi / W
+TS = np.linspace(0.0, T1, 4 * 50 + 1)
+A, OFFSET = np.array([1.0, 0.5]), np.array([0.25, 0.0])   # e_m = A_m sin(w t) + OFFSET_m
+B, C = np.array([2.0, 3.0]), np.array([4.0, 0.5])         # v_m = B_m sin(w t), u_m = C_m cos(w t)
+D = np.array([[0.1, -0.2], [0.3, 0.0]])                   # x - x_hat, per output and step
+UPPER, LOWER = 2.0, -1.0
+STEP_EXISTS = np.array([[True, True], [True, False]])     # orders (2, 1)
+COST = np.array([[1.0, 2.0, 3.0, 4.0], [5.0, np.nan, 7.0, 8.0]])
+
+
+def synthetic(valid=None):
+    s = np.sin(W * TS)[:, None]
+    e = A * s + OFFSET
+    y_ref = np.full_like(e, 0.7)
+    x = np.zeros((len(TS), 2, 2))
+    x[:, :, 0] = y_ref + e
+    x[:, :, 1] = np.cos(TS)[:, None]
+    return dict(
+        ts=TS, valid=np.ones(len(TS), bool) if valid is None else valid, x=x, x_hat=x - D, u=C * np.cos(W * TS)[:, None],
+        v=B * s, y_ref=y_ref, upper=np.full_like(e, UPPER), lower=np.full_like(e, LOWER), cost_end=COST, step_exists=STEP_EXISTS,
+    )
+
+
+def metrics(**arrays):
+    return jax.tree_util.tree_map(np.asarray, jax.jit(trajectory_metrics)(**arrays))
+
+
+def test_closed_forms_on_the_full_horizon():
+    m = metrics(**synthetic())
+    assert set(METRIC_NAMES) | {"observer_error_rms"} == set(m)
+    # |e| / bound: (A + offset) / upper on the positive side, (A - offset) / |lower| on the negative
+    np.testing.assert_allclose(m["max_funnel_ratio"], np.maximum((A + OFFSET) / UPPER, (A - OFFSET) / -LOWER), rtol=1e-14)
+    np.testing.assert_allclose(m["final_abs_e"], OFFSET, atol=1e-14)           # sin(2 pi) = 0
+    np.testing.assert_allclose(m["max_abs_v"], B, rtol=1e-14)
+    np.testing.assert_allclose(m["max_abs_u"], C, rtol=1e-14)
+    # v over [T1/4, T1]: sin from 1 to -1 to 0, variation 3 B in 3 pi / (2 w) seconds
+    np.testing.assert_allclose(m["v_variation_rate"], 2 * B * W / np.pi, rtol=1e-12)
+    np.testing.assert_allclose(m["observer_error_rms"], np.where(STEP_EXISTS, np.abs(D), np.nan), rtol=1e-14)
+    for k, name in enumerate(COST_NAMES):  # the solver's integrals; an output with a non-finite one: NaN
+        np.testing.assert_array_equal(m[name], [COST[0, k], np.nan])
+
+
+def test_points_after_t_end_and_non_finite_rows_are_not_used():
+    arrays = synthetic()
+    stop = len(TS) // 8                      # t_end = T1 / 8: sin rises to sin(pi / 4)
+    valid = np.asarray(valid_rows(TS, TS[stop], False))
+    assert valid.sum() == stop + 1
+    arrays["valid"] = valid
+    arrays["x"][stop + 1:] = np.inf           # what diffrax leaves after an early stop
+    arrays["v"][stop + 1:] = 1e300
+    # a blown-up point before t_end: e non-finite there, so that row is left out everywhere
+    bad = stop // 2
+    arrays["x"][bad, 1, 0] = np.nan
+    arrays["u"][bad] = 1e9
+    m = metrics(**arrays)
+    used = np.arange(stop + 1) != bad
+    s = np.sin(W * TS[: stop + 1])[used]
+    np.testing.assert_allclose(m["max_abs_u"], C * np.max(np.abs(np.cos(W * TS[: stop + 1])[used])), rtol=1e-14)
+    np.testing.assert_allclose(m["max_abs_v"], B * np.max(np.abs(s)), rtol=1e-14)
+    np.testing.assert_allclose(m["final_abs_e"], np.abs(A * np.sin(W * TS[stop]) + OFFSET), rtol=1e-14)
+    assert np.isnan(m["v_variation_rate"]).all()   # the window was not reached
+
+
+def test_infeasible_start_uses_t0_only():
+    valid = np.asarray(valid_rows(TS, TS[-1], True))
+    assert valid.tolist() == [True] + [False] * (len(TS) - 1)
+    m = metrics(**synthetic(valid))
+    np.testing.assert_allclose(m["max_funnel_ratio"], OFFSET / UPPER, atol=1e-14)   # e(0) = offset
+    np.testing.assert_allclose(m["max_abs_u"], C, rtol=1e-14)                       # cos(0) = 1
+    np.testing.assert_allclose(m["final_abs_e"], OFFSET, atol=1e-14)
+
+
+def test_no_usable_point_gives_nan_not_a_number():
+    arrays = synthetic()
+    arrays["x"][:] = np.nan
+    m = metrics(**arrays)
+    for name in ("max_funnel_ratio", "final_abs_e", "max_abs_v", "max_abs_u", "observer_error_rms"):
+        assert np.isnan(m[name]).all(), name
+    # the variation rate reads v at every point reached, whatever e did
+    np.testing.assert_allclose(m["v_variation_rate"], 2 * B * W / np.pi, rtol=1e-12)
+
+
+@pytest.mark.parametrize("start_fraction", [0.25, 0.5])
+def test_variation_rate_window(start_fraction):
+    from ctrljax.metrics import variation_rate
+
+    # a ramp v = t has variation rate 1 over any window
+    np.testing.assert_allclose(variation_rate(TS, TS[:, None], start_fraction), [1.0], rtol=1e-12)
