@@ -19,10 +19,6 @@ from pathlib import Path
 from .params import CONTROLLERS, ParameterError
 
 
-class CLIError(Exception):
-    """A user error: printed as one line, exit code 2."""
-
-
 def _fail(message: str) -> "NoReturn":  # noqa: F821
     print(f"ctrljax: error: {message}", file=sys.stderr)
     raise SystemExit(2)
@@ -215,7 +211,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ParameterError, CLIError) as err:
+    except ParameterError as err:
         _fail(str(err))
     except KeyboardInterrupt:
         print("ctrljax: interrupted", file=sys.stderr)

@@ -76,9 +76,6 @@ SWEEP_KEYS = {
 }
 TOP_KEYS = ("sweep", "set", "axes")
 
-#: each trace of the chunk function appends (batch size, n_save); tests read it
-TRACE_LOG: list = []
-
 
 class SweepInterrupted(RuntimeError):
     """Raised by the internal stop hook after the requested number of chunks (tests)."""
@@ -319,10 +316,12 @@ def _one_run(loop: ClosedLoop, p: dict, ts):
                 **run_metrics(loop, p, raw, sig))
 
 
-@eqx.filter_jit
-def _solve_chunk(loop: ClosedLoop, params: dict, ts):
-    TRACE_LOG.append((jax.tree_util.tree_leaves(params)[0].shape[0], ts.shape[0], loop.options))
+def _chunk(loop: ClosedLoop, params: dict, ts):
     return jax.vmap(lambda p: _one_run(loop, p, ts))(params)
+
+
+#: one compile per (loop options, chunk size, n_save): padding keeps the chunk size fixed
+_solve_chunk = eqx.filter_jit(_chunk)
 
 
 def _devices(devices):

@@ -238,8 +238,11 @@ def build_setup(source) -> TuneSetup:
                 f"[{lower.tolist()}, {upper.tolist()}]; widen the bounds or set init inside them"
             )
         trainables.append(Trainable(name, index, base.shape, lower, upper, init))
-    if any(t.name == "l" for t in trainables) and max(orders) > 2:
-        pass  # Hurwitz is checked on every iterate (positivity suffices only for n <= 2)
+    # every iterate is checked too; positive l suffices only for n <= 2, so an init can fail here
+    init = Reparam(trainables).with_values(np.concatenate([t.init for t in trainables]), cfg.params)
+    problem = _hurwitz_problem(init, orders)
+    if problem:
+        _err(f"trainable l: init {problem}; give an init whose observer polynomial is Hurwitz (e.g. the example's l)")
 
     # objective
     odoc = dict(doc.get("objective", {}))
@@ -312,7 +315,7 @@ def _make_scenarios(cfg: Config, sdoc: dict, which: str, trainables):
     ones (perturb: additive uniform noise per existing entry; scale: one uniform factor for the
     array; ranges: the whole array set to one uniform value) and explicit override lists."""
     n_key = f"n_{which}"
-    n = sdoc.get(n_key, 2 if which == "train" else 2)
+    n = sdoc.get(n_key, 2)
     if isinstance(n, bool) or not isinstance(n, int) or n < 0:
         _err(f"[scenarios] {n_key}={n!r}: must be an integer >= 0")
     explicit = sdoc.get(which, [])
@@ -445,7 +448,10 @@ class Reparam:
 
     def as_arrays(self, z, base: dict) -> dict:
         """Full parameter arrays (numpy) of the trainable names for iterate z."""
-        flat = self.values_np(z)
+        return self.with_values(self.values_np(z), base)
+
+    def with_values(self, flat, base: dict) -> dict:
+        """Full parameter arrays (numpy) of the trainable names holding the flat values ``flat``."""
         out = {}
         for name, vals in self.split(flat).items():
             t = next(t for t in self.trainables if t.name == name)
@@ -659,8 +665,8 @@ def _progress(iterable, total, enabled, desc):
     return tqdm(iterable, total=total, desc=desc)
 
 
-def _check_hurwitz(reparam: Reparam, z, base, orders):
-    arrays = reparam.as_arrays(z, base)
+def _hurwitz_problem(arrays: dict, orders):
+    """What is wrong with the observer gains l in ``arrays`` (None: Hurwitz, or l not trained)."""
     if "l" in arrays:
         for m, n in enumerate(orders):
             ok, eig = is_hurwitz(arrays["l"][m, :n])
@@ -756,7 +762,7 @@ def tune(
                 state["bad_validations"] += 1
         updates, opt_state = update(jnp.asarray(g), opt_state, jnp.asarray(z))
         z_new = np.asarray(optax.apply_updates(jnp.asarray(z), updates))
-        msg = _check_hurwitz(reparam, z_new, base, orders)
+        msg = _hurwitz_problem(reparam.as_arrays(z_new, base), orders)
         if msg is not None:
             stop_reason = f"iteration {it}: the step {msg}; stopped, kept the last good parameters"
             rec["event"] = stop_reason

@@ -24,8 +24,6 @@ a lost parameter changes the results by 1e-3 or more.
 from __future__ import annotations
 
 import copy
-
-from conftest import edited_config
 import json
 import os
 import subprocess
@@ -33,6 +31,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import equinox as eqx
 import numpy as np
 import pytest
 
@@ -40,6 +39,7 @@ import ctrljax
 from ctrljax.params import ParameterError
 from ctrljax import sweep as sw
 from ctrljax.sampling import build_design, latin_hypercube, parse_axis
+from tests.helpers import edited_config
 
 RTOL, ATOL = 1e-6, 1e-8  # set below (looser than the examples' defaults: the bounds need few steps)
 T1, Y_MAX = 0.3, 1.0
@@ -142,12 +142,21 @@ def sharded_proc(tmp_path_factory):
         proc.kill()
 
 
+@pytest.fixture(scope="module", autouse=True)
+def counted_chunk_function():
+    """Every sweep of this module solves through one counted copy of the chunk function: a
+    second trace (another batch size, say from a last chunk left unpadded) raises at once."""
+    counted = eqx.debug.assert_max_traces(sw._chunk, max_traces=1)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sw, "_solve_chunk", eqx.filter_jit(counted))
+        yield counted
+
+
 @pytest.fixture(scope="module")
-def base_run(tmp_path_factory, sharded_proc):
+def base_run(tmp_path_factory, sharded_proc, counted_chunk_function):
     out = tmp_path_factory.mktemp("base") / "out"
-    before = len(sw.TRACE_LOG)
     ds = sw.run_sweep(cfg(), out, progress=False, _print=False)
-    return ds, out, sw.TRACE_LOG[before:]
+    return ds, out, eqx.debug.get_num_traces(counted_chunk_function)
 
 
 # ---------------------------------------------------------------------------------------
@@ -324,14 +333,11 @@ def test_dataset_layout_and_files(base_run):
     assert summary["worst_runs"][0]["run"] == 2 and summary["worst_runs"][0]["inputs"]["x0[1,1]"] == 0.9
 
 
-def test_padding_means_one_trace(base_run):
-    """5 runs in chunks of 2: the last chunk is padded, so no batch size other than 2 is ever
-    traced, and this configuration is traced at most once in the whole session."""
+def test_padding_means_one_trace(base_run, counted_chunk_function):
+    """5 runs in chunks of 2: the last chunk is padded, so the chunk function is traced exactly
+    once (counted_chunk_function raises on a second trace, in this test or any later sweep)."""
     ds, _, traces = base_run
-    assert all(t[0] == 2 for t in sw.TRACE_LOG), sw.TRACE_LOG
-    opts = sw._canonical_loop(sw.load_sweep(cfg()).base).options
-    assert sum(1 for t in sw.TRACE_LOG if t[1:] == (31, opts)) <= 1
-    assert len(traces) <= 1
+    assert traces == 1
     # padded rows are dropped: exactly the 5 runs, in order
     np.testing.assert_array_equal(ds["run"].values, np.arange(5))
 

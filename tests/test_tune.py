@@ -6,8 +6,6 @@ one validation scenario, gamma trainable, tight tolerances), so the objective an
 compile once for the whole module (compilation, not solving, dominates the run time).
 """
 
-
-from conftest import edited_config
 import math
 
 import numpy as np
@@ -18,6 +16,7 @@ import importlib
 
 T = importlib.import_module("ctrljax.tune")  # the module (ctrljax.tune is also the re-exported function)
 from ctrljax.params import ParameterError
+from tests.helpers import edited_config, register_third_order_example
 
 BASE = {
     "tune": {
@@ -101,6 +100,24 @@ def test_bad_input(changes, words):
         assert w in msg, msg
 
 
+def test_scenario_counts_default_to_two_each():
+    doc = cfg()
+    del doc["scenarios"]["n_train"], doc["scenarios"]["n_val"]
+    setup = T.build_setup(doc)
+    assert len(setup.train_labels) == 1 + 2 and setup.train_labels[0] == "nominal"
+    assert len(setup.val_labels) == 2
+    assert setup.train["gamma"].shape[0] == 3 and setup.val["gamma"].shape[0] == 2
+
+
+def test_non_hurwitz_init_of_a_third_order_observer_is_refused():
+    """l > 0 makes a second-order observer Hurwitz, not a third-order one: s^3 + s^2 + s + 5 is not."""
+    ok = {"tune": {"example": register_third_order_example(), "t1": 0.1}, "trainable": {"l": {"lower": 0.1, "upper": 50.0}}}
+    assert [t.name for t in T.build_setup(ok).trainables] == ["l"]
+    bad = edited_config(ok, trainable__l={"lower": 0.1, "upper": 50.0, "init": [1.0, 1.0, 5.0]})
+    with pytest.raises(ParameterError, match=r"trainable l: init l\[1,:\]=\[1.0, 1.0, 5.0\].*non-Hurwitz"):
+        T.build_setup(bad)
+
+
 def test_cli_bad_input_exit_code(tmp_path):
     from ctrljax.cli import main
 
@@ -172,7 +189,14 @@ def test_steps_decrease_objective_and_outputs(tmp_path):
     loaded = ctrljax.load_config("ex1-feasible", config_file=tmp_path / "tuned.toml")
     np.testing.assert_allclose(loaded.params["gamma"], res.params["gamma"], rtol=1e-12)
     assert np.all(loaded.params["gamma"] > 0.1) and np.all(loaded.params["gamma"] < 20.0)
-    assert res.metrics["validation"]["after"]["objective"] <= res.metrics["validation"]["before"]["objective"]
+    # the returned parameters are the best validated iterate, found by the steps (not the start):
+    # the report's validation objective is that iterate's, and lower than at the start
+    val = {h["iteration"]: h["val_objective"] for h in res.history if "val_objective" in h}
+    best = res.metrics["best_iteration"]
+    assert best > 0 and val[best] == min(val.values())
+    after, before = res.metrics["validation"]["after"]["objective"], res.metrics["validation"]["before"]["objective"]
+    assert after == pytest.approx(val[best], rel=1e-12) and before == pytest.approx(val[0], rel=1e-12)
+    assert after < before
 
 
 def test_resume_continues_same_trajectory(tmp_path, monkeypatch):
