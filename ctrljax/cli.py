@@ -209,8 +209,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from ._float64 import float64  # after parsing: --help and --version load no JAX
+
     try:
-        return int(args.func(args) or 0)
+        return int(float64(args.func)(args) or 0)
     except ParameterError as err:
         _fail(str(err))
     except KeyboardInterrupt:

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _float64  # noqa: F401  (ctrljax computes in float64; README, "Float64")
+from ._float64 import float64, require_float64
 from .closed_loop import ClosedLoop, MemoryRefresh, State
 from .config import Config, load_config
 from .metrics import METRIC_NAMES, METRIC_NOTES, run_metrics, signals, valid_rows, variation_rate
@@ -70,7 +70,9 @@ def make_loop(cfg: Config) -> ClosedLoop:
 
 
 def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=None) -> RawSolution:
-    """Integrate the closed loop over [0, ts[-1]] and classify the outcome. Pure and jittable."""
+    """Integrate the closed loop over [0, ts[-1]] and classify the outcome. Pure and jittable;
+    needs JAX's x64 mode (on by default, README "Float64")."""
+    require_float64("solve_closed_loop")
     opt = loop.options
     y0 = loop.initial_state(params)
     event = diffrax.Event(
@@ -245,6 +247,7 @@ def initial_error_problem(cfg: Config) -> Optional[str]:
     return None
 
 
+@float64
 def simulate(
     example: str | Config = "ex1-feasible",
     controller: Optional[str] = None,

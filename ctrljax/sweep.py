@@ -51,7 +51,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _float64  # noqa: F401  (ctrljax computes in float64; README, "Float64")
+from ._float64 import float64
 from .closed_loop import ClosedLoop
 from .config import Config, load_config, validate
 from .io import atomic_write_bytes, atomic_write_text
@@ -457,6 +457,7 @@ def _prepare_dir(out_dir: Path, spec: SweepSpec, resume: bool, devs=None) -> Non
 # ----------------------------------------------------------------------------------------
 # the sweep
 # ----------------------------------------------------------------------------------------
+@float64
 def run_sweep(
     config_path_or_dict,
     out_dir,

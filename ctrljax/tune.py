@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _float64  # noqa: F401  (ctrljax computes in float64; README, "Float64")
+from ._float64 import float64
 from ._optional import require
 from .config import Config, load_config, validate
 from .io import atomic_write_bytes, atomic_write_text
@@ -675,6 +675,7 @@ def _hurwitz_problem(arrays: dict, orders):
     return None
 
 
+@float64
 def tune(
     config, out_dir, resume: bool = False, progress: bool = True, baseline: Optional[bool] = None, figures: bool = True,
     callback: Optional[Callable[[str, dict], None]] = None,
@@ -1079,6 +1080,7 @@ def _plot_before_after(out: Path, prob: Problem, z0, z1):
 
 
 # ----------------------------------------------------------------------------- gradient check
+@float64
 def finite_difference_check(setup_or_config, z=None, h: float = 1e-4, which: str = "train") -> dict:
     """Gradient of the training objective against central finite differences in z."""
     setup = setup_or_config if isinstance(setup_or_config, TuneSetup) else build_setup(setup_or_config)
