@@ -58,6 +58,8 @@ class State(eqx.Module):
     c_hat: jax.Array     # hysteresis-slope estimates, (N,)
     xi: jax.Array        # swapping filter of v (c_hat "swapping" law), (N, n_max)
     zeta: jax.Array      # swapping filter of c_hat v, (N, n_max)
+    d_hat: jax.Array     # offset estimate of the least-squares c_hat law, (N,)
+    c_hat_P: jax.Array   # covariance of the least-squares law for (c_hat, d_hat), (N, 2, 2)
     u: jax.Array         # hysteresis outputs u_m, (N,): the ODE state of (2) ("rate"), or u at the
                          # memory point ("closed-form"; the saved trajectories carry u(t) itself)
     v_mem: jax.Array     # hysteresis input at the memory point, (N,) ("closed-form" only)
@@ -121,7 +123,11 @@ class ClosedLoop(eqx.Module):
             c_filter=jnp.zeros((N, n_max)),
             c_hat=params["c_hat0"],
             xi=jnp.zeros((N, n_max)),
-            zeta=jnp.zeros((N, n_max)),
+            # zeta_1(0) = -x_tilde_1(0) cancels the measured part of the observer's free response
+            # C e^{At} x_tilde(0) in the swapping identity x_tilde_1 + zeta_1 = c xi_1 + ... (docs/c_hat.md)
+            zeta=jnp.zeros((N, n_max)).at[:, 0].set(-(params["x0"][:, 0] - params["x_hat0"][:, 0])),
+            d_hat=jnp.zeros((N,)),
+            c_hat_P=jnp.stack([params["gamma_c"], params["gamma_d"]], -1)[:, :, None] * jnp.eye(2),
             u=params["u0"],
             v_mem=jnp.zeros((N,)),
             cost=jnp.zeros((N, len(COST_NAMES))),
@@ -197,7 +203,7 @@ class ClosedLoop(eqx.Module):
                 for m, n in enumerate(self.orders)
             ]
         )
-        dc_hat = c_hat_rate(y, params, terms, self.orders, self.options)
+        dc_hat, dd_hat, dP = c_hat_rate(y, params, terms, self.orders, self.options)
         # swapping filters of the c_hat law: dxi/dt = A xi + e_n v, dzeta/dt = A zeta + e_n c_hat v,
         # A the observer matrix of (7) (observer_rhs with y = 0 and no NN term is exactly A xi + e_n w)
         dxi = self.pad(
@@ -221,6 +227,8 @@ class ClosedLoop(eqx.Module):
             c_hat=dc_hat,
             xi=dxi,
             zeta=dzeta,
+            d_hat=dd_hat,
+            c_hat_P=dP,
             u=jnp.zeros_like(y.u),
             v_mem=jnp.zeros_like(y.v_mem),
             cost=dcost,
@@ -245,7 +253,7 @@ class ClosedLoop(eqx.Module):
         return jnp.any(jnp.abs(e) > self.options.e_max)
 
     def blown_up(self, t, y: State, params):
-        leaves = [y.x, y.x_hat, y.W, y.c_filter, y.c_hat, y.u, y.v_mem, y.z, y.xi, y.zeta]
+        leaves = [y.x, y.x_hat, y.W, y.c_filter, y.c_hat, y.d_hat, y.c_hat_P, y.u, y.v_mem, y.z, y.xi, y.zeta]
         bad = [jnp.any(~jnp.isfinite(a)) | jnp.any(jnp.abs(a) > BLOWUP_THRESHOLD) for a in leaves]
         return jnp.any(jnp.stack(bad))
 

@@ -94,13 +94,13 @@ def test_printed_c_hat_law_decays():
         c_hat = jnp.asarray(rng.uniform(0.02, 5.0, size=2))
         y = eqx_tree_at(y0, x_hat=y0.x_hat + jnp.asarray(rng.normal(0, 0.1, size=(2, 2))), c_hat=c_hat)
         terms = loop.control(jnp.asarray(0.3), y, params)
-        rate = np.asarray(c_hat_rate(y, params, terms, loop.orders, loop.options))
+        rate = np.asarray(c_hat_rate(y, params, terms, loop.orders, loop.options)[0])
         assert np.all(rate < 0)
         # with a_c > 0 the rate is at least a_c c_hat in magnitude
         assert np.all(-rate >= np.asarray(params["a_c"] * c_hat) * (1 - 1e-12))
     at_floor = eqx_tree_at(y0, c_hat=params["c_hat_min"])
     terms = loop.control(jnp.asarray(0.3), at_floor, params)
-    np.testing.assert_array_equal(np.asarray(c_hat_rate(at_floor, params, terms, loop.orders, loop.options)), 0.0)
+    np.testing.assert_array_equal(np.asarray(c_hat_rate(at_floor, params, terms, loop.orders, loop.options)[0]), 0.0)
 
 
 def eqx_tree_at(y, **fields):
