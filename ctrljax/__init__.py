@@ -35,16 +35,18 @@ _EXPORTS = {
     "simulate": "simulate", "solve_closed_loop": "simulate",
     "METRIC_NAMES": "metrics", "run_metrics": "metrics", "variation_rate": "metrics",
     "load_results": "sweep", "load_sweep": "sweep", "run_sweep": "sweep",
-    "tune": "tune",
+    "tune": "tuning",
     "Explorer": "notebook", "LiveObjective": "notebook", "smoke_mode": "notebook",
 }
 #: submodules reachable as attributes (``ctrljax.plots``, ``ctrljax.sweep``)
 _MODULES = (
     "analysis", "basis", "cli", "closed_loop", "config", "controller", "examples", "feasibility", "funnel", "gain",
     "hysteresis", "io", "metrics", "notebook", "observer", "params", "plant", "plots", "sampling", "status", "sweep",
+    "tuning",
 )
-#: names of functions that are also module names: the attribute is the function
-_FUNCTIONS_NAMED_LIKE_MODULES = ("simulate", "tune")
+#: a function that is also a module's name: the attribute is the function (the tuner's module is
+#: ``ctrljax.tuning``, so ``ctrljax.tune`` has no such clash)
+_FUNCTIONS_NAMED_LIKE_MODULES = ("simulate",)
 
 __all__ = sorted(_EXPORTS) + ["__version__"]
 
@@ -69,8 +71,8 @@ def __dir__():
 
 
 class _Package(types.ModuleType):
-    """Keeps ``ctrljax.simulate`` / ``ctrljax.tune`` the functions: importing the module of the
-    same name sets the package attribute to the module, which is ignored here."""
+    """Keeps ``ctrljax.simulate`` the function: importing the module of the same name sets the
+    package attribute to the module, which is ignored here."""
 
     def __setattr__(self, name, value):
         if name in _FUNCTIONS_NAMED_LIKE_MODULES and isinstance(value, types.ModuleType):

@@ -9,7 +9,6 @@ sub-command that needs them, so ``--help`` and ``--version`` answer at once.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import sys
@@ -146,7 +145,7 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_tune(args) -> int:
-    from .tune import tune
+    from .tuning import tune
 
     res = tune(args.config, args.out, resume=args.resume, progress=not args.no_progress,
                baseline=False if args.no_baseline else None)

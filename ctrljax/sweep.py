@@ -44,7 +44,7 @@ import time
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping, Optional
+from typing import Mapping, Optional
 
 import equinox as eqx
 import jax

@@ -55,7 +55,7 @@ def test_help_loads_neither_jax_nor_the_tools():
     code = (
         "import sys\nfrom ctrljax.cli import main\n"
         "try:\n    main(['--help'])\nexcept SystemExit as e:\n    assert e.code == 0\n"
-        "heavy = [m for m in ('jax', 'matplotlib', 'xarray', 'ctrljax.sweep', 'ctrljax.tune', 'ctrljax.simulate') if m in sys.modules]\n"
+        "heavy = [m for m in ('jax', 'matplotlib', 'xarray', 'ctrljax.sweep', 'ctrljax.tuning', 'ctrljax.simulate') if m in sys.modules]\n"
         "print('HEAVY', heavy)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
@@ -104,7 +104,7 @@ def test_tune_without_its_extra_fails_with_the_install_hint(tmp_path):
         "        if name.split('.')[0] in ('optax', 'cma', 'tomli_w', 'control'):\n"
         "            raise ImportError(name)\n"
         "sys.meta_path.insert(0, Block())\n"
-        "import ctrljax, ctrljax.sweep, ctrljax.simulate, ctrljax.tune\n"
+        "import ctrljax, ctrljax.sweep, ctrljax.simulate, ctrljax.tuning\n"
         "from ctrljax.cli import main\n"
         f"main(['tune', {str(ROOT / 'sweeps' / 'tune_ex1_feasible.toml')!r}, '--out', {str(tmp_path / 'o')!r}])\n"
     )

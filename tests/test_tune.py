@@ -12,9 +12,7 @@ import numpy as np
 import pytest
 
 import ctrljax
-import importlib
-
-T = importlib.import_module("ctrljax.tune")  # the module (ctrljax.tune is also the re-exported function)
+from ctrljax import tuning as T
 from ctrljax.params import ParameterError
 from tests.helpers import edited_config, register_third_order_example
 
@@ -199,23 +197,16 @@ def test_steps_decrease_objective_and_outputs(tmp_path):
     assert after < before
 
 
-def test_resume_continues_same_trajectory(tmp_path, monkeypatch):
+def test_resume_continues_same_trajectory(tmp_path):
     doc = cfg(tune__iterations=4)
     full = T.tune(doc, tmp_path / "full", progress=False, figures=False)
 
-    real = T._evaluate
-    calls = {"n": 0}
-
-    def crash_after_two(prob, z):
-        if calls["n"] == 2:
+    def crash_after_two(stage, rec):  # after iteration 1 is checkpointed, as a kill would
+        if rec["iteration"] == 1:
             raise KeyboardInterrupt
-        calls["n"] += 1
-        return real(prob, z)
 
-    monkeypatch.setattr(T, "_evaluate", crash_after_two)
     with pytest.raises(KeyboardInterrupt):
-        T.tune(doc, tmp_path / "part", progress=False, figures=False)
-    monkeypatch.setattr(T, "_evaluate", real)
+        T.tune(doc, tmp_path / "part", progress=False, figures=False, callback=crash_after_two)
     resumed = T.tune(doc, tmp_path / "part", resume=True, progress=False, figures=False)
     a = [h["params"]["gamma"] for h in full.history if "params" in h]
     b = [h["params"]["gamma"] for h in resumed.history if "params" in h]
@@ -225,18 +216,18 @@ def test_resume_continues_same_trajectory(tmp_path, monkeypatch):
 
 
 def test_nan_gradient_is_caught(tmp_path, monkeypatch):
-    real = T._evaluate
+    real = T.train_step
     calls = {"n": 0}
 
-    def nan_at_second(prob, z):
-        aux, g = real(prob, z)
+    def nan_at_second(prob, z, opt_state, optimizer):
+        aux, g, z_new, opt_state = real(prob, z, opt_state, optimizer)
         calls["n"] += 1
         if calls["n"] == 2:
             g = g.copy()
             g[1] = np.nan
-        return aux, g
+        return aux, g, z_new, opt_state
 
-    monkeypatch.setattr(T, "_evaluate", nan_at_second)
+    monkeypatch.setattr(T.run, "train_step", nan_at_second)
     res = T.tune(cfg(tune__iterations=3), tmp_path, progress=False, figures=False)
     assert "non-finite" in res.stop_reason and "iteration 1" in res.stop_reason
     assert all(np.all(np.isfinite(v)) for v in res.params.values())

@@ -1,0 +1,188 @@
+"""The tuning objective: a scenario batch -> one scalar, its gradient, and the :class:`Problem`
+that evaluates both on the training and validation batches (built on ctrljax.simulate)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._float64 import float64
+from ..simulate import make_loop, solve_closed_loop
+from ..status import RunStatus
+from .reparam import bounded, insert
+from .spec import TERMS, TuneSetup, _err, build_setup
+
+__all__ = ["AUTO_FORWARD_MAX", "resolve_adjoint", "value_and_grad", "Problem", "finite_difference_check"]
+
+
+@dataclass(frozen=True)
+class _Static:
+    loop: Any
+    layout: tuple
+    adjoint: str
+    max_u_p: float
+    margin_target: float
+    failure_penalty: float
+
+
+#: "auto" uses forward mode up to this many trainable entries, reverse mode above (measured:
+#: ForwardMode costs ~2 + 1 forward solves per entry, reverse ~8 regardless; docs/tuning.md)
+AUTO_FORWARD_MAX = 6
+
+
+def resolve_adjoint(kind: str, n_trainable: int) -> str:
+    if kind == "auto":
+        return "forward" if n_trainable <= AUTO_FORWARD_MAX else "reverse"
+    return kind
+
+
+def _adjoint(kind: str):
+    return diffrax.ForwardMode() if kind == "forward" else diffrax.RecursiveCheckpointAdjoint()
+
+
+def _scenario(z, lower, upper_safe, box, params, ts, static: _Static):
+    """Objective terms of one scenario, whether it ended ok, and its end time."""
+    loop = static.loop
+    params = insert(params, bounded(z, lower, upper_safe, box), static.layout)
+    raw = solve_closed_loop(loop, params, ts, adjoint=_adjoint(static.adjoint))
+    ok = raw.result == RunStatus.ok
+    fin = lambda a: jnp.where(jnp.isfinite(a), a, 0.0)
+    ys = jax.tree_util.tree_map(fin, raw.ys)
+    cost = fin(raw.y_end.cost)
+    mask = loop.step_mask()
+    # smooth max |u|: p-norm over the save grid and the outputs (>= max, <= (T N)^(1/p) max)
+    absu = jnp.sqrt(ys.u**2 + 1e-12)
+    scale = jax.lax.stop_gradient(jnp.max(absu))
+    p = static.max_u_p
+    max_u_smooth = scale * jnp.sum((absu / scale) ** p) ** (1.0 / p)
+    margin = jax.vmap(lambda t, y: loop.funnel_margin(t, y, params))(ts, ys)
+    # time averages on the (non-uniform) save grid: trapezoid weights summing to 1
+    dt = jnp.diff(ts)
+    tw = (jnp.concatenate([dt, jnp.zeros(1)]) + jnp.concatenate([jnp.zeros(1), dt])) / (2.0 * ts[-1])
+    tgt = static.margin_target
+    k = 10.0 / tgt
+    barrier = jnp.sum(tw * (jax.nn.softplus(k * (tgt - margin)) / k / tgt) ** 2)
+    obs = jnp.sum(tw * jnp.sum(((ys.x - ys.x_hat) * mask) ** 2, axis=(1, 2)))
+    terms = jnp.stack([jnp.sum(cost[:, 2]), jnp.sum(cost[:, 1]), jnp.sum(cost[:, 3]), max_u_smooth, barrier, obs])
+    return terms, ok, jax.lax.stop_gradient(raw.t_end)
+
+
+def _batch_objective(z, lower, upper_safe, box, batch, ts, weights, norm, static: _Static):
+    terms, ok, t_end = jax.vmap(_scenario, in_axes=(None, None, None, None, 0, None, None))(
+        z, lower, upper_safe, box, batch, ts, static
+    )
+    per = jnp.sum(weights * terms / norm, axis=1)
+    t1 = ts[-1]
+    penalty = static.failure_penalty * (2.0 - t_end / t1)
+    per = jnp.where(ok, per, penalty)
+    J = jnp.mean(per)
+    okf = ok.astype(float)
+    mean_terms = jnp.sum(terms * okf[:, None], axis=0) / jnp.maximum(jnp.sum(okf), 1.0)
+    return J, dict(J=J, terms=mean_terms, per_scenario=per, ok=ok)
+
+
+def value_and_grad(z, lower, upper_safe, box, batch, ts, weights, norm, static):
+    """(aux, gradient in z) of the batch objective: ``jax.jacfwd`` through diffrax.ForwardMode for
+    few trainables, reverse mode (RecursiveCheckpointAdjoint) for many (``resolve_adjoint``)."""
+    f = lambda zz: _batch_objective(zz, lower, upper_safe, box, batch, ts, weights, norm, static)
+    if static.adjoint == "forward":
+        g, aux = jax.jacfwd(f, has_aux=True)(z)
+    else:
+        (_, aux), g = jax.value_and_grad(f, has_aux=True)(z)
+    return aux, g
+
+
+_objective_jit = eqx.filter_jit(_batch_objective)
+_value_and_grad_jit = eqx.filter_jit(value_and_grad)
+
+
+@eqx.filter_jit
+def _population_jit(zs, lower, upper_safe, box, batch, ts, weights, norm, static):
+    """The objective of every candidate in ``zs`` (P, n): one vmapped batch of P x B solves."""
+    return jax.vmap(lambda z: _batch_objective(z, lower, upper_safe, box, batch, ts, weights, norm, static)[0])(zs)
+
+
+class Problem:
+    """A tuning problem ready to evaluate: objective and gradient on the train / val batches."""
+
+    def __init__(self, setup: TuneSetup):
+        self.setup = setup
+        self.reparam = setup.reparam
+        cfg = setup.cfg
+        self.loop = make_loop(cfg)
+        # save grid t1 (k/(n-1))^power: dense at the start, where the control peak sits (~10 ms)
+        self.ts = jnp.asarray(cfg.options.t1 * np.linspace(0.0, 1.0, cfg.options.n_save) ** setup.objective["grid_power"])
+        self.lower, self.upper_safe = self.reparam.bounds()
+        self.box = jnp.asarray(self.reparam.box)
+        self.adjoint = resolve_adjoint(setup.settings.adjoint, self.reparam.size)
+        self.static = _Static(
+            self.loop, self.reparam.layout(), self.adjoint,
+            setup.objective["max_u_p"], setup.objective["margin_target"], setup.objective["failure_penalty"],
+        )
+        self.batches = {k: {n: jnp.asarray(v) for n, v in b.items()} for k, b in (("train", setup.train), ("val", setup.val))}
+        self.weights = jnp.asarray(setup.weights)
+        self.norm = jnp.ones(len(TERMS))
+        self.n_sims = 0
+
+    def batch_size(self, which):
+        return int(next(iter(self.batches[which].values())).shape[0])
+
+    def set_norm(self, norm):
+        self.norm = jnp.asarray(norm)
+
+    def args(self, which: str) -> tuple:
+        """The arguments after z of the objective functions, for the ``which`` batch."""
+        return (self.lower, self.upper_safe, self.box, self.batches[which], self.ts, self.weights, self.norm, self.static)
+
+    def objective(self, z, which="train") -> dict:
+        aux = _objective_jit(jnp.asarray(z), *self.args(which))[1]
+        self.n_sims += self.batch_size(which)
+        return jax.tree_util.tree_map(np.asarray, aux)
+
+    def population_objective(self, zs, which="train") -> np.ndarray:
+        """Objective of each row of ``zs``, all candidates solved in one vmapped batch."""
+        zs = jnp.asarray(np.asarray(zs, dtype=np.float64))
+        out = np.asarray(_population_jit(zs, *self.args(which)))
+        self.n_sims += zs.shape[0] * self.batch_size(which)
+        return out
+
+    def value_and_grad(self, z):
+        aux, g = _value_and_grad_jit(jnp.asarray(z), *self.args("train"))
+        self.n_sims += self.batch_size("train")
+        return jax.tree_util.tree_map(np.asarray, aux), np.asarray(g)
+
+    def initial_norm(self, z0) -> np.ndarray:
+        """Per-term normalisers: the initial parameters' mean terms on the training batch."""
+        if not self.setup.objective["normalise"]:
+            return np.ones(len(TERMS))
+        aux = self.objective(z0, "train")
+        if not np.any(aux["ok"]):
+            _err("the initial parameters fail on every training scenario; shorten t1 or change init")
+        norm = np.maximum(np.abs(aux["terms"]), 1e-12)
+        # the barrier is dimensionless (~1 at margin 0) and ~0 at sound gains: dividing by its
+        # initial value would turn it into a hard wall of arbitrary height, so it is not normalised
+        norm[TERMS.index("funnel_barrier")] = 1.0
+        return norm
+
+
+@float64
+def finite_difference_check(setup_or_config, z=None, h: float = 1e-4, which: str = "train") -> dict:
+    """Gradient of the training objective against central finite differences in z."""
+    setup = setup_or_config if isinstance(setup_or_config, TuneSetup) else build_setup(setup_or_config)
+    prob = Problem(setup)
+    z = prob.reparam.init_z() if z is None else np.asarray(z)
+    prob.set_norm(prob.initial_norm(z))
+    aux, g = prob.value_and_grad(z)
+    fd = np.zeros_like(z)
+    for i in range(z.size):
+        e = np.zeros_like(z)
+        e[i] = h
+        fd[i] = (prob.objective(z + e)["J"] - prob.objective(z - e)["J"]) / (2 * h)
+    rel = np.linalg.norm(g - fd) / max(np.linalg.norm(fd), 1e-300)
+    return dict(grad=g, fd=fd, rel_error=float(rel), objective=float(aux["J"]))

@@ -1,0 +1,195 @@
+"""The tuning loop: :func:`tune` (optax steps, validation, early stop, checkpoints, resume)."""
+
+from __future__ import annotations
+
+import io as _io
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._float64 import float64
+from .._optional import require
+from ..io import atomic_write_bytes, atomic_write_text
+from .baseline import cma_baseline
+from .objective import Problem
+from .report import _before_after, _compare, _jsonable, _plot_before_after, _plot_comparison, _progress, _write_history, write_tuned_toml
+from .spec import TERMS, _err, _hurwitz_problem, build_setup
+from .step import make_optimizer, train_step
+
+__all__ = ["tune", "TuneResult"]
+
+def _save_checkpoint(path: Path, state: dict, opt_state) -> None:
+    leaves = jax.tree_util.tree_leaves(opt_state)
+    arrays = {f"opt_{i}": np.asarray(a) for i, a in enumerate(leaves)}
+    for key in ("z", "best_z", "norm"):
+        arrays[key] = np.asarray(state[key])
+    meta = {k: v for k, v in state.items() if k not in ("z", "best_z", "norm")}
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    buf = _io.BytesIO()
+    np.savez(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _load_checkpoint(path: Path, opt_template):
+    with np.load(path) as data:
+        meta = json.loads(bytes(data["meta"]).decode())
+        state = dict(meta)
+        for key in ("z", "best_z", "norm"):
+            state[key] = np.array(data[key])
+        treedef = jax.tree_util.tree_structure(opt_template)
+        n = treedef.num_leaves
+        leaves = [jnp.asarray(data[f"opt_{i}"]) for i in range(n)]
+    return state, jax.tree_util.tree_unflatten(treedef, leaves)
+
+
+@dataclass
+class TuneResult:
+    params: dict              # tuned parameter arrays (by name) -- the best validated iterate
+    z: np.ndarray             # its unconstrained vector
+    history: list             # one dict per iteration
+    stop_reason: str
+    out_dir: Path
+    metrics: dict = field(default_factory=dict)   # validation metrics before/after
+    cma: Optional[dict] = None
+
+
+@float64
+def tune(
+    config, out_dir, resume: bool = False, progress: bool = True, baseline: Optional[bool] = None, figures: bool = True,
+    callback: Optional[Callable[[str, dict], None]] = None,
+) -> TuneResult:
+    """Tune the trainable parameters by optax on the gradient through diffrax.
+
+    Writes to ``out_dir``: ``checkpoint.npz`` (every iteration), ``history.json``/``.csv``,
+    ``tuned.toml``, ``metrics.json``, figures (``figures=False``: no figures, and the validation
+    metrics on the objective's save grid instead of a fine uniform grid); with ``cma_evaluations > 0`` also the CMA-ES
+    baseline (``cma_history.json``, ``comparison.png``). ``resume=True`` continues from the
+    checkpoint along the same iterate trajectory.
+
+    ``callback(stage, record)`` is called after every gradient iteration (``stage="gradient"``,
+    the history record) and every CMA-ES generation (``stage="cma"``); e.g.
+    :class:`ctrljax.notebook.LiveObjective` redraws a plot of the objective in Jupyter.
+    """
+    require("optax", "tune", "tuning")
+    require("tomli_w", "tune", "writing tuned.toml")  # checked now, not after the run
+    setup = build_setup(config)
+    run_cma = (setup.settings.cma_evaluations > 0) if baseline is None else baseline
+    if run_cma:
+        require("cma", "tune", "the CMA-ES baseline")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    s = setup.settings
+    prob = Problem(setup)
+    reparam = prob.reparam
+    opt = make_optimizer(s)
+    ckpt = out / "checkpoint.npz"
+    z0 = reparam.init_z()
+    opt_state = opt.init(jnp.asarray(z0))
+    if resume and ckpt.exists():
+        state, opt_state = _load_checkpoint(ckpt, opt_state)
+        if state["z"].shape != z0.shape:
+            _err(f"--resume: {ckpt} holds {state['z'].shape[0]} trainable entries but the config has {z0.shape[0]}; use a fresh --out")
+        prob.set_norm(state["norm"])
+        prob.n_sims = state["n_sims"]
+    else:
+        if resume:
+            print(f"ctrljax tune: no checkpoint in {out}; starting from the initial parameters")
+        norm = prob.initial_norm(z0)
+        prob.set_norm(norm)
+        prob.n_sims = 0
+        state = dict(z=z0, best_z=z0, norm=norm, iteration=0, best_val=None, best_iteration=0, bad_validations=0,
+                     history=[], stop_reason=None, n_sims=0, wall_s=0.0)
+    history = state["history"]
+    z = np.asarray(state["z"])
+    base = setup.cfg.params
+    orders = setup.cfg.example.plant.orders
+    stop_reason = state.get("stop_reason")
+    start_it = int(state["iteration"])
+    bar = _progress(range(start_it, s.iterations), s.iterations - start_it, progress and stop_reason is None, "tune")
+    for it in bar:
+        if stop_reason is not None:
+            break
+        t0 = time.perf_counter()
+        aux, g, z_new, opt_state_new = train_step(prob, z, opt_state, opt)
+        rec = dict(
+            iteration=it, objective=float(aux["J"]), grad_norm=float(np.linalg.norm(g)),
+            n_ok=int(np.sum(aux["ok"])), n_sims=prob.n_sims, train_sims=(it + 1) * prob.batch_size("train"),
+            **{f"term_{k}": float(v) for k, v in zip(TERMS, aux["terms"])},
+            params={k: v.tolist() for k, v in reparam.split(reparam.values_np(z)).items()},
+        )
+        if not (np.isfinite(aux["J"]) and np.all(np.isfinite(g))):
+            bad = [f"z[{i}]" for i in np.flatnonzero(~np.isfinite(g))]
+            stop_reason = (
+                f"non-finite objective or gradient at iteration {it} (objective={float(aux['J'])!r}, "
+                f"non-finite entries {bad[:6]}); stopped, kept the last good parameters"
+            )
+            rec["event"] = stop_reason
+            history.append(rec)
+            print(f"ctrljax tune: {stop_reason}")
+            break
+        # validation on the iterate the gradient was taken at
+        if it % s.validate_every == 0 or it == s.iterations - 1:
+            vaux = prob.objective(z, "val")
+            val = float(vaux["J"])
+            rec["val_objective"] = val
+            rec["val_n_ok"] = int(np.sum(vaux["ok"]))
+            if state["best_val"] is None or val < state["best_val"] * (1 - s.min_delta):
+                state["best_val"], state["best_z"], state["best_iteration"] = val, z.copy(), it
+                state["bad_validations"] = 0
+            else:
+                state["bad_validations"] += 1
+        opt_state = opt_state_new
+        msg = _hurwitz_problem(reparam.as_arrays(z_new, base), orders)
+        if msg is not None:
+            stop_reason = f"iteration {it}: the step {msg}; stopped, kept the last good parameters"
+            rec["event"] = stop_reason
+        else:
+            z = z_new
+        rec["wall_s"] = time.perf_counter() - t0
+        state["wall_s"] = state.get("wall_s", 0.0) + rec["wall_s"]
+        history.append(rec)
+        if stop_reason is None and state["bad_validations"] >= s.patience:
+            stop_reason = f"early stop at iteration {it}: no validation improvement in {s.patience} validations"
+        state.update(z=z, iteration=it + 1, history=history, stop_reason=stop_reason, n_sims=prob.n_sims)
+        _save_checkpoint(ckpt, state, opt_state)
+        _write_history(out, history)
+        if callback is not None:
+            callback("gradient", rec)
+        if progress and hasattr(bar, "set_postfix"):
+            bar.set_postfix(J=f"{rec['objective']:.4g}", val=f"{state['best_val']:.4g}" if state["best_val"] is not None else "-")
+    if stop_reason is None:
+        stop_reason = f"completed {s.iterations} iterations"
+    # make sure the final iterate is validated too
+    if history and "val_objective" not in history[-1] and not history[-1].get("event", "").startswith("non-finite"):
+        vaux = prob.objective(z, "val")
+        val = float(vaux["J"])
+        if state["best_val"] is None or val < state["best_val"] * (1 - s.min_delta):
+            state["best_val"], state["best_z"], state["best_iteration"] = val, z.copy(), int(state["iteration"])
+        history.append(dict(iteration=int(state["iteration"]), val_objective=val, n_sims=prob.n_sims, final=True))
+    state.update(stop_reason=stop_reason, history=history, n_sims=prob.n_sims)
+    _save_checkpoint(ckpt, state, opt_state)
+    _write_history(out, history)
+    best_z = np.asarray(state["best_z"])
+    tuned = reparam.as_arrays(best_z, base)
+    write_tuned_toml(out / "tuned.toml", setup, tuned, info=dict(best_iteration=state["best_iteration"], best_val_objective=state["best_val"]))
+    metrics = _before_after(prob, z0, best_z, dense=figures)
+    metrics.update(stop_reason=stop_reason, best_iteration=state["best_iteration"], best_val_objective=state["best_val"],
+                   n_sims_gradient=prob.n_sims, wall_s_gradient=state.get("wall_s", 0.0), adjoint=prob.adjoint)
+    result = TuneResult(params=tuned, z=best_z, history=history, stop_reason=stop_reason, out_dir=out, metrics=metrics)
+    if run_cma:
+        result.cma = cma_baseline(prob, z0, s, out, progress, callback)
+        metrics["cma"] = {k: v for k, v in result.cma.items() if k != "history"}
+        metrics["comparison"] = _compare(history, result.cma)
+        if figures:
+            _plot_comparison(out, history, result.cma)
+    atomic_write_text(out / "metrics.json", json.dumps(_jsonable(metrics), indent=2) + "\n")
+    if figures:
+        _plot_before_after(out, prob, z0, best_z)
+    return result
+

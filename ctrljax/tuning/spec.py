@@ -1,0 +1,361 @@
+"""The tuning config: schema, parsing, checks, trainables and scenario batches.
+
+``build_setup(source)`` reads a TOML path or a dict (``docs/tuning.md``) into a :class:`TuneSetup`;
+every error names the key, the value and the fix.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from pathlib import Path
+from dataclasses import dataclass
+from typing import Mapping, Optional
+
+import jax.numpy as jnp
+import numpy as np
+
+from .. import _float64  # noqa: F401  (ctrljax computes in float64; README, "Float64")
+from ..config import Config, load_config, validate
+from ..observer import is_hurwitz
+from ..params import OPTION_FIELDS, ParameterError
+from ..simulate import make_loop
+from .reparam import Reparam
+
+__all__ = [
+    "TERMS", "TRAINABLE", "TUNE_KEYS", "SOLVER_KEYS", "WEIGHT_DEFAULTS", "OBJECTIVE_DEFAULTS", "SCENARIO_KEYS",
+    "TuneSettings", "Trainable", "TuneSetup", "parse_tune_config", "build_setup",
+]
+
+#: objective terms, in the order of the weight vector
+TERMS = ("ISE_normalised", "IAE", "control_energy", "max_u", "funnel_barrier", "observer_error")
+
+#: parameters that may be trained (design parameters; plant/scenario data may not)
+TRAINABLE = (
+    "gamma", "delta", "r", "l", "varpi", "m", "tau",          # controller and observer gains
+    "gamma_c", "sigma_c", "eps", "q", "a_c", "c_hat0",          # c_hat laws
+    "mu_inf", "a", "k",                                        # funnel, if the user allows
+    "m_bar", "rbf_width", "Q_scale",
+)
+
+# ----------------------------------------------------------------------------- configuration
+@dataclass
+class TuneSettings:
+    iterations: int = 30
+    learning_rate: float = 0.05
+    lr_schedule: str = "cosine"     # constant | cosine
+    lr_final_fraction: float = 0.1
+    clip_norm: float = 1.0
+    validate_every: int = 5
+    patience: int = 3               # validations without improvement before stopping
+    min_delta: float = 1e-4         # relative improvement that counts
+    seed: int = 0
+    adjoint: str = "auto"           # forward (diffrax.ForwardMode + jacfwd) | reverse (RecursiveCheckpointAdjoint) | auto
+    cma_evaluations: int = 0        # candidate evaluations for the CMA-ES baseline (0: no baseline)
+    cma_sigma0: float = 0.5
+    cma_popsize: int = 6
+
+
+#: [tune] keys passed on to the base config as `--set` (solver and horizon), and the defaults that
+#: differ from the example's: tuning solves short horizons on a coarse save grid
+SOLVER_KEYS = ("t1", "n_save", "rtol", "atol", "max_steps", "dt0", "solver")
+SOLVER_DEFAULTS = {"t1": 1.0, "n_save": 41, "max_steps": 400000}
+#: [objective]: the weight of each term (TERMS), then the objective's options
+WEIGHT_DEFAULTS = {"ISE_normalised": 1.0, "IAE": 0.0, "control_energy": 0.1, "max_u": 0.1, "funnel_barrier": 1.0, "observer_error": 0.0}
+OBJECTIVE_DEFAULTS = {"max_u_p": 16.0, "margin_target": 0.2, "failure_penalty": 100.0, "normalise": True, "grid_power": 2.0, "metrics_n_save": 2001}
+#: [scenarios] keys (defaults where they are read, in _make_scenarios)
+SCENARIO_KEYS = {"n_train", "n_val", "seed", "perturb", "scale", "ranges", "train", "val", "include_nominal"}
+#: every [tune] key: the base config, solver keys and TuneSettings' fields
+TUNE_KEYS = {"example", "controller", "set", *SOLVER_KEYS} | {f.name for f in dataclasses.fields(TuneSettings)}
+assert list(WEIGHT_DEFAULTS) == list(TERMS)
+
+
+@dataclass
+class Trainable:
+    name: str
+    index: tuple            # flat indices into the parameter array (the entries that exist)
+    shape: tuple
+    lower: np.ndarray       # per entry
+    upper: np.ndarray       # per entry (inf: no upper bound)
+    init: np.ndarray        # per entry
+
+
+@dataclass
+class TuneSetup:
+    cfg: Config                     # base config (tuning horizon and tolerances applied)
+    trainables: list
+    weights: np.ndarray             # (len(TERMS),)
+    objective: dict                 # max_u_p, margin_target, failure_penalty, normalise
+    train: dict                     # stacked scenario params (B, ...)
+    val: dict
+    train_labels: list
+    val_labels: list
+    settings: TuneSettings
+    raw: dict                       # the parsed config document (for the record)
+
+    @property
+    def reparam(self) -> "Reparam":
+        return Reparam(self.trainables)
+
+
+def _err(msg: str):
+    raise ParameterError(msg)
+
+
+def _check_keys(doc: Mapping, allowed: set, where: str):
+    for key in doc:
+        if key not in allowed:
+            _err(f"tune config [{where}]: unknown key {key!r}; valid keys are {', '.join(sorted(allowed))}")
+
+
+def parse_tune_config(source) -> dict:
+    """Read a tuning config from a path or take a dict as is."""
+    if isinstance(source, Mapping):
+        return dict(source)
+    path = Path(source)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        _err(f"tune config {str(path)!r}: file not found; give the path of a TOML file")
+    except tomllib.TOMLDecodeError as err:
+        _err(f"tune config {str(path)!r}: malformed TOML ({err}); fix the file's syntax")
+
+
+def _live_mask(spec_shape: str, name: str, shape: tuple, orders) -> np.ndarray:
+    mask = np.ones(shape, dtype=bool)
+    if spec_shape == "step":
+        mask[:] = False
+        for m, n in enumerate(orders):
+            mask[m, (1 if name == "varpi" else 0):n] = True
+    return mask
+
+
+def _default_bounds(name: str, constraint: Optional[str], params: dict):
+    lower = {"positive": 0.0, "nonnegative": 0.0, "gt1": 1.0, "k": 0.0}.get(constraint, -np.inf)
+    upper = {"k": 1.0}.get(constraint, np.inf)
+    if name == "mu_inf":
+        upper = float(params["mu0"])
+    return lower, upper
+
+
+def _entries(value, name: str, what: str, n: int) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        _err(f"trainable {name}: {what}={value!r} is not numeric; give a number or a list of numbers")
+    if arr.size == 1:
+        return np.full(n, arr[0])
+    if arr.size != n:
+        _err(f"trainable {name}: {what} has {arr.size} entries but {name} has {n} trainable entries; give one number or {n}")
+    return arr
+
+
+def build_setup(source) -> TuneSetup:
+    """Parse and check a tuning config; every error names the key, the value and the fix."""
+    doc = parse_tune_config(source)
+    for section in doc:
+        if section not in ("tune", "trainable", "objective", "scenarios"):
+            _err(f"tune config: unknown section [{section}]; valid sections are [tune], [trainable], [objective], [scenarios]")
+    tdoc = dict(doc.get("tune", {}))
+    _check_keys(tdoc, TUNE_KEYS, "tune")
+    if "example" not in tdoc:
+        _err("tune config [tune]: 'example' is missing; e.g. example = \"ex1-feasible\"")
+    sets = list(tdoc.get("set", []))
+    for key in SOLVER_KEYS:
+        if key in tdoc or key in SOLVER_DEFAULTS:
+            sets.append(f"{key}={json.dumps(tdoc.get(key, SOLVER_DEFAULTS.get(key)))}")
+    cfg = load_config(tdoc["example"], None, sets, tdoc.get("controller"))
+    settings = TuneSettings()
+    for key in dataclasses.fields(TuneSettings):
+        if key.name in tdoc:
+            setattr(settings, key.name, tdoc[key.name])
+    _check_settings(settings)
+
+    # trainables
+    trdoc = doc.get("trainable", {})
+    if not trdoc:
+        _err("tune config [trainable]: no trainable parameters; add e.g. gamma = { lower = 0.1, upper = 20.0 }")
+    specs = cfg.specs
+    orders = cfg.example.plant.orders
+    trainables = []
+    for name, entry in trdoc.items():
+        if name not in specs:
+            _err(f"trainable {name!r}: unknown parameter; trainable names are {', '.join(TRAINABLE)}")
+        if name not in TRAINABLE:
+            _err(f"trainable {name!r}: not a design parameter (plant, scenario or initial data); trainable names are {', '.join(TRAINABLE)}")
+        if not isinstance(entry, Mapping):
+            entry = {}
+        for key in entry:
+            if key not in ("lower", "upper", "init"):
+                _err(f"trainable {name}: unknown key {key!r}; use lower, upper, init")
+        base = cfg.params[name]
+        mask = _live_mask(specs[name].shape, name, base.shape, orders)
+        index = tuple(int(i) for i in np.flatnonzero(mask.reshape(-1)))
+        n = len(index)
+        dlo, dhi = _default_bounds(name, specs[name].constraint, cfg.params)
+        lower = _entries(entry.get("lower", dlo), name, "lower", n)
+        upper = _entries(entry.get("upper", dhi), name, "upper", n)
+        init = _entries(entry["init"], name, "init", n) if "init" in entry else base.reshape(-1)[list(index)]
+        if not np.all(np.isfinite(lower)):
+            _err(f"trainable {name}: lower={lower.tolist()} must be finite; give lower = <number>")
+        if np.any(lower < dlo):
+            _err(f"trainable {name}: lower={lower.tolist()} is below the parameter's constraint ({dlo}); raise lower to >= {dlo}")
+        if np.any(upper > dhi):
+            _err(f"trainable {name}: upper={upper.tolist()} is above the parameter's limit ({dhi}); lower upper to <= {dhi}")
+        if np.any(lower >= upper):
+            _err(f"trainable {name}: lower={lower.tolist()} >= upper={upper.tolist()}; give lower < upper")
+        if np.any((init <= lower) | (init >= upper)):
+            _err(
+                f"trainable {name}: init={init.tolist()} is not strictly inside [lower, upper] = "
+                f"[{lower.tolist()}, {upper.tolist()}]; widen the bounds or set init inside them"
+            )
+        trainables.append(Trainable(name, index, base.shape, lower, upper, init))
+    # every iterate is checked too; positive l suffices only for n <= 2, so an init can fail here
+    init = Reparam(trainables).with_values(np.concatenate([t.init for t in trainables]), cfg.params)
+    problem = _hurwitz_problem(init, orders)
+    if problem:
+        _err(f"trainable l: init {problem}; give an init whose observer polynomial is Hurwitz (e.g. the example's l)")
+
+    # objective
+    odoc = dict(doc.get("objective", {}))
+    _check_keys(odoc, set(WEIGHT_DEFAULTS) | set(OBJECTIVE_DEFAULTS), "objective")
+    weights = []
+    for term in TERMS:
+        w = odoc.get(term, WEIGHT_DEFAULTS[term])
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w < 0:
+            _err(f"objective weight {term}={w!r}: must be a finite number >= 0; e.g. {term} = 1.0")
+        weights.append(float(w))
+    if sum(weights) <= 0:
+        _err("objective: all weights are 0; give at least one positive weight, e.g. ISE_normalised = 1.0")
+    objective = {key: type(default)(odoc.get(key, default)) for key, default in OBJECTIVE_DEFAULTS.items()}
+    if not (1.0 <= objective["grid_power"] <= 4.0):
+        _err(f"objective grid_power={objective['grid_power']}: must lie in [1, 4] (save grid t1 (k/(n-1))^power); e.g. 2")
+    if objective["metrics_n_save"] < 2:
+        _err(f"objective metrics_n_save={objective['metrics_n_save']}: must be >= 2; e.g. 2001")
+    if objective["max_u_p"] < 2:
+        _err(f"objective max_u_p={objective['max_u_p']}: must be >= 2 (p-norm approximating max |u|); e.g. 16")
+    if not (0 < objective["margin_target"] <= 1):
+        _err(f"objective margin_target={objective['margin_target']}: must lie in (0, 1]; e.g. 0.2")
+    if objective["failure_penalty"] <= 0:
+        _err(f"objective failure_penalty={objective['failure_penalty']}: must be > 0; e.g. 100")
+
+    # scenarios
+    sdoc = dict(doc.get("scenarios", {}))
+    _check_keys(sdoc, SCENARIO_KEYS, "scenarios")
+    train, train_labels = _make_scenarios(cfg, sdoc, "train", trainables)
+    val, val_labels = _make_scenarios(cfg, sdoc, "val", trainables)
+    return TuneSetup(cfg, trainables, np.asarray(weights), objective, train, val, train_labels, val_labels, settings, doc)
+
+
+def _check_settings(s: TuneSettings):
+    def pos_int(name, allow_zero=False):
+        v = getattr(s, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < (0 if allow_zero else 1):
+            _err(f"[tune] {name}={v!r}: must be an integer >= {0 if allow_zero else 1}")
+
+    def pos(name):
+        v = getattr(s, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 or not math.isfinite(v):
+            _err(f"[tune] {name}={v!r}: must be a positive number")
+
+    for n in ("iterations", "validate_every", "patience", "cma_popsize"):
+        pos_int(n)
+    pos_int("cma_evaluations", True)
+    pos_int("seed", True)
+    for n in ("learning_rate", "clip_norm", "cma_sigma0"):
+        pos(n)
+    if not (isinstance(s.min_delta, (int, float)) and s.min_delta >= 0):
+        _err(f"[tune] min_delta={s.min_delta!r}: must be >= 0")
+    if not (isinstance(s.lr_final_fraction, (int, float)) and 0 < s.lr_final_fraction <= 1):
+        _err(f"[tune] lr_final_fraction={s.lr_final_fraction!r}: must lie in (0, 1]")
+    if s.lr_schedule not in ("constant", "cosine"):
+        _err(f"[tune] lr_schedule={s.lr_schedule!r}: choose constant or cosine")
+    if s.adjoint not in ("forward", "reverse", "auto"):
+        _err(f"[tune] adjoint={s.adjoint!r}: choose forward (diffrax.ForwardMode), reverse (RecursiveCheckpointAdjoint) or auto")
+
+
+def _make_scenarios(cfg: Config, sdoc: dict, which: str, trainables):
+    """Stack scenario parameter dicts: the nominal one (train only, if include_nominal), random
+    ones (perturb: additive uniform noise per existing entry; scale: one uniform factor for the
+    array; ranges: the whole array set to one uniform value) and explicit override lists."""
+    n_key = f"n_{which}"
+    n = sdoc.get(n_key, 2)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        _err(f"[scenarios] {n_key}={n!r}: must be an integer >= 0")
+    explicit = sdoc.get(which, [])
+    include_nominal = bool(sdoc.get("include_nominal", True)) and which == "train"
+    trained = {t.name for t in trainables}
+    specs = cfg.specs
+    rng = np.random.default_rng(int(sdoc.get("seed", 0)) + (0 if which == "train" else 1_000_003))
+    perturb, scale, ranges = (dict(sdoc.get(k, {})) for k in ("perturb", "scale", "ranges"))
+    for kind, table in (("perturb", perturb), ("scale", scale), ("ranges", ranges)):
+        for name, val in table.items():
+            if name not in specs:
+                _err(f"[scenarios.{kind}] {name!r}: unknown parameter; see `ctrljax params`")
+            if name in trained:
+                _err(f"[scenarios.{kind}] {name!r} is trainable; a scenario may not vary a tuned parameter")
+            if kind == "perturb" and not (isinstance(val, (int, float)) and val >= 0):
+                _err(f"[scenarios.perturb] {name}={val!r}: give the noise half-width, a number >= 0")
+            if kind in ("scale", "ranges"):
+                if not (isinstance(val, list) and len(val) == 2 and all(isinstance(v, (int, float)) for v in val) and val[0] <= val[1]):
+                    _err(f"[scenarios.{kind}] {name}={val!r}: give [low, high] with low <= high")
+    orders = cfg.example.plant.orders
+    cfgs, labels = [], []
+    if include_nominal:
+        cfgs.append(cfg)
+        labels.append("nominal")
+    for i in range(n):
+        params = {k: v.copy() for k, v in cfg.params.items()}
+        parts = []
+        for name, half in perturb.items():
+            mask = _live_mask(specs[name].shape, name, params[name].shape, orders)
+            noise = rng.uniform(-half, half, size=params[name].shape) * mask
+            params[name] = params[name] + noise
+        for name, (lo, hi) in scale.items():
+            f = rng.uniform(lo, hi)
+            params[name] = params[name] * f
+            parts.append(f"{name}x{f:.3g}")
+        for name, (lo, hi) in ranges.items():
+            v = rng.uniform(lo, hi)
+            params[name] = np.full_like(params[name], v)
+            parts.append(f"{name}={v:.3g}")
+        c = dataclasses.replace(cfg, params=params)
+        try:
+            validate(c)
+        except ParameterError as err:
+            _err(f"[scenarios] random {which} scenario {i + 1} is invalid ({err}); narrow the ranges")
+        cfgs.append(c)
+        labels.append(f"{which}{i + 1}: " + (", ".join(parts) or "perturbed"))
+    for j, ov in enumerate(explicit):
+        if not isinstance(ov, list) or not all(isinstance(s, str) for s in ov):
+            _err(f"[scenarios] {which}[{j}]={ov!r}: give a list of name=value strings, e.g. [\"c=4.5\"]")
+        for s in ov:
+            if s.split("=")[0].split("[")[0].strip() in trained:
+                _err(f"[scenarios] {which}[{j}]: {s!r} sets a trainable parameter; a scenario may not vary a tuned parameter")
+            if s.split("=")[0].strip() in OPTION_FIELDS:
+                _err(f"[scenarios] {which}[{j}]: {s!r} is an option; scenarios vary parameters only")
+        cfgs.append(cfg.with_overrides(ov))
+        labels.append(f"{which}: " + ", ".join(ov))
+    if not cfgs:
+        _err(
+            f"[scenarios] the {dict(train='training', val='validation')[which]} batch has zero scenarios; set {n_key} >= 1"
+            + (" or include_nominal = true" if which == "train" else "")
+        )
+    loop = make_loop(cfg)
+    for c, lab in zip(cfgs, labels):
+        if bool(loop.infeasible_start({k: jnp.asarray(v) for k, v in c.params.items()})):
+            _err(f"[scenarios] {lab}: |e(0)| >= mu0, outside the funnel at t = 0; reduce the x0 perturbation")
+    stacked = {k: np.stack([c.params[k] for c in cfgs]) for k in cfg.params}
+    return stacked, labels
+
+
+def _hurwitz_problem(arrays: dict, orders):
+    """What is wrong with the observer gains l in ``arrays`` (None: Hurwitz, or l not trained)."""
+    if "l" in arrays:
+        for m, n in enumerate(orders):
+            ok, eig = is_hurwitz(arrays["l"][m, :n])
+            if not ok:
+                return f"l[{m + 1},:]={arrays['l'][m, :n].tolist()} makes the observer non-Hurwitz (eigenvalues {np.round(eig, 4).tolist()})"
+    return None

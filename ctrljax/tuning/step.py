@@ -1,0 +1,48 @@
+"""The optimiser and one training step: value_and_grad -> optax update -> apply, one eqx.filter_jit."""
+
+from __future__ import annotations
+
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._optional import require
+from .objective import Problem, value_and_grad
+from .spec import TuneSettings
+
+__all__ = ["make_optimizer", "train_step"]
+
+def make_optimizer(settings: TuneSettings):
+    """Gradient clipping then Adam, constant or cosine-decayed learning rate. Equal settings give
+    the same (cached) transformation, so the jitted step compiles once for all of them."""
+    if settings.lr_schedule == "cosine":
+        return _optimizer(settings.learning_rate, settings.clip_norm, settings.iterations, settings.lr_final_fraction)
+    return _optimizer(settings.learning_rate, settings.clip_norm)
+
+
+@functools.lru_cache(maxsize=None)
+def _optimizer(learning_rate, clip_norm, iterations=None, final_fraction=None):
+    optax = require("optax", "tune", "tuning")
+    if iterations is None:
+        lr = optax.constant_schedule(learning_rate)
+    else:
+        lr = optax.cosine_decay_schedule(learning_rate, iterations, alpha=final_fraction)
+    return optax.chain(optax.clip_by_global_norm(clip_norm), optax.adam(lr))
+
+
+@eqx.filter_jit
+def _step_jit(z, opt_state, optimizer, *args):
+    aux, g = value_and_grad(z, *args)
+    updates, opt_state = optimizer.update(g, opt_state, z)
+    return aux, g, eqx.apply_updates(z, updates), opt_state
+
+
+def train_step(prob: Problem, z, opt_state, optimizer):
+    """One iteration on the training batch, one compiled function: objective and gradient at z
+    (value_and_grad), the optimiser's update, z + update. Returns (aux, g, z_new, opt_state)."""
+    aux, g, z_new, opt_state = _step_jit(jnp.asarray(z), opt_state, optimizer, *prob.args("train"))
+    prob.n_sims += prob.batch_size("train")
+    return jax.tree_util.tree_map(np.asarray, aux), np.asarray(g), np.asarray(z_new), opt_state
