@@ -1,13 +1,15 @@
 """Which c_hat design works on the smooth loop? Fixed values and adaptive laws over 20 s (issue 11).
 
 Every row is one ``simulate`` run at the example's defaults (smooth loop: varpi = 5e-4, mu_inf = 0.05,
-Dopri8 at 1e-9) with the c_hat settings of the row, capped at ``--max-steps`` steps (a chattering
-loop needs millions; the cap turns it into status ``max_steps`` at the time it was reached):
+Dopri8 at 1e-9; c_hat from the printed c_hat(0) = 0.05 / 0.1 under the hf-energy law) with the
+c_hat settings of the row, capped at ``--max-steps`` steps (a chattering loop needs millions; the
+cap turns it into status ``max_steps`` at the time it was reached):
 
-- ``fixed c_hat0=c``: the oracle (today's default, told the true slope c = 5);
+- the default and its neighbours (gamma_c, kappa_c one step either side);
+- ``fixed c_hat0=c``: the oracle, told the true slope c = 5 (the previous default);
 - ``fixed c_hat0=<printed>``: the paper's initial value held fixed (0.05 / 0.1);
 - ``fixed c_hat0=0.5 | 1 | 20``: how far from c a fixed design still works;
-- ``output-error``, ``swapping``, ``least-squares`` from the printed c_hat0: the adaptive laws
+- ``output-error``, ``swapping``, ``least-squares`` from the printed c_hat0: the identification laws
   (docs/c_hat.md), and ``printed`` (59) (E4).
 
 Per run: status, time reached, steps, TV/s of v over [5, 20] s (smooth ~1, chattering >= 1e2),
@@ -37,15 +39,20 @@ PRINTED_C_HAT0 = {"ex1-feasible": 0.05, "ex2": 0.1}
 def rows(example: str) -> list[tuple[str, list[str]]]:
     c0 = PRINTED_C_HAT0[example]
     return [
-        ("fixed, c_hat0 = c (oracle)", ["c_hat_law=fixed"]),
-        (f"fixed, c_hat0 = {c0} (printed)", ["c_hat_law=fixed", f"c_hat0={c0}"]),
+        ("default: hf-energy, gamma_c = 30, kappa_c = 0.3", []),
+        ("hf-energy, gamma_c = 10", ["gamma_c=10"]),
+        ("hf-energy, gamma_c = 100", ["gamma_c=100"]),
+        ("hf-energy, kappa_c = 0.1", ["kappa_c=0.1"]),
+        ("hf-energy, kappa_c = 0.6", ["kappa_c=0.6"]),
+        ("fixed, c_hat0 = c = 5 (oracle)", ["c_hat_law=fixed", "c_hat0=5"]),
+        (f"fixed, c_hat0 = {c0} (printed)", ["c_hat_law=fixed"]),
         ("fixed, c_hat0 = 0.5", ["c_hat_law=fixed", "c_hat0=0.5"]),
         ("fixed, c_hat0 = 1", ["c_hat_law=fixed", "c_hat0=1"]),
         ("fixed, c_hat0 = 20", ["c_hat_law=fixed", "c_hat0=20"]),
-        ("output-error, gamma_c = 100", ["c_hat_law=output-error", f"c_hat0={c0}", "gamma_c=100"]),
-        ("swapping, gamma_c = 10", ["c_hat_law=swapping", f"c_hat0={c0}", "gamma_c=10"]),
-        ("least-squares, P0 = 100 I", ["c_hat_law=least-squares", f"c_hat0={c0}", "gamma_c=100", "gamma_d=100"]),
-        ("printed (59)", ["c_hat_law=printed", f"c_hat0={c0}"]),
+        ("output-error, gamma_c = 100", ["c_hat_law=output-error", "gamma_c=100"]),
+        ("swapping, gamma_c = 10", ["c_hat_law=swapping", "gamma_c=10"]),
+        ("least-squares, P0 = 100 I", ["c_hat_law=least-squares", "gamma_c=100", "gamma_d=100"]),
+        ("printed (59)", ["c_hat_law=printed"]),
     ]
 
 
@@ -116,11 +123,13 @@ def main(argv=None):
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--examples", nargs="+", default=list(PRINTED_C_HAT0))
-    ap.add_argument("--max-steps", type=int, default=300_000)
+    ap.add_argument("--max-steps", type=int, default=400_000)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--only", nargs="+", help="run only the rows whose label contains one of these strings")
     ap.add_argument("--t1", type=float, default=20.0)
     args = ap.parse_args(argv)
-    jobs = [(ex, label, sets, args.max_steps, args.t1) for ex in args.examples for label, sets in rows(ex)]
+    jobs = [(ex, label, sets, args.max_steps, args.t1) for ex in args.examples for label, sets in rows(ex)
+            if not args.only or any(k in label for k in args.only)]
     results = []
     with ProcessPoolExecutor(args.workers) as pool:
         for k, res in enumerate(pool.map(run_one, jobs), 1):

@@ -59,6 +59,8 @@ class State(eqx.Module):
     xi: jax.Array        # swapping filter of v (c_hat "swapping" law), (N, n_max)
     zeta: jax.Array      # swapping filter of c_hat v, (N, n_max)
     d_hat: jax.Array     # offset estimate of the least-squares c_hat law, (N,)
+    v_lp: jax.Array      # low-passed v of the "hf-energy" c_hat law, (N,): v - v_lp is v's high-frequency part
+    hf_energy: jax.Array # normalised high-frequency energy of v, in [0, 1), (N,) ("hf-energy" law)
     c_hat_P: jax.Array   # covariance of the least-squares law for (c_hat, d_hat), (N, 2, 2)
     u: jax.Array         # hysteresis outputs u_m, (N,): the ODE state of (2) ("rate"), or u at the
                          # memory point ("closed-form"; the saved trajectories carry u(t) itself)
@@ -127,6 +129,8 @@ class ClosedLoop(eqx.Module):
             # C e^{At} x_tilde(0) in the swapping identity x_tilde_1 + zeta_1 = c xi_1 + ... (docs/c_hat.md)
             zeta=jnp.zeros((N, n_max)).at[:, 0].set(-(params["x0"][:, 0] - params["x_hat0"][:, 0])),
             d_hat=jnp.zeros((N,)),
+            v_lp=jnp.zeros((N,)),
+            hf_energy=jnp.zeros((N,)),
             c_hat_P=jnp.stack([params["gamma_c"], params["gamma_d"]], -1)[:, :, None] * jnp.eye(2),
             u=params["u0"],
             v_mem=jnp.zeros((N,)),
@@ -204,6 +208,15 @@ class ClosedLoop(eqx.Module):
             ]
         )
         dc_hat, dd_hat, dP = c_hat_rate(y, params, terms, self.orders, self.options)
+        # hf-energy law: v_lp low-passes v at omega_c; hf_energy averages q = v_hf^2/(1 + v_hf^2),
+        # v_hf = v - v_lp, at the same rate (both held constant under the other laws: no cost, no
+        # share of the error norm)
+        if self.options.c_hat_law == "hf-energy":
+            v_hf2 = (terms.v - y.v_lp) ** 2
+            dv_lp = params["omega_c"] * (terms.v - y.v_lp)
+            d_energy = params["omega_c"] * (v_hf2 / (1.0 + v_hf2) - y.hf_energy)
+        else:
+            dv_lp, d_energy = jnp.zeros_like(y.v_lp), jnp.zeros_like(y.hf_energy)
         # swapping filters of the c_hat law: dxi/dt = A xi + e_n v, dzeta/dt = A zeta + e_n c_hat v,
         # A the observer matrix of (7) (observer_rhs with y = 0 and no NN term is exactly A xi + e_n w)
         dxi = self.pad(
@@ -228,6 +241,8 @@ class ClosedLoop(eqx.Module):
             xi=dxi,
             zeta=dzeta,
             d_hat=dd_hat,
+            v_lp=dv_lp,
+            hf_energy=d_energy,
             c_hat_P=dP,
             u=jnp.zeros_like(y.u),
             v_mem=jnp.zeros_like(y.v_mem),
@@ -253,7 +268,7 @@ class ClosedLoop(eqx.Module):
         return jnp.any(jnp.abs(e) > self.options.e_max)
 
     def blown_up(self, t, y: State, params):
-        leaves = [y.x, y.x_hat, y.W, y.c_filter, y.c_hat, y.d_hat, y.c_hat_P, y.u, y.v_mem, y.z, y.xi, y.zeta]
+        leaves = [y.x, y.x_hat, y.W, y.c_filter, y.c_hat, y.d_hat, y.c_hat_P, y.v_lp, y.hf_energy, y.u, y.v_mem, y.z, y.xi, y.zeta]
         bad = [jnp.any(~jnp.isfinite(a)) | jnp.any(jnp.abs(a) > BLOWUP_THRESHOLD) for a in leaves]
         return jnp.any(jnp.stack(bad))
 

@@ -30,6 +30,12 @@ c_hat laws (E4):
   least-squares: the same regression with an offset, z = c phi + d: theta = (c_hat, d_hat),
                  dtheta/dt = P (z - theta.r) r/m^2, dP/dt = -P r r^T P/m^2, r = (phi, 1), m^2 = 1 + |r|^2,
                  P(0) = diag(gamma_c, gamma_d), c_hat projected.  Derivation and measurements: docs/c_hat.md.
+  hf-energy:     dc_hat/dt = Proj_[.., c_hat_max]( gamma_c c_hat max(E - kappa_c, 0) ), with
+                 dv_lp/dt = omega_c (v - v_lp), dE/dt = omega_c (q - E), q = v_hf^2/(1 + v_hf^2), v_hf = v - v_lp:
+                 c_hat grows (at most at the relative rate gamma_c) while the normalised energy E in [0, 1) of v
+                 above omega_c exceeds kappa_c, i.e. while the last step's loop gain c/c_hat makes the loop
+                 chatter; a dead zone as in lambda-tracking. It identifies nothing (docs/c_hat.md: c is not
+                 identifiable from x_tilde_1 in this observer structure).
   fixed:         dc_hat/dt = 0
 v always divides by max(c_hat, c_hat_min).
 """
@@ -181,6 +187,9 @@ def c_hat_rate(y, params, terms: ControlTerms, orders, options):
         )
         raw = -params["eps"] * params["q"] * c_hat * P_norm2 * v**2 - params["a_c"] * c_hat
         return jnp.where((c_hat <= lo) & (raw < 0), 0.0, raw), zero, no_P
+    if options.c_hat_law == "hf-energy":  # c_hat grows while v's normalised high-frequency energy exceeds kappa_c
+        raw = params["gamma_c"] * c_hat * jnp.maximum(y.hf_energy - params["kappa_c"], 0.0)
+        return jnp.where((c_hat >= hi) & (raw > 0), 0.0, raw), zero, no_P
     x_tilde_1 = y.x[:, 0] - y.x_hat[:, 0]
     leak = params["sigma_c"] * (c_hat - params["c_hat0"])
     dd, dP = zero, no_P

@@ -172,12 +172,16 @@ def c_hat_figure(results) -> Figure:
     for name, res in results.items():
         for m in range(res.y.shape[1]):
             ax.plot(res.t, res.c_hat[:, m], label=f"$\\hat c_{m + 1}$ {_label(name)} ({res.options.c_hat_law})")
-    vals = np.concatenate([r.c_hat[np.isfinite(r.c_hat)] for r in results.values()])
+    # the true slopes c_m of the simulated hysteresis (the controller never reads them)
+    c_true = np.atleast_1d(np.asarray(main.params["c"], dtype=float))
+    for m, c in enumerate(c_true):
+        ax.axhline(c, color=f"C{m}", ls=":", lw=1, label=f"true $c_{m + 1}$ = {c:g}" if m == 0 or c != c_true[0] else None)
+    vals = np.concatenate([r.c_hat[np.isfinite(r.c_hat)] for r in results.values()] + [c_true])
     if len(vals) and vals.min() > 0 and vals.max() / vals.min() > 30:
         ax.set_yscale("log")
     ax.set_xlabel("t [s]")
     ax.legend(fontsize=8)
-    ax.set_title(f"{main.example}: hysteresis-slope estimates")
+    ax.set_title(f"{main.example}: hysteresis-slope estimates (dotted: the true c)")
     return fig
 
 

@@ -54,6 +54,8 @@ q = 1.0
 a_c = 0.1
 gamma_c = 1.0
 gamma_d = 1.0
+omega_c = 50.0
+kappa_c = 0.3
 sigma_c = 0.0
 [hysteresis]
 rho = 1.0

@@ -7,6 +7,7 @@ each law has a closed-form solution to check against:
 - normalised gradient (swapping, d = 0): c~' = -gamma phi^2/(1 + phi^2) c~, so
   c~(T) = c~(0) exp(-gamma int phi^2/(1 + phi^2) dt);
 - least squares in theta = (c, d): P^-1(T) = P0^-1 + int reg reg^T/m^2 dt and theta~(T) = P(T) P0^-1 theta~(0).
+The hf-energy law identifies nothing; its invariants (docs/c_hat.md) are checked on the law itself.
 """
 
 import diffrax
@@ -44,8 +45,8 @@ def _run(law, d, gamma_c, gamma_d, t1=20.0):
 
     def state(x_tilde, xi, zeta, c_hat, d_hat, P):
         return State(x=x_tilde[None], z=jnp.zeros((0,)), x_hat=zeros, W=jnp.zeros((1, 2, 1)), c_filter=zeros,
-                     c_hat=c_hat, xi=xi[None], zeta=zeta[None], d_hat=d_hat, c_hat_P=P, u=jnp.zeros((1,)),
-                     v_mem=jnp.zeros((1,)), cost=jnp.zeros((1, 4)))
+                     c_hat=c_hat, xi=xi[None], zeta=zeta[None], d_hat=d_hat, c_hat_P=P, v_lp=jnp.zeros((1,)),
+                     hf_energy=jnp.zeros((1,)), u=jnp.zeros((1,)), v_mem=jnp.zeros((1,)), cost=jnp.zeros((1, 4)))
 
     def field(t, y, _):
         x_tilde, xi, zeta, c_hat, d_hat, P, integral = y
@@ -96,3 +97,28 @@ def test_least_squares_law_matches_its_closed_form(d):
         theta_tilde = P[k] @ P0_inv @ theta0
         np.testing.assert_allclose([C_TRUE - c_hat[k], d - d_hat[k]], theta_tilde, atol=1e3 * RTOL * C_TRUE)
     assert abs(c_hat[-1] - C_TRUE) < 0.05 * (C_TRUE - C0) and abs(d_hat[-1] - d) < 0.05 + 0.05 * d
+
+
+def test_hf_energy_law_invariants():
+    """c_hat never decreases, is still inside the dead zone E <= kappa_c, grows at most at the relative
+    rate gamma_c (1 - kappa_c) (E < 1), and stops at c_hat_max: the three facts docs/c_hat.md's
+    convergence argument uses."""
+    rng = np.random.default_rng(1)
+    n = 4000
+    gamma, kappa, hi = 30.0, 0.3, 20.0
+    params = dict(gamma_c=gamma * jnp.ones(n), kappa_c=kappa * jnp.ones(n), c_hat_min=0.01 * jnp.ones(n),
+                  c_hat_max=hi * jnp.ones(n))
+    E = jnp.asarray(rng.uniform(0.0, 1.0, n))
+    c_hat = jnp.asarray(np.where(rng.random(n) < 0.1, hi, rng.uniform(0.01, hi, n)))
+    zeros = jnp.zeros(n)
+    y = State(x=jnp.zeros((n, 1)), z=jnp.zeros((0,)), x_hat=jnp.zeros((n, 1)), W=jnp.zeros((n, 1, 1)),
+              c_filter=jnp.zeros((n, 1)), c_hat=c_hat, xi=jnp.zeros((n, 1)), zeta=jnp.zeros((n, 1)), d_hat=zeros,
+              c_hat_P=jnp.zeros((n, 2, 2)), v_lp=zeros, hf_energy=E, u=zeros, v_mem=zeros, cost=jnp.zeros((n, 4)))
+    terms = ControlTerms(v=jnp.asarray(rng.normal(0, 10, n)), e=None, F=None, s=None, alpha=None, c_filter_dot=None,
+                         W_dot=None, bracket=None)
+    rate = np.asarray(c_hat_rate(y, params, terms, (1,) * n, Options(c_hat_law="hf-energy"))[0])
+    E, c_hat = np.asarray(E), np.asarray(c_hat)
+    assert np.all(rate >= 0)
+    assert np.all(rate[E <= kappa] == 0) and np.all(rate[(E > kappa) & (c_hat < hi)] > 0)
+    assert np.all(rate <= gamma * (1 - kappa) * c_hat * (1 + 1e-15))
+    assert np.all(rate[c_hat >= hi] == 0)
