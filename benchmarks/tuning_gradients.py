@@ -29,9 +29,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import ctrljax  # noqa: E402,F401
-import importlib  # noqa: E402
-
-T = importlib.import_module("ctrljax.tune")  # the module; the package re-exports the function under the same name
+from ctrljax import tuning as T  # noqa: E402
 
 
 def _timed_compile(fn, *args):
@@ -69,7 +67,7 @@ def measure(doc: dict, repeat: int) -> dict:
         common = (prob.lower, prob.upper_safe, prob.box, batch, prob.ts, prob.weights, prob.norm)
 
         def obj(z, lower, upper, box, batch, ts, w, n):
-            return T._batch_objective(z, lower, upper, box, batch, ts, w, n, st)[0]
+            return T.objective._batch_objective(z, lower, upper, box, batch, ts, w, n, st)[0]
 
         if adjoint == "forward":
             grad = lambda z, *a: jax.jacfwd(obj)(z, *a)  # noqa: E731

@@ -31,6 +31,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from . import _float64  # noqa: F401  (ctrljax computes in float64; README, "Float64")
 from .controller import ControlTerms, control_law, c_hat_rate, observer_nn_terms
 from .funnel import funnel_bounds, performance_mu
 from .hysteresis import backlash_from_memory, backlash_rate

@@ -21,30 +21,31 @@ from ctrljax.io import atomic_write_text
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "benchmarks" / "results" / "results-table.json"
 
-#: the defaults before issue 10
-PREVIOUS = ["varpi=0.01", "mu_inf=0.015", "hysteresis=rate", "solver=tsit5", "rtol=1e-6", "atol=1e-8"]
+#: the defaults before issue 10 (and before issue 11: c_hat fixed at the true c = 5)
+PREVIOUS = ["varpi=0.01", "mu_inf=0.015", "hysteresis=rate", "solver=tsit5", "rtol=1e-6", "atol=1e-8", "c_hat_law=fixed", "c_hat0=5"]
+#: the oracle baseline of issue 11: c_hat fixed at the true slope c = 5 (the default before issue 11)
+ORACLE = ["c_hat_law=fixed", "c_hat0=5"]
 
 #: (group, label, example, controller, overrides)
 CASES = [
     ("default", "ex1-feasible / paper (NG + PPC)", "ex1-feasible", "paper", []),
+    ("default", "ex1-feasible / paper, oracle: c_hat fixed at c = 5", "ex1-feasible", "paper", ORACLE),
     ("default", "ex1-feasible / LF-PPC", "ex1-feasible", "lf-ppc", []),
     ("default", "ex1-feasible / LF-DSC", "ex1-feasible", "lf-dsc", []),
     ("default", "ex2 / paper (NG + PPC)", "ex2", "paper", []),
+    ("default", "ex2 / paper, oracle: c_hat fixed at c = 5", "ex2", "paper", ORACLE),
     ("default", "ex2 / LF-PPC", "ex2", "lf-ppc", []),
     ("default", "ex2 / LF-DSC", "ex2", "lf-dsc", []),
     ("choices", "ex1-feasible, previous default: varpi = 0.01, mu_inf = 0.015, rate form, Tsit5 1e-6 (E11: limit cycle)",
      "ex1-feasible", "paper", PREVIOUS),
-    ("choices", "ex1-feasible, mu_inf = 0.015 (the formula, E10) with the rule varpi = 4.5e-5", "ex1-feasible", "paper",
-     ["mu_inf=0.015", "varpi=4.5e-5"]),
+    ("choices", "ex1-feasible, mu_inf = 0.015 (the formula, E10) with the rule varpi = 4.5e-5, c_hat fixed at 5", "ex1-feasible", "paper",
+     ["mu_inf=0.015", "varpi=4.5e-5", *ORACLE]),
     ("choices", "ex2, previous default (as above)", "ex2", "paper", PREVIOUS),
-    ("choices", "ex1 as printed (reference not trackable after 1.22 s, E6)", "ex1", "paper", []),
-    ("errata", "ex1-feasible, c_hat law printed (59), c_hat0 = 0.05", "ex1-feasible", "paper", ["c_hat_law=printed", "c_hat0=0.05"]),
-    ("errata", "ex1-feasible, output-error law, c_hat0 = 0.05", "ex1-feasible", "paper", ["c_hat_law=output-error", "c_hat0=0.05"]),
-    ("errata", "ex1-feasible, swapping law, c_hat0 = 0.05", "ex1-feasible", "paper", ["c_hat_law=swapping", "c_hat0=0.05"]),
-    ("errata", "ex1-feasible, fixed c_hat = 0.05 (printed value)", "ex1-feasible", "paper", ["c_hat0=0.05"]),
+    ("choices", "ex1 as printed (reference not trackable after 1.22 s, E6), c_hat fixed at 5", "ex1", "paper", ORACLE),
+    ("errata", "ex1-feasible, c_hat law printed (59), c_hat0 = 0.05", "ex1-feasible", "paper", ["c_hat_law=printed"]),
     ("errata", "ex1-feasible, printed step-1 term (E1)", "ex1-feasible", "paper", ["step1_term=printed"]),
     ("errata", "ex1-feasible, printed signs in (57) (E2)", "ex1-feasible", "paper", ["last_step=printed"]),
-    ("errata", "ex2, c_hat law printed (59), c_hat0 = 0.1", "ex2", "paper", ["c_hat_law=printed", "c_hat0=0.1"]),
+    ("errata", "ex2, c_hat law printed (59), c_hat0 = 0.1", "ex2", "paper", ["c_hat_law=printed"]),
 ]
 
 

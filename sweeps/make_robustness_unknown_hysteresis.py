@@ -43,7 +43,7 @@ description = "ex1-feasible at the adaptive default: unknown hysteresis (c, rho,
 example = "ex1-feasible"
 controller = "paper"
 seed = {seed}
-chunk = 16
+chunk = 2
 trajectories = true
 trajectory_points = 201
 
@@ -67,7 +67,7 @@ def design(samples: int, seed: int) -> dict[str, np.ndarray]:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--samples", type=int, default=64)
+    ap.add_argument("--samples", type=int, default=16)
     ap.add_argument("--seed", type=int, default=11)
     args = ap.parse_args(argv)
     text = HEADER.format(samples=args.samples, seed=args.seed)

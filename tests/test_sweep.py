@@ -45,14 +45,17 @@ RTOL, ATOL = 1e-6, 1e-8  # set below (looser than the examples' defaults: the bo
 T1, Y_MAX = 0.3, 1.0
 E_TOL = 10 * (ATOL + RTOL * Y_MAX)
 MU_MIN = 0.25            # mu(t) >= mu(0.3) = 0.281 on [0, 0.3]
-V_GAIN, C_HYST = 100.0, 5.0   # max|v|/max|e| (88 measured at the defaults), hysteresis slope c
+V_GAIN, C_HYST = 100.0, 5.0   # max|v|/max|e| (88 measured with c_hat fixed at c = 5), hysteresis slope c
+# the batching tests run the oracle c_hat = c = 5 (the regime V_GAIN was measured in): the adaptive
+# default starts at c_hat = 0.05, where v = bracket / c_hat is 100x larger and chatters
+ORACLE = {"c_hat_law": "fixed", "c_hat0": 5.0}
 N_SAVE = 31
 X0 = [0.1, 0.25, 0.9, 0.0, 0.15]     # 0.9 >= mu0 = 0.5: infeasible start
 GAMMA = [1.5, 1.0, 1.5, 2.0, 1.2]
 
 BASE = {
     "sweep": {"example": "ex1-feasible", "seed": 3, "chunk": 2, "trajectory_points": 11},
-    "set": {"t1": 0.3, "n_save": 31, "rtol": RTOL, "atol": ATOL},
+    "set": {"t1": 0.3, "n_save": 31, "rtol": RTOL, "atol": ATOL, **ORACLE},
     "axes": {
         "x0[1,1]": {"kind": "list", "values": X0},
         "gamma[1,1]": {"kind": "list", "values": GAMMA},
@@ -363,7 +366,8 @@ def test_vmapped_equals_one_by_one(base_run):
     (Both read the metrics from ctrljax.metrics.run_metrics, pinned by test_metrics.py.)"""
     ds, _, _ = base_run
     for i in (1, 2, 4):
-        r = ctrljax.simulate("ex1-feasible", overrides=[f"x0[1,1]={X0[i]}", f"gamma[1,1]={GAMMA[i]}", f"rtol={RTOL}", f"atol={ATOL}"], t1=T1, n_save=31)
+        r = ctrljax.simulate("ex1-feasible", overrides=[f"x0[1,1]={X0[i]}", f"gamma[1,1]={GAMMA[i]}", f"rtol={RTOL}", f"atol={ATOL}",
+                                                      "c_hat_law=fixed", "c_hat0=5"], t1=T1, n_save=31)
         assert r.status == ds["status_name"].values[i]
         row = ds.isel(run=i)
         iae = row["IAE"].values

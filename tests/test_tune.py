@@ -129,7 +129,11 @@ def test_cli_bad_input_exit_code(tmp_path):
 # ----------------------------------------------------------------- solve-based tests
 def _with_hysteresis(form):
     doc = cfg()
-    doc["tune"]["set"] = [f"hysteresis={form}"]
+    # at the oracle c_hat = c = 5, where the 6e-5 below was measured; at the adaptive default the first
+    # 0.1 s is the high-gain start (c_hat = 0.05, v chattering through the backlash's turning points),
+    # where the two formulations' gradients differ by 4.7e-3 (measured): the turning-point timing of
+    # issue 10, not the derivative machinery this test checks
+    doc["tune"]["set"] = [f"hysteresis={form}", "c_hat_law=fixed", "c_hat0=5"]
     return doc
 
 
