@@ -6,7 +6,9 @@ README.md is replaced by the table NAME built from:
 - ``results``: benchmarks/results/results-table.json (``scripts/results_table.py``);
 - ``convergence``: benchmarks/results/convergence.json (``python -m benchmarks.convergence``);
 - ``smoothness``: benchmarks/results/smoothness-map.json (``python -m benchmarks.smoothness_map``);
-- ``stiffness``: benchmarks/results/stiffness-bound.json (``python -m benchmarks.stiffness_bound``).
+- ``stiffness``: benchmarks/results/stiffness-bound.json (``python -m benchmarks.stiffness_bound``);
+- ``robustness-unknown-hysteresis``: benchmarks/results/robustness-unknown-hysteresis.json
+  (``python sweeps/make_robustness_unknown_hysteresis.py --collect DIR`` after the sweep).
 
 ``--check`` exits 1 if the README is not what the result files say (nothing is written).
 """
@@ -104,6 +106,19 @@ def stiffness_table(doc) -> str:
     return "\n".join(lines)
 
 
+def robustness_table(doc) -> str:
+    runs = doc["runs"]
+    ok = sum(r["status"] == "ok" for r in runs)
+    lines = [f"{ok} of {len(runs)} runs ok ({100 * ok / len(runs):.0f} %), each 20 s at the defaults (`{doc['config']}`).", "",
+             "| c | ρ | D/c | d_amp[m,2] | status | t reached | steps |", "|---|---|---|---|---|---|---|"]
+    for r in sorted(runs, key=lambda r: (r["status"] == "ok", r["t_end"])):
+        x = r["inputs"]
+        c = [x["c[1]"], x["c[2]"]]
+        lines.append(f"| {_pair(c)} | {_pair([x['rho[1]'], x['rho[2]']])} | {_pair([x['D[1]'] / c[0], x['D[2]'] / c[1]], 2)} | "
+                     f"{_pair([x['d_amp[1,2]'], x['d_amp[2,2]']], 2)} | {r['status']} | {r['t_end']:.3g} s | {r['num_steps']:,} |")
+    return "\n".join(lines)
+
+
 BUILDERS = {
     "results-default": ("results-table.json", lambda d: results_table(d, "default")),
     "results-choices": ("results-table.json", lambda d: results_table(d, "choices")),
@@ -111,6 +126,7 @@ BUILDERS = {
     "convergence": ("convergence.json", convergence_table),
     "smoothness": ("smoothness-map.json", smoothness_table),
     "stiffness": ("stiffness-bound.json", stiffness_table),
+    "robustness-unknown-hysteresis": ("robustness-unknown-hysteresis.json", robustness_table),
 }
 
 

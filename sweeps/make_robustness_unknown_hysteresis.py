@@ -5,7 +5,12 @@ disturbance amplitudes d_amp[m,2] in [-0.5, 0.5]. D is relative to c, which a sw
 express, so the design is drawn here (a Latin hypercube in the 8 box coordinates, fixed seed) and
 written as list axes, which ``ctrljax sweep`` zips run by run.
 
-    python sweeps/make_robustness_unknown_hysteresis.py [--samples 64] [--seed 11]
+    python sweeps/make_robustness_unknown_hysteresis.py [--samples 16] [--seed 11]
+    python sweeps/make_robustness_unknown_hysteresis.py --collect out/robustness-unknown-hysteresis
+
+``--collect DIR`` reads a finished sweep of this config and writes
+``benchmarks/results/robustness-unknown-hysteresis.json`` (per run: inputs, status, time reached,
+steps), from which ``scripts/readme_tables.py`` writes the README's table.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 OUT = Path(__file__).resolve().parent / "robustness_unknown_hysteresis.toml"
+COLLECTED = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "robustness-unknown-hysteresis.json"
 BOX = {  # name: (low, high); "D_ratio[m]" becomes D[m] = ratio * c[m]
     "c[1]": (1.0, 10.0),
     "c[2]": (1.0, 10.0),
@@ -65,11 +71,38 @@ def design(samples: int, seed: int) -> dict[str, np.ndarray]:
     return out
 
 
+def collect(directory: Path) -> None:
+    """Per-run inputs and outcomes of a finished sweep of this config, as JSON for the README."""
+    import json
+
+    from ctrljax.io import atomic_write_text
+    from ctrljax.sweep import load_results
+
+    ds = load_results(directory)
+    inputs = [v for v in ds.data_vars if ds[v].attrs.get("role") == "input"]
+    runs = []
+    for i in range(ds.sizes["run"]):
+        row = ds.isel(run=i)
+        runs.append({
+            "inputs": {ds[v].attrs.get("parameter", v): float(row[v].values) for v in inputs},
+            "status": str(row["status_name"].values),
+            "t_end": float(row["t_end"].values),
+            "num_steps": int(row["num_steps"].values),
+        })
+    doc = {"config": "sweeps/robustness_unknown_hysteresis.toml", "max_steps": int(ds.attrs.get("max_steps", 0)) or None,
+           "runs": runs}
+    atomic_write_text(COLLECTED, json.dumps(doc, indent=1))
+    print(f"wrote {COLLECTED}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=16)
     ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--collect", type=Path, help="a finished sweep's --out DIR: write the results JSON instead")
     args = ap.parse_args(argv)
+    if args.collect:
+        return collect(args.collect)
     text = HEADER.format(samples=args.samples, seed=args.seed)
     for name, values in design(args.samples, args.seed).items():
         text += f'\n[axes."{name}"]\nkind = "list"\nvalues = [{", ".join(f"{v:.6g}" for v in values)}]\n'
