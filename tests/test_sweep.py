@@ -388,7 +388,7 @@ def test_rerun_same_seed_identical_and_trajectory_switch(base_run, tmp_path):
     again = sw.run_sweep(cfg(), tmp_path / "again", progress=False, _print=False, plots=False)
     assert_same_dataset(again, ds)
     rand = {"sweep": {"example": "ex1-feasible", "seed": 5, "samples": 3, "chunk": 2},
-            "set": {"t1": T1, "n_save": 31, "rtol": RTOL, "atol": ATOL},
+            "set": {"t1": T1, "n_save": 31, "rtol": RTOL, "atol": ATOL, **ORACLE},  # the module's one compiled chunk
             "axes": {"gamma[2,1]": {"kind": "uniform", "low": 2.0, "high": 3.0},
                      "x0[1,1]": {"kind": "normal", "mean": 0.1, "std": 0.05, "low": 0.0, "high": 0.2}}}
     r1 = sw.run_sweep(rand, tmp_path / "r1", progress=False, _print=False, plots=False)
