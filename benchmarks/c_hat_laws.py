@@ -59,10 +59,7 @@ def rows(example: str) -> list[tuple[str, list[str]]]:
 
 def run_one(job):
     example, label, sets, max_steps, t1 = job
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
-    from ctrljax import simulate
+    from ctrljax import simulate  # computes in float64 (README "Float64")
     from ctrljax.funnel import performance_mu
 
     start = time.perf_counter()
@@ -109,9 +106,6 @@ def describing_function(amplitudes=(0.01, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0), c=5.0
 def identifiability(example: str) -> list[dict]:
     """On the oracle run (c_hat = c): what the hysteresis delivers, LS of G0[u] on G0[v], against what the
     swapping regression sees, LS of z = l_n (x_tilde_1 + zeta_1) on phi = G0[v], over [5, 20] s."""
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
     from scipy import signal
 
     from ctrljax import simulate

@@ -269,7 +269,8 @@ class ClosedLoop(eqx.Module):
         return jnp.any(jnp.abs(e) > self.options.e_max)
 
     def blown_up(self, t, y: State, params):
-        leaves = [y.x, y.x_hat, y.W, y.c_filter, y.c_hat, y.d_hat, y.c_hat_P, y.v_lp, y.hf_energy, y.u, y.v_mem, y.z, y.xi, y.zeta]
+        # every state leaf but the cost integrals (which may grow large in a long, poor run)
+        leaves = jax.tree_util.tree_leaves(eqx.tree_at(lambda s: s.cost, y, jnp.zeros((0,))))
         bad = [jnp.any(~jnp.isfinite(a)) | jnp.any(jnp.abs(a) > BLOWUP_THRESHOLD) for a in leaves]
         return jnp.any(jnp.stack(bad))
 

@@ -16,8 +16,6 @@ steps), from which ``scripts/readme_tables.py`` writes the README's table.
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -106,10 +104,9 @@ def main(argv=None):
     text = HEADER.format(samples=args.samples, seed=args.seed)
     for name, values in design(args.samples, args.seed).items():
         text += f'\n[axes."{name}"]\nkind = "list"\nvalues = [{", ".join(f"{v:.6g}" for v in values)}]\n'
-    fd, tmp = tempfile.mkstemp(dir=OUT.parent, prefix=".robustness.", suffix=".toml")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, OUT)
+    from ctrljax.io import atomic_write_text
+
+    atomic_write_text(OUT, text)
     print(f"wrote {OUT}")
 
 
