@@ -9,13 +9,10 @@ sub-command that needs them, so ``--help`` and ``--version`` answer at once.
 from __future__ import annotations
 
 import argparse
-import os
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
-from .params import CONTROLLERS, ParameterError
+from .params import CONTROLLERS, ParameterError, parse_assignment
 
 
 def _fail(message: str) -> "NoReturn":  # noqa: F821
@@ -36,41 +33,77 @@ def _add_common(p):
 
 
 def cmd_simulate(args) -> int:
-    from .simulate import simulate
-    from .plots import write_figures
-
     from .config import load_config
-    from .simulate import initial_error_problem
+    from .io import commit_dir, discard_dir
+    from .plots import write_figures
+    from .simulate import initial_error_problem, simulate
 
+    if any(parse_assignment(text)[0] == "controller" for text in args.sets):
+        raise ParameterError("--set controller=...: choose the controller with --controller (paper | lf-ppc | lf-dsc | all)")
     controllers = list(CONTROLLERS) if args.controller == "all" else [args.controller]
     for ctrl in controllers:  # every input check before anything is written
-        problem = initial_error_problem(load_config(args.example, args.config, args.sets, ctrl))
+        cfg = load_config(args.example, args.config, args.sets, ctrl)
+        if args.t1 is not None:
+            cfg.with_overrides((), t1=args.t1)
+        problem = initial_error_problem(cfg)
         if problem:
             raise ParameterError(problem)
-    out = Path(args.out)
-    staging = _staging_dir(out)
+    out, staging = _stage(args.out, marker="metrics.json")
     try:
         results = {}
         for ctrl in controllers:
             res = simulate(args.example, controller=ctrl, config_file=args.config, overrides=args.sets, t1=args.t1)
             results[ctrl] = res
-            target = staging if len(controllers) == 1 else staging / ctrl
-            res.save(target)
             _print_summary(res)
-        if len(controllers) > 1:
-            # top-level files describe the paper's controller
-            shutil.copy(staging / "paper" / "trajectory.npz", staging / "trajectory.npz")
-            shutil.copy(staging / "paper" / "metrics.json", staging / "metrics.json")
-        figures = write_figures(results, staging)
-        _commit_dir(staging, out)
-        print(f"wrote {out}/trajectory.npz, metrics.json and {len(figures)} figures")
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
+        with _writing(args.out):
+            for ctrl, res in results.items():
+                res.save(staging if len(controllers) == 1 else staging / ctrl)
+            if len(controllers) > 1:   # the top-level files describe the paper's controller
+                results["paper"].save(staging)
+            figures = write_figures(results, staging)
+            commit_dir(staging, out)
+        print(f"wrote {args.out}/trajectory.npz, metrics.json and {len(figures)} figures")
+    finally:
+        discard_dir(staging)   # a no-op once committed
     failed = [res for res in results.values() if not res.success]
     for res in failed:
         print(f"ctrljax: {res.options.controller}: {res.status}: {res.status_message}", file=sys.stderr)
     return 1 if (args.strict and failed) else 0
+
+
+def _stage(out_arg: str, marker: str):
+    """(out, staging folder beside it), refusing an --out that is a file or a foreign folder."""
+    from .io import staging_dir
+
+    out = Path(out_arg).resolve()
+    if out.exists() and not out.is_dir():
+        raise ParameterError(f"--out {out_arg!r} is a file; give a folder (nothing was written)")
+    if out.is_dir() and any(out.iterdir()) and not (out / marker).is_file():
+        raise ParameterError(
+            f"--out {out_arg!r} is a non-empty folder that holds no ctrljax result ({marker}); choose a new folder "
+            f"(an earlier result folder is replaced whole; nothing was touched)"
+        )
+    with _writing(out_arg):
+        return out, staging_dir(out)
+
+
+class _writing:
+    """Turn an OSError while writing the outputs into a one-line error naming --out."""
+
+    def __init__(self, out_arg: str):
+        self.out_arg = out_arg
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, typ, err, tb):
+        if typ is not None and issubclass(typ, OSError):
+            where = f" ({err.filename})" if getattr(err, "filename", None) else ""
+            raise ParameterError(
+                f"--out {self.out_arg!r}: cannot write there: {err.strerror or err}{where}; free space or choose a "
+                f"writable folder (nothing was written to --out)"
+            ) from None
+        return False
 
 
 def _print_summary(res) -> None:
@@ -79,22 +112,6 @@ def _print_summary(res) -> None:
     for o in m["outputs"]:
         parts.append(f"{o['output']}: max|e|/bound={o['max_funnel_ratio']:.3f} final|e|={o['final_abs_e']:.2e} max|u|={o['max_abs_u']:.3g}")
     print("  ".join(parts))
-
-
-def _staging_dir(out: Path) -> Path:
-    out.parent.mkdir(parents=True, exist_ok=True)
-    return Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-
-
-def _commit_dir(staging: Path, out: Path) -> None:
-    """Replace ``out`` by the finished ``staging`` folder (rename; the old one removed only after)."""
-    if out.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
-        os.replace(out, old / out.name)
-        os.replace(staging, out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(staging, out)
 
 
 def cmd_params(args) -> int:
@@ -117,19 +134,22 @@ def cmd_feasibility(args) -> int:
     from .feasibility import reference_feasibility
 
     cfg = load_config(args.example, args.config, args.sets)
-    t1 = args.t1 if args.t1 is not None else cfg.options.t1
-    rep = reference_feasibility(cfg, t1=t1)
-    print(rep.summary())
-    if args.out:
-        out = Path(args.out)
-        staging = _staging_dir(out)
-        try:
+    t1 = cfg.with_overrides((), t1=args.t1).options.t1 if args.t1 is not None else cfg.options.t1
+    if not args.out:
+        print(reference_feasibility(cfg, t1=t1).summary())
+        return 0
+    from .io import commit_dir, discard_dir
+
+    out, staging = _stage(args.out, marker="feasibility.json")
+    try:
+        rep = reference_feasibility(cfg, t1=t1)
+        print(rep.summary())
+        with _writing(args.out):
             rep.save(staging)
-            _commit_dir(staging, out)
-        except BaseException:
-            shutil.rmtree(staging, ignore_errors=True)
-            raise
-        print(f"wrote {out}/feasibility.json and feasibility.png")
+            commit_dir(staging, out)
+    finally:
+        discard_dir(staging)
+    print(f"wrote {args.out}/feasibility.json and feasibility.png")
     return 0
 
 
@@ -205,15 +225,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv=None) -> int:
+def main(argv=None, handle_signals=None) -> int:
+    """Run the command line; ``handle_signals`` (default: only when ``argv`` is None, i.e. as the
+    ``ctrljax`` program) installs :func:`ctrljax.io.install_signal_cleanup`."""
     parser = build_parser()
     args = parser.parse_args(argv)
     from ._float64 import float64  # after parsing: --help and --version load no JAX
 
+    if handle_signals if handle_signals is not None else argv is None:
+        from .io import install_signal_cleanup
+
+        install_signal_cleanup()
     try:
         return int(float64(args.func)(args) or 0)
     except ParameterError as err:
         _fail(str(err))
+    except OSError as err:   # any other file a command could not read or write
+        path = f" {err.filename!r}" if getattr(err, "filename", None) else ""
+        _fail(f"cannot access{path}: {err.strerror or err}; check the path, its permissions and the free space")
     except KeyboardInterrupt:
         print("ctrljax: interrupted", file=sys.stderr)
         return 130

@@ -29,7 +29,7 @@ from .params import (
     parse_assignment,
 )
 
-__all__ = ["Config", "load_config", "param_table", "apply_overrides"]
+__all__ = ["Config", "load_config", "param_table", "apply_overrides", "read_toml", "read_toml_text"]
 
 OPTION_SECTIONS = ("options", "solver")
 
@@ -93,18 +93,68 @@ def _shape(spec: ParamSpec, N: int, n_max: int, p: int) -> tuple:
     return {"scalar": (), "subsystem": (N,), "step": (N, n_max), "weights": (N, n_max, p), "basis": (p,)}[spec.shape]
 
 
+def read_toml(path, what: str) -> dict:
+    """The document in the TOML file ``path``; every failure a ParameterError naming ``what`` and the path."""
+    return read_toml_text(path, what)[0]
+
+
+def read_toml_text(path, what: str) -> tuple[dict, str]:
+    """(document, text) of the TOML file ``path``."""
+    path = Path(path)
+    where = f"{what} {str(path)!r}"
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ParameterError(f"{where}: file not found; give the path of a TOML file") from None
+    except IsADirectoryError:
+        raise ParameterError(f"{where} is a folder; give the path of a TOML file") from None
+    except UnicodeDecodeError as err:
+        raise ParameterError(f"{where}: not UTF-8 text (byte {err.start}); TOML files are UTF-8, save it as such") from None
+    except OSError as err:
+        raise ParameterError(f"{where}: cannot read it ({err.strerror or err}); check its permissions") from None
+    try:
+        return tomllib.loads(text), text
+    except tomllib.TOMLDecodeError as err:
+        raise ParameterError(f"{where}: malformed TOML ({err}); fix the file's syntax") from None
+
+
 def _to_array(name, value, shape, origin) -> np.ndarray:
+    """``value`` as a float64 array of ``shape``: a scalar (every entry) or exactly that shape.
+
+    Partial broadcasting is refused on purpose: for a (subsystem, step) parameter numpy would
+    read ``[1, 2]`` as one value per *step* for every subsystem, and ``[[1, 2]]`` as the same row
+    for each subsystem, where a user may well have meant one value per subsystem. Index the
+    entries instead (``gamma[2]=[1, 2]``, ``gamma[2,1]=1``); README, "Parameters"."""
+    if isinstance(value, bool) or _has_bool(value):
+        raise ParameterError(f"{origin}: {name}={value!r} is a boolean; give a number or a nested list of numbers")
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ParameterError(f"{origin}: {name}={value!r} is not numeric; give a number or a nested list of numbers")
-    try:
-        return np.broadcast_to(arr, shape).copy()
-    except ValueError:
         raise ParameterError(
-            f"{origin}: {name} has shape {arr.shape} but needs {shape} (or anything broadcastable to it); "
-            f"e.g. a scalar for all entries"
+            f"{origin}: {name}={value!r} is not a number or a rectangular nested list of numbers; e.g. {name}=1.0"
+        ) from None
+    if arr.shape == tuple(shape):
+        return arr.copy()
+    if arr.ndim == 0:
+        return np.full(shape, float(arr))
+    raise ParameterError(
+        f"{origin}: {name} has shape {arr.shape} but needs {tuple(shape)}; give a scalar (every entry), the full "
+        f"{tuple(shape)} nested list, or index the entries, e.g. --set {name}[1]=... (1-based)"
+    )
+
+
+def _has_bool(value) -> bool:
+    return isinstance(value, bool) or (isinstance(value, (list, tuple)) and any(_has_bool(v) for v in value))
+
+
+def _centres(value, origin) -> np.ndarray:
+    """rbf_centres: a list of p >= 1 numbers (p is free; W0 must then have p entries per network)."""
+    arr = np.asarray(value, dtype=object)
+    if arr.ndim != 1 or arr.shape[0] < 1:
+        raise ParameterError(
+            f"{origin}: rbf_centres={value!r} must be a list of at least one number, e.g. rbf_centres=[-1.0, 0.0, 1.0]"
         )
+    return _to_array("rbf_centres", value, arr.shape, origin)
 
 
 def _make_options(raw: Mapping[str, Any]) -> Options:
@@ -145,12 +195,7 @@ def load_config(
         raw_options.update(o)
     if config_file is not None:
         path = Path(config_file)
-        try:
-            doc = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ParameterError(f"--config {str(path)!r}: file not found; give the path of a TOML file")
-        except tomllib.TOMLDecodeError as err:
-            raise ParameterError(f"--config {str(path)!r}: malformed TOML ({err}); fix the file's syntax")
+        doc = read_toml(path, "--config")
         p, o = _flatten(doc, f"--config {path}", specs)
         raw_params.update(p)
         raw_options.update(o)
@@ -160,7 +205,8 @@ def load_config(
     if missing:
         raise ParameterError(f"example {example!r}: parameters {missing} have no value; add them to its TOML")
     N, n_max = ex.plant.num_subsystems, ex.plant.max_order
-    p = int(np.asarray(raw_params["rbf_centres"]).shape[0])
+    raw_params["rbf_centres"] = _centres(raw_params["rbf_centres"], "parameter")
+    p = raw_params["rbf_centres"].shape[0]
     params = {name: _to_array(name, raw_params[name], _shape(specs[name], N, n_max, p), f"parameter") for name in specs}
     cfg = Config(example=ex, params=params, options=_make_options(raw_options))
     cfg = apply_overrides(cfg, overrides)
@@ -183,7 +229,7 @@ def apply_overrides(cfg: Config, overrides: Iterable[str]) -> Config:
         if name not in specs:
             raise ParameterError(_unknown(name, "--set", specs))
         if name == "rbf_centres" and index is None:
-            params[name] = _to_array(name, value, np.asarray(value).shape, origin)
+            params[name] = _centres(value, origin)
             continue
         target = params[name]
         if index is None:

@@ -97,6 +97,10 @@ HYSTERESIS_FORMS = ("closed-form", "rate")
 SOLVERS = ("tsit5", "dopri5", "dopri8", "kvaerno5", "kvaerno4", "bosh3")
 
 
+MAX_STEPS_LIMIT = 1_000_000_000   # int32-safe bound on the solver's step counter
+N_SAVE_LIMIT = 1_000_000          # 1e6 saved points x ~50 states x 8 bytes = 0.4 GB per run
+
+
 @dataclass(frozen=True)
 class Options:
     """Static choices; each distinct Options compiles its own vector field."""
@@ -122,14 +126,15 @@ class Options:
         _choice("last_step", self.last_step, READINGS)
         _choice("solver", self.solver, SOLVERS)
         _choice("hysteresis", self.hysteresis, HYSTERESIS_FORMS)
-        for name in ("rtol", "atol", "t1", "dt0", "e_max"):
+        for name, example in (("rtol", "1e-9"), ("atol", "1e-11"), ("t1", "20"), ("dt0", "1e-4"), ("e_max", "10")):
             val = getattr(self, name)
-            if not (isinstance(val, (int, float)) and val > 0 and np.isfinite(val)):
-                raise ParameterError(f"{name}={val!r}: must be a positive number; e.g. --set {name}=1e-6")
-        for name in ("max_steps", "n_save"):
+            if not (isinstance(val, (int, float)) and not isinstance(val, bool) and val > 0 and np.isfinite(val)):
+                raise ParameterError(f"{name}={val!r}: must be a positive finite number; e.g. --set {name}={example}")
+        for name, most, why in (("max_steps", MAX_STEPS_LIMIT, "a longer run needs a shorter horizon or a looser rtol"),
+                                ("n_save", N_SAVE_LIMIT, "every saved point holds the whole state; save fewer points")):
             val = getattr(self, name)
-            if not (isinstance(val, int) and val >= 2):
-                raise ParameterError(f"{name}={val!r}: must be an integer >= 2; e.g. --set {name}=2001")
+            if not (isinstance(val, int) and not isinstance(val, bool) and 2 <= val <= most):
+                raise ParameterError(f"{name}={val!r}: must be an integer in [2, {most:,}] ({why}); e.g. --set {name}=2001")
 
     @property
     def gain_kind(self) -> str:

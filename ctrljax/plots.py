@@ -7,14 +7,13 @@ returned from a cell), from the CLI it is written with :func:`save_figure`.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
 
 from .gain import gain_C, gain_C_f
+from .io import atomic_path
 
 __all__ = [
     "new_figure",
@@ -44,19 +43,10 @@ def new_figure(nrows: int = 1, ncols: int = 1, figsize=(7, 3), layout="constrain
 
 
 def save_figure(fig, path: Path) -> Path:
-    """Write atomically: temp file in the same folder, then rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".png")
-    os.close(fd)
-    try:
+    """Write atomically (:func:`ctrljax.io.atomic_path`)."""
+    with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=110, bbox_inches="tight")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return Path(path)
 
 
 def _fig_numbers(example: str) -> dict:

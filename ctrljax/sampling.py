@@ -43,6 +43,8 @@ _ALLOWED = {
     "lhs": {"kind", "low", "high"},
 }
 RANDOM_KINDS = ("uniform", "normal", "lhs")
+#: the most runs one sweep may have (its design alone is MAX_RUNS x 8 bytes per axis); split larger studies
+MAX_RUNS = 10_000_000
 
 
 @dataclass(frozen=True)
@@ -116,8 +118,8 @@ def parse_axis(name: str, spec: Any, specs: Mapping, param_shapes: Mapping[str, 
             if missing:
                 raise ParameterError(f"axis {name!r}: grid needs values = [..] or start, stop and num (missing {missing})")
             num = s["num"]
-            if isinstance(num, bool) or not isinstance(num, int) or num < 1:
-                raise ParameterError(f"axis {name!r}: num={num!r} must be an integer >= 1 (an axis needs values)")
+            if isinstance(num, bool) or not isinstance(num, int) or not 1 <= num <= MAX_RUNS:
+                raise ParameterError(f"axis {name!r}: num={num!r} must be an integer in [1, {MAX_RUNS:,}] (an axis needs values)")
             start, stop = _num(name, "start", s["start"]), _num(name, "stop", s["stop"])
             if s.get("log", False):
                 if start <= 0 or stop <= 0:
@@ -177,12 +179,18 @@ def build_design(axes: list[Axis], samples: Optional[int], seed: int) -> dict[st
             raise ParameterError(
                 f"axes {[a.name for a in random_axes]} are random but [sweep] has no samples; add e.g. samples = 1000"
             )
-        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
-            raise ParameterError(f"samples={samples!r}: must be an integer >= 1")
+        if isinstance(samples, bool) or not isinstance(samples, int) or not 1 <= samples <= MAX_RUNS:
+            raise ParameterError(f"samples={samples!r}: must be an integer in [1, {MAX_RUNS:,}]")
     list_axes = [a for a in axes if a.kind == "list"]
     lengths = {a.name: len(a.spec["values"]) for a in list_axes}
     if len(set(lengths.values())) > 1:
         raise ParameterError(f"list axes are zipped and need equal lengths, got {lengths}; use grid for a product")
+    sizes = [len(a.spec["values"]) for a in axes if a.kind == "grid"] + list(lengths.values())[:1] + ([samples] if random_axes else [])
+    if math.prod(sizes) > MAX_RUNS:
+        raise ParameterError(
+            f"the design has {' x '.join(map(str, sizes))} = {math.prod(sizes):,} runs, more than {MAX_RUNS:,}; "
+            f"split the study into several sweeps (e.g. one per grid value)"
+        )
     # blocks: (axis names, (rows, len(names)) values)
     blocks = []
     list_done = rand_done = False

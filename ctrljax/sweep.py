@@ -38,10 +38,8 @@ import hashlib
 import io
 import json
 import math
-import os
 import sys
 import time
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Optional
@@ -53,8 +51,8 @@ import numpy as np
 
 from ._float64 import float64
 from .closed_loop import ClosedLoop
-from .config import Config, load_config, validate
-from .io import atomic_write_bytes, atomic_write_text
+from .config import Config, load_config, read_toml_text, validate
+from .io import atomic_path, atomic_write_bytes, atomic_write_text
 from .metrics import METRIC_NAMES, METRIC_NOTES, run_metrics, signals, valid_rows
 from .params import OPTION_FIELDS, ParameterError
 from .sampling import Axis, build_design, parse_axis
@@ -134,16 +132,7 @@ def load_sweep(source, chunk: Optional[int] = None) -> SweepSpec:
         doc = json.loads(json.dumps(_jsonable(source)))
     else:
         path = Path(source)
-        try:
-            source_text = path.read_text()
-        except FileNotFoundError:
-            raise ParameterError(f"sweep config {str(path)!r}: file not found; give the path of a TOML file (see sweeps/)")
-        except OSError as err:
-            raise ParameterError(f"sweep config {str(path)!r}: cannot read ({err.strerror})")
-        try:
-            doc = tomllib.loads(source_text)
-        except tomllib.TOMLDecodeError as err:
-            raise ParameterError(f"sweep config {str(path)!r}: malformed TOML ({err}); fix the file's syntax")
+        doc, source_text = read_toml_text(path, "sweep config")
         root = path.resolve().parent
     unknown = [k for k in doc if k not in TOP_KEYS]
     if unknown:
@@ -158,6 +147,9 @@ def load_sweep(source, chunk: Optional[int] = None) -> SweepSpec:
         )
     if "example" not in sw:
         raise ParameterError("[sweep]: missing example; add e.g. example = \"ex1-feasible\" (ex1 | ex1-feasible | ex2)")
+    for key in ("example", "controller", "config", "description"):
+        if key in sw and not isinstance(sw[key], str):
+            raise ParameterError(f"[sweep] {key}={sw[key]!r}: must be a string in quotes; {SWEEP_KEYS[key]}")
     seed = sw.get("seed", 0)
     if not _is_int(seed) or seed < 0:
         raise ParameterError(f"[sweep] seed={seed!r}: must be an integer >= 0, e.g. seed = 0")
@@ -226,11 +218,13 @@ def _toml_value(name, v) -> str:
     raise ParameterError(f"[set] {name}={v!r}: give a number, a string or a nested list of numbers")
 
 
-def run_params(spec: SweepSpec, rows) -> dict[str, np.ndarray]:
-    """Parameter dict with a leading batch axis for the given run indices."""
+def run_params(spec: SweepSpec, rows, names=None) -> dict[str, np.ndarray]:
+    """Parameter dict with a leading batch axis for the given run indices (only ``names``, if given)."""
     rows = np.asarray(rows)
-    out = {k: np.broadcast_to(v, (len(rows),) + v.shape).copy() for k, v in spec.base.params.items()}
+    out = {k: np.broadcast_to(v, (len(rows),) + v.shape).copy() for k, v in spec.base.params.items() if names is None or k in names}
     for a in spec.axes:
+        if a.param not in out:
+            continue
         vals = spec.design[a.name][rows]
         target = out[a.param]
         if a.index is None:
@@ -248,12 +242,13 @@ def _validate_design(spec: SweepSpec) -> None:
     axis's extremes and every distinct observer-gain row go through ``validate`` itself, so
     its messages (and any constraint this fast check does not know) are used."""
     n = spec.n_runs
-    batch = run_params(spec, np.arange(n))
+    swept = {a.param for a in spec.axes}
+    # only what the checks read: a million-run design must not copy every parameter a million times
+    batch = run_params(spec, np.arange(n), names=swept | {"c", "D", "mu_inf", "mu0", "c_hat_min", "c_hat_max", "l"})
     orders = spec.base.example.plant.orders
     n_max = max(orders)
     exists = np.array([[j < k for j in range(n_max)] for k in orders])
     bad = np.zeros(n, dtype=bool)
-    swept = {a.param for a in spec.axes}
     for name in swept:
         sp = spec.base.specs[name]
         v = batch[name].reshape(n, *batch[name].shape[1:])
@@ -285,7 +280,7 @@ def _validate_design(spec: SweepSpec) -> None:
         _, first = np.unique(batch["l"].reshape(n, -1), axis=0, return_index=True)
         check.update(first.tolist())
     for i in sorted(check, key=lambda i: (not bad[i], i)):
-        params = {k: v[i] for k, v in batch.items()}
+        params = {**spec.base.params, **{k: v[i] for k, v in batch.items()}}
         try:
             validate(dataclasses.replace(spec.base, params=params))
         except ParameterError as err:
@@ -487,6 +482,9 @@ def run_sweep(
         raise ParameterError(
             f"chunk={spec.chunk} is not a multiple of the {k} devices; use --chunk {math.ceil(spec.chunk / k) * k} or --devices 1"
         )
+    fit = math.ceil(spec.n_runs / len(devs)) * len(devs)
+    if spec.chunk > fit:   # a chunk larger than the sweep would solve (and allocate) padding only
+        spec = dataclasses.replace(spec, chunk=fit)
     _prepare_dir(out_dir, spec, resume, devs)
 
     opts = spec.base.options
@@ -636,17 +634,8 @@ def netcdf_engine() -> str:
 
 
 def _write_dataset(ds, path: Path) -> None:
-    import tempfile
-
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         ds.to_netcdf(tmp, engine=netcdf_engine())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def load_results(out_dir):

@@ -48,6 +48,23 @@ def _load_checkpoint(path: Path, opt_template):
     return state, jax.tree_util.tree_unflatten(treedef, leaves)
 
 
+def _prepare_out(out: Path, resume: bool) -> Path:
+    """Refuse an --out that is a file, or that holds files but no run to resume; then create it."""
+    if out.exists() and not out.is_dir():
+        _err(f"--out {str(out)!r} is a file; give a folder (nothing was written)")
+    held = out.is_dir() and any(out.iterdir())
+    if held and not resume:
+        _err(f"--out {str(out)!r} already holds files; pass --resume to continue the tuning run in it, or choose a new "
+             f"folder (nothing was overwritten)")
+    if held and not (out / "checkpoint.npz").is_file():
+        _err(f"--resume: {str(out)!r} holds files but no tuning run (no checkpoint.npz); choose a new or empty folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        _err(f"--out {str(out)!r}: cannot create it ({err.strerror or err}); choose a writable folder")
+    return out
+
+
 @dataclass
 class TuneResult:
     params: dict              # tuned parameter arrays (by name) -- the best validated iterate
@@ -82,8 +99,7 @@ def tune(
     run_cma = (setup.settings.cma_evaluations > 0) if baseline is None else baseline
     if run_cma:
         require("cma", "tune", "the CMA-ES baseline")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _prepare_out(Path(out_dir), resume)
     s = setup.settings
     prob = Problem(setup)
     reparam = prob.reparam

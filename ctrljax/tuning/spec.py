@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import tomllib
 from pathlib import Path
 from dataclasses import dataclass
 from typing import Mapping, Optional
@@ -18,9 +17,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _float64  # noqa: F401  (ctrljax computes in float64; README, "Float64")
-from ..config import Config, load_config, validate
+from ..config import Config, load_config, read_toml, validate
 from ..observer import is_hurwitz
-from ..params import OPTION_FIELDS, ParameterError
+from ..params import N_SAVE_LIMIT, OPTION_FIELDS, ParameterError
 from ..simulate import make_loop
 from .reparam import Reparam
 
@@ -67,6 +66,8 @@ WEIGHT_DEFAULTS = {"ISE_normalised": 1.0, "IAE": 0.0, "control_energy": 0.1, "ma
 OBJECTIVE_DEFAULTS = {"max_u_p": 16.0, "margin_target": 0.2, "failure_penalty": 100.0, "normalise": True, "grid_power": 2.0, "metrics_n_save": 2001}
 #: [scenarios] keys (defaults where they are read, in _make_scenarios)
 SCENARIO_KEYS = {"n_train", "n_val", "seed", "perturb", "scale", "ranges", "train", "val", "include_nominal"}
+#: the most random scenarios per batch (each is one solve per iteration)
+MAX_SCENARIOS = 4096
 #: every [tune] key: the base config, solver keys and TuneSettings' fields
 TUNE_KEYS = {"example", "controller", "set", *SOLVER_KEYS} | {f.name for f in dataclasses.fields(TuneSettings)}
 assert list(WEIGHT_DEFAULTS) == list(TERMS)
@@ -104,6 +105,25 @@ def _err(msg: str):
     raise ParameterError(msg)
 
 
+def _table(doc: Mapping, key: str, where: str) -> dict:
+    """``doc[key]`` (default: empty) as a dict; refused unless it is a TOML table."""
+    value = doc.get(key, {})
+    if not isinstance(value, Mapping):
+        _err(f"{where}: {key} = {value!r} must be a table, e.g. [{key}] (or {key} = {{ ... }})")
+    return dict(value)
+
+
+def _number(value, where: str, low: float = -math.inf, high: float = math.inf, integer: bool = False, example="1"):
+    """``value`` if it is a finite number (an integer with ``integer``) in [low, high], else a ParameterError."""
+    kind = "an integer" if integer else "a finite number"
+    ok = not isinstance(value, bool) and isinstance(value, int if integer else (int, float)) and math.isfinite(value)
+    if not ok or not (low <= value <= high):
+        rng = f" in [{low:g}, {high:g}]" if math.isfinite(low) and math.isfinite(high) else (
+            f" >= {low:g}" if math.isfinite(low) else (f" <= {high:g}" if math.isfinite(high) else ""))
+        _err(f"{where}={value!r}: must be {kind}{rng}; e.g. {example}")
+    return value
+
+
 def _check_keys(doc: Mapping, allowed: set, where: str):
     for key in doc:
         if key not in allowed:
@@ -114,13 +134,7 @@ def parse_tune_config(source) -> dict:
     """Read a tuning config from a path or take a dict as is."""
     if isinstance(source, Mapping):
         return dict(source)
-    path = Path(source)
-    try:
-        return tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        _err(f"tune config {str(path)!r}: file not found; give the path of a TOML file")
-    except tomllib.TOMLDecodeError as err:
-        _err(f"tune config {str(path)!r}: malformed TOML ({err}); fix the file's syntax")
+    return read_toml(source, "tune config")
 
 
 def _live_mask(spec_shape: str, name: str, shape: tuple, orders) -> np.ndarray:
@@ -158,11 +172,17 @@ def build_setup(source) -> TuneSetup:
     for section in doc:
         if section not in ("tune", "trainable", "objective", "scenarios"):
             _err(f"tune config: unknown section [{section}]; valid sections are [tune], [trainable], [objective], [scenarios]")
-    tdoc = dict(doc.get("tune", {}))
+    tdoc = _table(doc, "tune", "tune config")
     _check_keys(tdoc, TUNE_KEYS, "tune")
     if "example" not in tdoc:
         _err("tune config [tune]: 'example' is missing; e.g. example = \"ex1-feasible\"")
-    sets = list(tdoc.get("set", []))
+    for key in ("example", "controller"):
+        if key in tdoc and not isinstance(tdoc[key], str):
+            _err(f"[tune] {key}={tdoc[key]!r}: give a name in quotes, e.g. {key} = \"{'ex1-feasible' if key == 'example' else 'paper'}\"")
+    sets = tdoc.get("set", [])
+    if not (isinstance(sets, list) and all(isinstance(x, str) for x in sets)):
+        _err(f"[tune] set={sets!r}: give a list of name=value strings, e.g. set = [\"tau=2.0\"]")
+    sets = list(sets)
     for key in SOLVER_KEYS:
         if key in tdoc or key in SOLVER_DEFAULTS:
             sets.append(f"{key}={json.dumps(tdoc.get(key, SOLVER_DEFAULTS.get(key)))}")
@@ -174,7 +194,7 @@ def build_setup(source) -> TuneSetup:
     _check_settings(settings)
 
     # trainables
-    trdoc = doc.get("trainable", {})
+    trdoc = _table(doc, "trainable", "tune config")
     if not trdoc:
         _err("tune config [trainable]: no trainable parameters; add e.g. gamma = { lower = 0.1, upper = 20.0 }")
     specs = cfg.specs
@@ -186,7 +206,7 @@ def build_setup(source) -> TuneSetup:
         if name not in TRAINABLE:
             _err(f"trainable {name!r}: not a design parameter (plant, scenario or initial data); trainable names are {', '.join(TRAINABLE)}")
         if not isinstance(entry, Mapping):
-            entry = {}
+            _err(f"trainable {name}={entry!r}: give a table, e.g. {name} = {{ lower = 0.1, upper = 20.0 }} ({{}} for the default bounds)")
         for key in entry:
             if key not in ("lower", "upper", "init"):
                 _err(f"trainable {name}: unknown key {key!r}; use lower, upper, init")
@@ -219,7 +239,7 @@ def build_setup(source) -> TuneSetup:
         _err(f"trainable l: init {problem}; give an init whose observer polynomial is Hurwitz (e.g. the example's l)")
 
     # objective
-    odoc = dict(doc.get("objective", {}))
+    odoc = _table(doc, "objective", "tune config")
     _check_keys(odoc, set(WEIGHT_DEFAULTS) | set(OBJECTIVE_DEFAULTS), "objective")
     weights = []
     for term in TERMS:
@@ -229,20 +249,19 @@ def build_setup(source) -> TuneSetup:
         weights.append(float(w))
     if sum(weights) <= 0:
         _err("objective: all weights are 0; give at least one positive weight, e.g. ISE_normalised = 1.0")
-    objective = {key: type(default)(odoc.get(key, default)) for key, default in OBJECTIVE_DEFAULTS.items()}
-    if not (1.0 <= objective["grid_power"] <= 4.0):
-        _err(f"objective grid_power={objective['grid_power']}: must lie in [1, 4] (save grid t1 (k/(n-1))^power); e.g. 2")
-    if objective["metrics_n_save"] < 2:
-        _err(f"objective metrics_n_save={objective['metrics_n_save']}: must be >= 2; e.g. 2001")
-    if objective["max_u_p"] < 2:
-        _err(f"objective max_u_p={objective['max_u_p']}: must be >= 2 (p-norm approximating max |u|); e.g. 16")
-    if not (0 < objective["margin_target"] <= 1):
-        _err(f"objective margin_target={objective['margin_target']}: must lie in (0, 1]; e.g. 0.2")
-    if objective["failure_penalty"] <= 0:
-        _err(f"objective failure_penalty={objective['failure_penalty']}: must be > 0; e.g. 100")
+    objective = {key: odoc.get(key, default) for key, default in OBJECTIVE_DEFAULTS.items()}
+    # grid_power: save grid t1 (k/(n-1))^power; max_u_p: the p-norm approximating max |u|
+    _number(objective["grid_power"], "objective grid_power", 1.0, 4.0, example="grid_power = 2")
+    _number(objective["metrics_n_save"], "objective metrics_n_save", 2, N_SAVE_LIMIT, integer=True, example="metrics_n_save = 2001")
+    _number(objective["max_u_p"], "objective max_u_p", 2.0, example="max_u_p = 16")
+    _number(objective["margin_target"], "objective margin_target", 1e-12, 1.0, example="margin_target = 0.2")
+    _number(objective["failure_penalty"], "objective failure_penalty", 1e-12, example="failure_penalty = 100")
+    if not isinstance(objective["normalise"], bool):
+        _err(f"objective normalise={objective['normalise']!r}: must be true or false")
+    objective = {key: type(default)(objective[key]) for key, default in OBJECTIVE_DEFAULTS.items()}
 
     # scenarios
-    sdoc = dict(doc.get("scenarios", {}))
+    sdoc = _table(doc, "scenarios", "tune config")
     _check_keys(sdoc, SCENARIO_KEYS, "scenarios")
     train, train_labels = _make_scenarios(cfg, sdoc, "train", trainables)
     val, val_labels = _make_scenarios(cfg, sdoc, "val", trainables)
@@ -281,26 +300,31 @@ def _make_scenarios(cfg: Config, sdoc: dict, which: str, trainables):
     ones (perturb: additive uniform noise per existing entry; scale: one uniform factor for the
     array; ranges: the whole array set to one uniform value) and explicit override lists."""
     n_key = f"n_{which}"
-    n = sdoc.get(n_key, 2)
-    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-        _err(f"[scenarios] {n_key}={n!r}: must be an integer >= 0")
+    n = _number(sdoc.get(n_key, 2), f"[scenarios] {n_key}", 0, MAX_SCENARIOS, integer=True, example=f"{n_key} = 4")
     explicit = sdoc.get(which, [])
-    include_nominal = bool(sdoc.get("include_nominal", True)) and which == "train"
+    if not isinstance(explicit, list):
+        _err(f"[scenarios] {which}={explicit!r}: give a list of override lists, e.g. {which} = [[\"c=4.5\"]]")
+    include_nominal = sdoc.get("include_nominal", True)
+    if not isinstance(include_nominal, bool):
+        _err(f"[scenarios] include_nominal={include_nominal!r}: must be true or false")
+    include_nominal = include_nominal and which == "train"
     trained = {t.name for t in trainables}
     specs = cfg.specs
-    rng = np.random.default_rng(int(sdoc.get("seed", 0)) + (0 if which == "train" else 1_000_003))
-    perturb, scale, ranges = (dict(sdoc.get(k, {})) for k in ("perturb", "scale", "ranges"))
+    seed = _number(sdoc.get("seed", 0), "[scenarios] seed", 0, integer=True, example="seed = 0")
+    rng = np.random.default_rng(seed + (0 if which == "train" else 1_000_003))
+    perturb, scale, ranges = (_table(sdoc, k, "[scenarios]") for k in ("perturb", "scale", "ranges"))
     for kind, table in (("perturb", perturb), ("scale", scale), ("ranges", ranges)):
         for name, val in table.items():
             if name not in specs:
                 _err(f"[scenarios.{kind}] {name!r}: unknown parameter; see `ctrljax params`")
             if name in trained:
                 _err(f"[scenarios.{kind}] {name!r} is trainable; a scenario may not vary a tuned parameter")
-            if kind == "perturb" and not (isinstance(val, (int, float)) and val >= 0):
-                _err(f"[scenarios.perturb] {name}={val!r}: give the noise half-width, a number >= 0")
+            if kind == "perturb":
+                _number(val, f"[scenarios.perturb] {name} (the noise half-width)", 0.0, example=f"{name} = 0.03")
             if kind in ("scale", "ranges"):
-                if not (isinstance(val, list) and len(val) == 2 and all(isinstance(v, (int, float)) for v in val) and val[0] <= val[1]):
-                    _err(f"[scenarios.{kind}] {name}={val!r}: give [low, high] with low <= high")
+                finite = lambda v: not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)  # noqa: E731
+                if not (isinstance(val, list) and len(val) == 2 and all(finite(v) for v in val) and val[0] <= val[1]):
+                    _err(f"[scenarios.{kind}] {name}={val!r}: give [low, high], finite numbers with low <= high")
     orders = cfg.example.plant.orders
     cfgs, labels = [], []
     if include_nominal:
