@@ -313,6 +313,12 @@ class MemoryRefresh(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolve
         return self.solver.interpolation_cls
 
     @property
+    def root_finder(self):
+        # diffrax treats a wrapper of an implicit solver as implicit and sets the tolerances of
+        # its root finder (`eqx.tree_at` through this property reaches the wrapped solver's)
+        return self.solver.root_finder
+
+    @property
     def term_compatible_contr_kwargs(self):
         return self.solver.term_compatible_contr_kwargs
 

@@ -122,3 +122,17 @@ def test_variation_rate_matches_closed_form():
     v_bad[-5, 1] = np.nan
     out = ctrljax.variation_rate(t, v_bad)
     assert np.isfinite(out[0]) and np.isnan(out[1])
+
+
+@pytest.mark.parametrize("solver", ["kvaerno5", "tsit5"])
+def test_other_solvers_set_up_with_the_default_hysteresis(solver):
+    """The closed form (3) wraps the solver in MemoryRefresh; diffrax must see through the wrapper
+    (an implicit solver's root finder, an explicit one's stage loop). Tracing the solve is enough:
+    the wrapper once made every implicit solver fail in diffeqsolve's setup (issue 15)."""
+    from ctrljax.simulate import solve_closed_loop
+
+    cfg = load_config("ex1-feasible", overrides=[f"solver={solver}"])
+    loop = make_loop(cfg)
+    params = {k: jnp.asarray(v) for k, v in cfg.params.items()}
+    out = jax.eval_shape(lambda p: solve_closed_loop(loop, p, jnp.linspace(0.0, 0.01, 3)), params)
+    assert out.ys.x.shape == (3, 2, 2)
