@@ -1,5 +1,6 @@
-"""Faults during a run (issue 15): SIGTERM / SIGINT while ``ctrljax simulate`` or ``ctrljax tune``
-works leave outputs complete or absent, never torn, and ``tune --resume`` continues.
+"""Faults during a run (issue 15): SIGTERM / SIGINT while ``ctrljax simulate`` works leave its
+outputs complete or absent, never torn (the same for ``ctrljax tune``, and ``tune --resume``
+continuing after it: tests/test_tune.py, where the resumed run reuses that file's compile).
 
 The signals are sent to real ``ctrljax`` processes while they compile or solve, i.e. while the
 main thread is inside XLA and a Python signal handler could not run (ctrljax.io.install_signal_cleanup).
@@ -9,7 +10,6 @@ A full disk while writing is tested in tests/test_fuzz_cli.py (an injected ENOSP
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import signal
 import subprocess
@@ -17,7 +17,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -62,36 +61,3 @@ def test_signal_during_simulate_leaves_nothing(tmp_path, sig):
     assert proc.returncode == 128 + sig, err
     assert err.strip().splitlines()[-1].startswith(f"ctrljax: interrupted by {sig.name}")
     assert snapshot(tmp_path) == before      # the earlier result as it was, no staging folder left
-
-
-def test_sigterm_mid_tuning_then_resume(tmp_path):
-    cfg = tmp_path / "tune.toml"
-    cfg.write_text(
-        '[tune]\nexample = "ex1-feasible"\nt1 = 0.002\nn_save = 3\niterations = 60\nvalidate_every = 1\n'
-        'patience = 1000\ncma_evaluations = 0\n[trainable]\ngamma = { lower = 0.1, upper = 20.0 }\n'
-        '[objective]\nISE_normalised = 1.0\n[scenarios]\ninclude_nominal = true\nn_train = 0\nn_val = 1\nseed = 0\n'
-    )
-    out = tmp_path / "out"
-    proc = start(["tune", cfg, "--out", out, "--no-progress"], tmp_path)
-    wait_for(lambda: (out / "checkpoint.npz").exists(), proc, what="the first checkpoint")
-    time.sleep(1.5)                          # iterations take ~0.2 s: the signal lands inside one
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 128 + signal.SIGTERM, err
-    # complete files only: no temporary left, the checkpoint and the history load and agree
-    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
-    with np.load(out / "checkpoint.npz") as ck:
-        meta = json.loads(bytes(ck["meta"]).decode())
-    done = meta["iteration"]
-    assert 1 <= done < 60
-    history = json.loads((out / "history.json").read_text())
-    assert [h["iteration"] for h in history] in (list(range(done)), list(range(done - 1)))   # written just after the checkpoint
-    assert not (out / "tuned.toml").exists()
-
-    from ctrljax.tuning import tune
-
-    res = tune(cfg, out, resume=True, progress=False, figures=False)
-    its = [h["iteration"] for h in res.history if "params" in h]
-    assert its == list(range(60))            # continued from the checkpoint: no iteration lost or repeated
-    assert res.stop_reason == "completed 60 iterations"
-    assert (out / "tuned.toml").exists() and json.loads((out / "metrics.json").read_text())["stop_reason"] == res.stop_reason

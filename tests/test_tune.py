@@ -6,7 +6,10 @@ one validation scenario, gamma trainable, tight tolerances), so the objective an
 compile once for the whole module (compilation, not solving, dominates the run time).
 """
 
+import json
 import math
+import signal
+import time
 
 import numpy as np
 import pytest
@@ -239,3 +242,34 @@ def test_nan_gradient_is_caught(tmp_path, monkeypatch):
     loaded = ctrljax.load_config("ex1-feasible", config_file=tmp_path / "tuned.toml")
     np.testing.assert_allclose(loaded.params["gamma"], res.params["gamma"])
     assert math.isfinite(res.metrics["validation"]["after"]["objective"])
+
+
+def test_sigterm_mid_tuning_then_resume(tmp_path):
+    """A real ``ctrljax tune`` process gets SIGTERM between checkpoints (issue 15): it exits 143
+    leaving complete files only, and --resume continues from its checkpoint to the end."""
+    import tomli_w
+
+    from tests.test_faults import start, wait_for
+
+    n_it = 10
+    doc = cfg(tune__iterations=n_it, tune__patience=1000)
+    path = tmp_path / "tune.toml"
+    path.write_text(tomli_w.dumps(doc))
+    out = tmp_path / "out"
+    proc = start(["tune", path, "--out", out, "--no-progress", "--no-baseline"], tmp_path)
+    wait_for(lambda: (out / "checkpoint.npz").exists(), proc, what="the first checkpoint")
+    time.sleep(1.0)                          # the signal lands inside an iteration or a write
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")], "a temporary file was left"
+    with np.load(out / "checkpoint.npz") as ck:
+        done = json.loads(bytes(ck["meta"]).decode())["iteration"]
+    assert 1 <= done < n_it
+    history = [h["iteration"] for h in json.loads((out / "history.json").read_text())]
+    assert history in (list(range(done)), list(range(done - 1)))   # history is written just after the checkpoint
+    assert not (out / "tuned.toml").exists()
+    res = T.tune(path, out, resume=True, progress=False, figures=False)
+    assert [h["iteration"] for h in res.history if "params" in h] == list(range(n_it))   # none lost or repeated
+    assert res.stop_reason == f"completed {n_it} iterations"
+    assert json.loads((out / "metrics.json").read_text())["stop_reason"] == res.stop_reason
