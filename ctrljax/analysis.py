@@ -13,7 +13,7 @@ import numpy as np
 
 from .funnel import funnel_bounds
 from .plots import new_figure
-from .simulate import STATUS_NAMES
+from .status import STATUS_NAMES, code as status_code, is_ok
 
 __all__ = [
     "MAIN_METRICS",
@@ -58,7 +58,7 @@ def sensitivity(ds, metrics=MAIN_METRICS):
             raise KeyError(f"metrics: {m!r} is not a variable of the dataset; choose from {list(MAIN_METRICS)}")
     inputs = input_names(ds)
     outputs = [str(o) for o in ds["output"].values]
-    ok = ds["status"].values == 0
+    ok = is_ok(ds["status"].values)
     vals = np.full((len(metrics), len(outputs), len(inputs)), np.nan)
     counts = np.zeros(vals.shape, dtype=int)
     for a, m in enumerate(metrics):
@@ -96,7 +96,7 @@ def envelope_figure(ds):
             up, lo, _, _ = funnel_bounds(jnp.asarray(t), sign, *(p[k] for k in _FUNNEL))
             ax.plot(t, np.asarray(up), style, lw=1)
             ax.plot(t, np.asarray(lo), style, lw=1)
-        ok = status == 0
+        ok = is_ok(status)
         if ok.any():
             ax.plot(t, e[ok].T, color="tab:blue", alpha=max(0.03, min(0.5, 20 / ok.sum())), lw=0.7)
         if (~ok).any():
@@ -126,7 +126,7 @@ def metrics_vs_input_figure(ds, var: str, metrics=MAIN_METRICS):
     """Each metric against one varied input (dataset variable ``var``); failed runs as red crosses."""
     outputs = [str(o) for o in ds["output"].values]
     x = ds[var].values
-    ok = ds["status"].values == 0
+    ok = is_ok(ds["status"].values)
     fig, axs = new_figure(len(outputs), len(metrics), figsize=(3.2 * len(metrics), 2.6 * len(outputs)), squeeze=False)
     for m in range(len(outputs)):
         for j, name in enumerate(metrics):
@@ -157,20 +157,21 @@ def failure_map_figure(ds, x: str | None = None, y: str | None = None):
     status = ds["status"].values
     xv = ds[x].values
     if y is None:
-        yv = np.where(status == 0, float(ds.attrs["t1"]), ds["failure_time"].values)
+        yv = np.where(is_ok(status), float(ds.attrs["t1"]), ds["failure_time"].values)
         ylabel = "failure time [s] (horizon if ok)"
     else:
         yv, ylabel = ds[y].values, ds[y].attrs.get("parameter", y)
     fig, ax = new_figure(figsize=(6.5, 4.5))
-    for code, name in enumerate(STATUS_NAMES):
-        sel = status == code
+    for name in STATUS_NAMES:
+        k, ok_ = status_code(name), name == "ok"
+        sel = status == k
         if sel.any():
-            ax.scatter(xv[sel], yv[sel], s=14 if code == 0 else 22, marker="o" if code == 0 else "x",
-                       color="tab:blue" if code == 0 else f"C{code + 1}", label=f"{name} ({int(sel.sum())})")
+            ax.scatter(xv[sel], yv[sel], s=14 if ok_ else 22, marker="o" if ok_ else "x",
+                       color="tab:blue" if ok_ else f"C{k + 1}", label=f"{name} ({int(sel.sum())})")
     ax.set_xlabel(ds[x].attrs.get("parameter", x))
     ax.set_ylabel(ylabel)
     ax.legend(fontsize=8, loc="best")
-    ax.set_title(f"run outcomes: {int((status == 0).sum())}/{len(status)} ok")
+    ax.set_title(f"run outcomes: {int(is_ok(status).sum())}/{len(status)} ok")
     return fig
 
 
