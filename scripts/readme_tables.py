@@ -8,7 +8,8 @@ README.md is replaced by the table NAME built from:
 - ``smoothness``: benchmarks/results/smoothness-map.json (``python -m benchmarks.smoothness_map``);
 - ``stiffness``: benchmarks/results/stiffness-bound.json (``python -m benchmarks.stiffness_bound``);
 - ``robustness-unknown-hysteresis``: benchmarks/results/robustness-unknown-hysteresis.json
-  (``python sweeps/make_robustness_unknown_hysteresis.py --collect DIR`` after the sweep).
+  (``python sweeps/make_robustness_unknown_hysteresis.py --collect DIR`` after the sweep);
+- ``ci-timing``: benchmarks/results/ci-timing.json (``python scripts/ci_timing.py``).
 
 ``--check`` exits 1 if the README is not what the result files say (nothing is written).
 """
@@ -119,7 +120,23 @@ def robustness_table(doc) -> str:
     return "\n".join(lines)
 
 
+def _minutes(seconds: float) -> str:
+    m, s = divmod(int(round(seconds)), 60)
+    return f"{m} min {s} s" if m else f"{s} s"
+
+
+def ci_timing_line(doc) -> str:
+    t, d = doc["make_test"], doc["make_demo"]
+    line = (f"Measured on a fresh clone of commit `{doc['commit'][:7]}` ({doc['date']}, {doc['cpu_count']} cores; "
+            f"`python scripts/ci_timing.py`): `make test` (`.ci/run`, the venv install included) {_minutes(t['wall_s'])}, "
+            f"{t['passed']} tests passed" + (f", {t['failed']} failed" if t["failed"] else ""))
+    if d is not None:
+        line += f"; `make demo` after it (venv installed) {_minutes(d['wall_s'])}" + ("" if d["rc"] == 0 else f" (exit {d['rc']})")
+    return line + "."
+
+
 BUILDERS = {
+    "ci-timing": ("ci-timing.json", ci_timing_line),
     "results-default": ("results-table.json", lambda d: results_table(d, "default")),
     "results-choices": ("results-table.json", lambda d: results_table(d, "choices")),
     "results-errata": ("results-table.json", lambda d: results_table(d, "errata")),

@@ -283,6 +283,24 @@ def test_simulate_set_invariant(finished, tmp_path_factory, assignments, over_fi
         assert tree(base) == before
 
 
+@fuzz(60)
+@given(st.lists(assignment(), min_size=1, max_size=2), st.booleans())
+def test_feasibility_set_invariant(tmp_path_factory, assignments, with_out):
+    base = tmp_path_factory.mktemp("feas")
+    out = base / "feas"
+    code, stdout, err = run(["feasibility", "--example", EX, "--t1", "0.05", *set_args(assignments),
+                             *(["--out", out] if with_out else [])])
+    if code == 0:
+        assert stdout.startswith(f"reference feasibility for {EX}")
+        if with_out:
+            report = json.loads((out / "feasibility.json").read_text())
+            assert isinstance(report["trackable"], bool) and (out / "feasibility.png").stat().st_size > 0
+            assert sorted(p.name for p in base.iterdir()) == ["feas"]
+    else:
+        assert_clean_error(code, err, names_in(assignments))
+        assert list(base.iterdir()) == []
+
+
 @pytest.fixture
 def out_paths(tmp_path, finished):
     a_file = tmp_path / "a_file"
