@@ -158,8 +158,16 @@ def cmd_sweep(args) -> int:
 
     if args.chunk is not None and args.chunk <= 0:
         raise ParameterError(f"--chunk {args.chunk}: must be an integer >= 1 (runs per vmapped solve)")
-    run_sweep(args.config, args.out, resume=args.resume, chunk=args.chunk, devices=args.devices, progress=not args.no_progress,
-              plots=not args.no_plots)
+    kw = dict(resume=args.resume, chunk=args.chunk, devices=args.devices, progress=not args.no_progress, plots=not args.no_plots)
+    if args.dask is None:
+        run_sweep(args.config, args.out, **kw)
+    else:
+        from .cluster import connect
+        from .sweep import load_sweep
+
+        load_sweep(args.config, chunk=args.chunk)   # a bad config fails before a cluster is started
+        with connect(args.dask) as client:
+            run_sweep(args.config, args.out, client=client, **kw)
     print(f"wrote {args.out}/results.nc, summary.json" + ("" if args.no_plots else " and plots/"))
     return 0
 
@@ -211,7 +219,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder (refused if it exists, unless --resume)")
     p.add_argument("--resume", action="store_true", help="continue a sweep in --out, skipping finished chunks")
     p.add_argument("--chunk", type=int, default=None, help="runs per vmapped solve (default: [sweep].chunk or 64)")
-    p.add_argument("--devices", type=int, default=None, help="number of local JAX devices to shard over (default: all)")
+    p.add_argument("--devices", type=int, default=None,
+                   help="number of local JAX devices to shard over (default: all; with --dask: per chunk on a worker, default 1)")
+    p.add_argument("--dask", default=None, metavar="local:N|tcp://HOST:PORT",
+                   help="solve the chunks as Dask tasks: on N local worker processes, or on the cluster of that scheduler")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.set_defaults(func=cmd_sweep)

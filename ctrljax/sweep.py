@@ -461,13 +461,16 @@ def run_sweep(
     devices: Optional[int] = None,
     progress: bool = True,
     plots: bool = True,
+    client=None,
     _stop_after: Optional[int] = None,
     _print: bool = True,
 ):
     """Run (or resume) a sweep into ``out_dir`` and return the xarray Dataset (one row per run).
 
     ``chunk`` overrides ``[sweep].chunk``; ``devices`` limits the local devices used (default:
-    all); ``plots=False`` skips the figures. ``_stop_after`` (internal) raises :class:`SweepInterrupted` after that many new chunks.
+    all; with ``client``: the devices per chunk on a worker, default 1); ``plots=False`` skips the
+    figures; ``client`` (a ``distributed.Client``) solves the chunks as tasks on its workers
+    (:mod:`ctrljax.cluster`). ``_stop_after`` (internal) raises :class:`SweepInterrupted` after that many new chunks.
     """
     out_dir = Path(out_dir)
     if resume and chunk is None and (out_dir / "sweep.json").exists():
@@ -476,7 +479,7 @@ def run_sweep(
         except (OSError, ValueError):
             chunk = None
     spec = load_sweep(config_path_or_dict, chunk=chunk)
-    devs = _devices(devices)
+    devs = _devices(devices) if client is None else _worker_devices(client, devices)
     if spec.chunk % len(devs):
         k = len(devs)
         raise ParameterError(
@@ -506,16 +509,10 @@ def run_sweep(
                     done[k] = d
     failures = sum(int(np.sum(~is_ok(d["status"]))) for d in done.values())
     bar = _progress(n, sum(len(chunk_rows[k]) for k in done), failures, progress)
-    new = 0
+    pending = [k for k in range(n_chunks) if k not in done]
     try:
-        for k, rows in enumerate(chunk_rows):
-            if k in done:
-                continue
-            if _stop_after is not None and new >= _stop_after:
-                raise SweepInterrupted(f"stopped after {new} chunk(s) (test hook)")
-            start = time.perf_counter()
-            res = _run_chunk(loop, spec, rows, ts_np, devs)
-            wall = time.perf_counter() - start
+        for k, res, wall in _solved_chunks(pending, chunk_rows, loop, spec, ts_np, devs, client, _stop_after):
+            rows = chunk_rows[k]
             try:
                 _write_chunk(_chunk_path(out_dir, k), rows, res, wall, keep)
             except OSError as err:
@@ -524,7 +521,6 @@ def run_sweep(
                     f"{len(done)} finished chunk(s) are intact: free space or fix permissions and rerun with --resume"
                 ) from None
             done[k] = _read_chunk(_chunk_path(out_dir, k), rows)
-            new += 1
             failures += int(np.sum(~is_ok(res["status"])))
             if bar is not None:
                 bar.update(len(rows))
@@ -540,7 +536,7 @@ def run_sweep(
         summary["timing"] = {
             "chunk_wall_s": [float(done[k]["wall"]) for k in range(n_chunks)],
             "devices": [str(d) for d in devs],
-            "note": "wall time per chunk; the first chunk of a process includes compilation",
+            "note": "wall time per chunk; the first chunk of a process (of each Dask worker) includes compilation",
         }
         atomic_write_text(out_dir / "summary.json", json.dumps(_no_nan(summary), indent=2, allow_nan=False) + "\n")
         if plots:
@@ -550,6 +546,70 @@ def run_sweep(
     if _print:
         print(format_table(summary))
     return ds
+
+
+def _solved_chunks(pending, chunk_rows, loop, spec, ts_np, devs, client, stop_after):
+    """Yield ``(k, host arrays, wall s)`` for every pending chunk: in process, in order, or as Dask
+    tasks, as they finish (the rest are cancelled if the caller stops early)."""
+    if client is None:
+        for n, k in enumerate(pending):
+            if stop_after is not None and n >= stop_after:
+                raise SweepInterrupted(f"stopped after {n} chunk(s) (test hook)")
+            start = time.perf_counter()
+            res = _run_chunk(loop, spec, chunk_rows[k], ts_np, devs)
+            yield k, res, time.perf_counter() - start
+        return
+    import uuid
+
+    from distributed import as_completed
+
+    from .cluster import solve_chunk_task
+
+    spec_future = client.scatter(spec, broadcast=True)
+    tag = uuid.uuid4().hex[:8]
+    futures = {client.submit(solve_chunk_task, spec_future, chunk_rows[k], ts_np, len(devs), key=f"ctrljax-chunk-{k:06d}-{tag}"): k
+               for k in pending}
+    try:
+        for n, fut in enumerate(as_completed(futures)):
+            if stop_after is not None and n >= stop_after:
+                raise SweepInterrupted(f"stopped after {n} chunk(s) (test hook)")
+            res, wall = fut.result()
+            yield futures[fut], res, wall
+    finally:
+        client.cancel(list(futures))
+
+
+class _WorkerDevice:
+    """What a chunk is solved on, per worker: ``count`` devices of ``platform`` (for the layout)."""
+
+    def __init__(self, platform):
+        self.platform = platform
+
+    def __repr__(self):
+        return f"a {self.platform} device of a Dask worker"
+
+
+def _worker_devices(client, devices) -> list:
+    """Devices per chunk on the workers (default 1), checked on every worker now, not mid-sweep."""
+    if devices is not None and (isinstance(devices, bool) or not isinstance(devices, int) or devices < 1):
+        raise ParameterError(f"--devices {devices!r}: must be an integer >= 1")
+    n = devices or 1
+
+    def probe():
+        import jax
+
+        return [d.platform for d in jax.local_devices()]
+
+    found = client.run(probe)
+    if not found:
+        raise ParameterError("--dask: the cluster has no workers yet; start some (or wait for them) and rerun")
+    short = {w: len(p) for w, p in found.items() if len(p) < n}
+    if short:
+        raise ParameterError(f"--devices {n}: worker(s) {short} have fewer local devices; use --devices {min(short.values())}")
+    platforms = {p[0] for p in found.values()}
+    if len(platforms) > 1:
+        raise ParameterError(f"--dask: the workers mix platforms {sorted(platforms)}; a sweep's chunks must be solved alike")
+    return [_WorkerDevice(platforms.pop())] * n
 
 
 def _no_nan(x):

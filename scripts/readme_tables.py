@@ -9,7 +9,8 @@ README.md is replaced by the table NAME built from:
 - ``stiffness``: benchmarks/results/stiffness-bound.json (``python -m benchmarks.stiffness_bound``);
 - ``robustness-unknown-hysteresis``: benchmarks/results/robustness-unknown-hysteresis.json
   (``python sweeps/make_robustness_unknown_hysteresis.py --collect DIR`` after the sweep);
-- ``ci-timing``: benchmarks/results/ci-timing.json (``python scripts/ci_timing.py``).
+- ``ci-timing``: benchmarks/results/ci-timing.json (``python scripts/ci_timing.py``);
+- ``dask-scale``: benchmarks/results/dask-scale.json (``python -m benchmarks.dask_scale``).
 
 ``--check`` exits 1 if the README is not what the result files say (nothing is written).
 """
@@ -135,8 +136,28 @@ def ci_timing_line(doc) -> str:
     return line + "."
 
 
+def dask_scale_table(doc) -> str:
+    a, b, o, e = doc["in_process"], doc["dask_local"], doc["noop_tasks"], doc["estimate_1e6_runs_20s"]
+    lines = [f"`{doc['config']}`, its first {doc['samples']} samples, horizon {doc['t1']:g} s, chunks of {doc['chunk']}, "
+             f"{doc['cpu_count']} cores (`python -m benchmarks.dask_scale`):", "",
+             "| | wall | runs/s | first chunk (compiles) | later chunks |", "|---|---|---|---|---|",
+             f"| in process | {a['wall_s']:.1f} s | {a['runs_per_s']:.3f} | {a['chunk_wall_s'][0]:.1f} s | "
+             f"{_pair(a['chunk_wall_s'][1:])} s |",
+             f"| `--dask local:{doc['workers']}` | {b['wall_s']:.1f} s (+ {doc['cluster_startup_s']:.1f} s cluster start) | "
+             f"{b['runs_per_s']:.3f} | {_pair(sorted(b['chunk_wall_s'])[-doc['workers']:])} s (the {doc['workers']} longest: one compile per worker) | "
+             f"{_pair(sorted(b['chunk_wall_s'])[:-doc['workers']])} s |", "",
+             f"Scheduling overhead per task (no-op tasks returning a chunk-sized {o['result_bytes']:,}-byte result): "
+             f"{1e3 * o['latency_s']:.1f} ms one at a time, {1e3 * o['pipelined_per_task_s']:.1f} ms pipelined. "
+             f"Estimate for 1,000,000 runs of 20 s: {e['steps_per_run_20s']:,} steps per run ({e['source']}) x "
+             f"{1e6 * e['s_per_lane_step']:.0f} µs per step and lane (measured above, later in-process chunks) = "
+             f"{e['core_hours']:,.0f} core-hours, {e['hours_on_1000_cores']:.1f} h on 1,000 one-core workers "
+             f"({e['note']})."]
+    return "\n".join(lines)
+
+
 BUILDERS = {
     "ci-timing": ("ci-timing.json", ci_timing_line),
+    "dask-scale": ("dask-scale.json", dask_scale_table),
     "results-default": ("results-table.json", lambda d: results_table(d, "default")),
     "results-choices": ("results-table.json", lambda d: results_table(d, "choices")),
     "results-errata": ("results-table.json", lambda d: results_table(d, "errata")),
