@@ -6,7 +6,6 @@ Every ``*_figure`` returns a matplotlib Figure (no pyplot, see :mod:`ctrljax.plo
 
 from __future__ import annotations
 
-import json
 
 import jax.numpy as jnp
 import numpy as np
@@ -14,6 +13,7 @@ import numpy as np
 from .funnel import funnel_bounds
 from .plots import new_figure
 from .status import STATUS_NAMES, code as status_code, is_ok
+from .sweep import FUNNEL_PARAMS, funnel_params, input_names
 
 __all__ = [
     "MAIN_METRICS",
@@ -28,12 +28,6 @@ __all__ = [
 
 #: the metrics shown by default (names of per-output variables of the dataset)
 MAIN_METRICS = ("max_funnel_ratio", "ISE_normalised", "IAE", "control_energy", "max_abs_u")
-_FUNNEL = ("mu0", "mu_inf", "a", "k")
-
-
-def input_names(ds) -> list[str]:
-    """Dataset variables that hold the varied inputs (one per sweep axis)."""
-    return [v for v in ds.data_vars if ds[v].attrs.get("role") == "input"]
 
 
 def _ranks(x: np.ndarray) -> np.ndarray:
@@ -87,13 +81,13 @@ def envelope_figure(ds):
     t = ds["time"].values
     outputs = [str(o) for o in ds["output"].values]
     status = ds["status"].values
-    p = json.loads(ds.attrs["funnel"])
-    swept = any(ds[v].attrs.get("parameter") in _FUNNEL for v in input_names(ds))
+    p = funnel_params(ds)
+    swept = any(ds[v].attrs.get("parameter") in FUNNEL_PARAMS for v in input_names(ds))
     fig, axs = new_figure(len(outputs), 1, figsize=(8, 2.6 * len(outputs)), sharex=True, squeeze=False)
     for m, ax in enumerate(axs[:, 0]):
         e = ds["e"].values[:, :, m]
         for sign, style in ((1.0, "k-"), (-1.0, "k--")):
-            up, lo, _, _ = funnel_bounds(jnp.asarray(t), sign, *(p[k] for k in _FUNNEL))
+            up, lo, _, _ = funnel_bounds(jnp.asarray(t), sign, *(p[k] for k in FUNNEL_PARAMS))
             ax.plot(t, np.asarray(up), style, lw=1)
             ax.plot(t, np.asarray(lo), style, lw=1)
         ok = is_ok(status)

@@ -59,7 +59,7 @@ from .sampling import Axis, build_design, parse_axis
 from .simulate import make_loop, solve_closed_loop
 from .status import STATUS_MESSAGES, STATUS_NAMES, code, is_ok
 
-__all__ = ["SweepSpec", "load_sweep", "run_sweep", "SweepInterrupted", "METRIC_NAMES"]
+__all__ = ["SweepSpec", "load_sweep", "run_sweep", "SweepInterrupted", "METRIC_NAMES", "input_names", "funnel_params"]
 
 SWEEP_KEYS = {
     "example": "base example: ex1 | ex1-feasible | ex2",
@@ -645,9 +645,10 @@ def _assemble(spec: SweepSpec, chunks: list[dict], ts_np: np.ndarray, keep) -> "
     N, n_max = len(orders), max(orders)
     coords = {"run": rows, "output": [f"y{m + 1}" for m in range(N)], "step": np.arange(1, n_max + 1)}
     data = {}
+    # the sampled inputs are coordinates on `run`: ds.set_index(run=[...]).unstack("run") makes a grid an N-d array
     for a in spec.axes:
-        data[a.var_name] = ("run", spec.design[a.name], {"parameter": a.name, "kind": a.kind, "role": "input",
-                                                          **{k: json.dumps(v) for k, v in a.spec.items() if k != "kind"}})
+        coords[a.var_name] = ("run", spec.design[a.name], {"parameter": a.name, "kind": a.kind, "role": "input",
+                                                           **{k: _attr(v) for k, v in a.spec.items() if k != "kind"}})
     data["status"] = ("run", cat("status"), {
         "flag_values": np.arange(len(STATUS_NAMES), dtype=np.int8), "flag_meanings": " ".join(STATUS_NAMES)})
     data["status_name"] = ("run", np.array([STATUS_NAMES[s] for s in cat("status")], dtype=object))
@@ -660,7 +661,7 @@ def _assemble(spec: SweepSpec, chunks: list[dict], ts_np: np.ndarray, keep) -> "
         data[m] = (("run", "output"), cat(m), {"role": "metric"})
     data["observer_error_rms"] = (("run", "output", "step"), cat("observer_error_rms"), {"role": "metric"})
     if keep is not None:
-        coords["time"] = ts_np[keep]
+        coords["time"] = ("time", ts_np[keep], {"units": "s", "long_name": "time"})
         data["e"] = (("run", "time", "output"), cat("e"), {"long_name": "tracking error e = y - y_d", "note": "NaN after t_end"})
         data["y"] = (("run", "time", "output"), cat("y"), {"long_name": "output y"})
     p = spec.base.params
@@ -675,11 +676,37 @@ def _assemble(spec: SweepSpec, chunks: list[dict], ts_np: np.ndarray, keep) -> "
         "n_save": spec.base.options.n_save,
         "solver": f"{spec.base.options.solver} rtol={spec.base.options.rtol} atol={spec.base.options.atol}",
         "ctrljax_version": __version__,
-        "sweep_config": json.dumps(spec.identity()["doc"]),
-        "funnel": json.dumps({k: float(p[k]) for k in ("mu0", "mu_inf", "a", "k")}),
+        "sweep_config": json.dumps(spec.identity()["doc"]),   # nested: netCDF has no attribute type for it
+        **{f"funnel_{k}": float(p[k]) for k in FUNNEL_PARAMS},
         "metric_notes": METRIC_NOTES,
     }
     return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+#: the performance function (15)'s parameters, stored as attributes funnel_mu0, ... of a dataset
+FUNNEL_PARAMS = ("mu0", "mu_inf", "a", "k")
+
+
+def _attr(v):
+    """An axis setting as a netCDF attribute: numbers and lists of numbers as they are, booleans as 0/1."""
+    if isinstance(v, bool):
+        return int(v)
+    if isinstance(v, list):
+        return np.asarray(v, dtype=np.float64)
+    return v
+
+
+def input_names(ds) -> list[str]:
+    """The varied inputs of a sweep dataset (one per axis): coordinates on `run` (data variables in
+    datasets written before they became coordinates)."""
+    return [v for v in list(ds.coords) + list(ds.data_vars) if ds[v].attrs.get("role") == "input"]
+
+
+def funnel_params(ds) -> dict:
+    """mu0, mu_inf, a, k of the dataset's funnel (15)."""
+    if "funnel" in ds.attrs:   # written before the attributes were plain values
+        return json.loads(ds.attrs["funnel"])
+    return {k: float(ds.attrs[f"funnel_{k}"]) for k in FUNNEL_PARAMS}
 
 
 def netcdf_engine() -> str:
@@ -717,7 +744,7 @@ def summarize(ds, spec: Optional[SweepSpec] = None, worst: int = 5) -> dict:
     n = len(status)
     counts = {name: int(np.sum(status == i)) for i, name in enumerate(STATUS_NAMES)}
     okm = is_ok(status)
-    inputs = [v for v in ds.data_vars if ds[v].attrs.get("role") == "input"]
+    inputs = input_names(ds)
     out = {
         "n_runs": n,
         "status_counts": counts,

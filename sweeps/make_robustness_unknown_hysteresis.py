@@ -74,10 +74,10 @@ def collect(directory: Path) -> None:
     import json
 
     from ctrljax.io import atomic_write_text
-    from ctrljax.sweep import load_results
+    from ctrljax.sweep import input_names, load_results
 
     ds = load_results(directory)
-    inputs = [v for v in ds.data_vars if ds[v].attrs.get("role") == "input"]
+    inputs = input_names(ds)
     runs = []
     for i in range(ds.sizes["run"]):
         row = ds.isel(run=i)

@@ -68,8 +68,8 @@ def cfg(**changes):
 
 
 def assert_same_dataset(a, b):
-    assert list(a.data_vars) == list(b.data_vars)
-    for v in a.data_vars:
+    assert list(a.data_vars) == list(b.data_vars) and list(a.coords) == list(b.coords)
+    for v in list(a.data_vars) + list(a.coords):
         x, y = a[v].values, b[v].values
         if x.dtype.kind in "fc":
             np.testing.assert_array_equal(x, y, err_msg=v)  # NaN == NaN here
@@ -334,6 +334,19 @@ def test_dataset_layout_and_files(base_run):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status_counts"]["infeasible_start"] == 1 and summary["success_rate"] == pytest.approx(0.8)
     assert summary["worst_runs"][0]["run"] == 2 and summary["worst_runs"][0]["inputs"]["x0[1,1]"] == 0.9
+    # inputs are coordinates on `run`, with their axis settings as plain attributes (issue 14)
+    assert sw.input_names(ds) == ["x0_1_1", "gamma_1_1"] and "x0_1_1" in ds.coords
+    np.testing.assert_array_equal(ds["gamma_1_1"].attrs["values"], GAMMA)
+    assert ds["time"].attrs["units"] == "s" and ds.attrs["funnel_mu0"] == 0.5
+
+
+def test_inputs_unstack_into_an_nd_array(base_run):
+    """ds.set_index(run=[inputs]).unstack("run"): one labelled axis per input (issue 14)."""
+    ds, _, _ = base_run
+    grid = ds.set_index(run=["x0_1_1", "gamma_1_1"]).unstack("run")
+    assert grid["ISE_normalised"].dims == ("output", "x0_1_1", "gamma_1_1")
+    for i, (x0, g) in enumerate(zip(X0, GAMMA)):
+        assert grid["num_steps"].sel(x0_1_1=x0, gamma_1_1=g).item() == ds["num_steps"].values[i]
 
 
 def test_padding_means_one_trace(base_run, counted_chunk_function):
