@@ -158,7 +158,8 @@ def cmd_sweep(args) -> int:
 
     if args.chunk is not None and args.chunk <= 0:
         raise ParameterError(f"--chunk {args.chunk}: must be an integer >= 1 (runs per vmapped solve)")
-    kw = dict(resume=args.resume, chunk=args.chunk, devices=args.devices, progress=not args.no_progress, plots=not args.no_plots)
+    kw = dict(resume=args.resume, chunk=args.chunk, devices=args.devices, progress=not args.no_progress, plots=not args.no_plots,
+              format=args.format)
     if args.dask is None:
         run_sweep(args.config, args.out, **kw)
     else:
@@ -168,7 +169,7 @@ def cmd_sweep(args) -> int:
         load_sweep(args.config, chunk=args.chunk)   # a bad config fails before a cluster is started
         with connect(args.dask) as client:
             run_sweep(args.config, args.out, client=client, **kw)
-    print(f"wrote {args.out}/results.nc, summary.json" + ("" if args.no_plots else " and plots/"))
+    print(f"wrote {args.out}/results.{'zarr' if args.format == 'zarr' else 'nc'}, summary.json" + ("" if args.no_plots else " and plots/"))
     return 0
 
 
@@ -223,6 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="number of local JAX devices to shard over (default: all; with --dask: per chunk on a worker, default 1)")
     p.add_argument("--dask", default=None, metavar="local:N|tcp://HOST:PORT",
                    help="solve the chunks as Dask tasks: on N local worker processes, or on the cluster of that scheduler")
+    p.add_argument("--format", choices=["netcdf", "zarr"], default="netcdf",
+                   help="results.nc (default) or results.zarr, written chunk by chunk (sweeps bigger than memory; ctrljax[zarr])")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.set_defaults(func=cmd_sweep)

@@ -50,6 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._float64 import float64
+from ._optional import require
 from .closed_loop import ClosedLoop
 from .config import Config, load_config, read_toml_text, validate
 from .io import atomic_path, atomic_write_bytes, atomic_write_text
@@ -462,6 +463,7 @@ def run_sweep(
     progress: bool = True,
     plots: bool = True,
     client=None,
+    format: str = "netcdf",
     _stop_after: Optional[int] = None,
     _print: bool = True,
 ):
@@ -470,9 +472,14 @@ def run_sweep(
     ``chunk`` overrides ``[sweep].chunk``; ``devices`` limits the local devices used (default:
     all; with ``client``: the devices per chunk on a worker, default 1); ``plots=False`` skips the
     figures; ``client`` (a ``distributed.Client``) solves the chunks as tasks on its workers
-    (:mod:`ctrljax.cluster`). ``_stop_after`` (internal) raises :class:`SweepInterrupted` after that many new chunks.
+    (:mod:`ctrljax.cluster`); ``format="zarr"`` writes ``results.zarr`` chunk by chunk (for sweeps
+    bigger than memory) instead of ``results.nc``. ``_stop_after`` (internal) raises :class:`SweepInterrupted` after that many new chunks.
     """
     out_dir = Path(out_dir)
+    if format not in RESULT_FORMATS:
+        raise ParameterError(f"--format {format!r}: choose {' or '.join(RESULT_FORMATS)}")
+    if format == "zarr":
+        require("zarr", "zarr", "--format zarr")
     if resume and chunk is None and (out_dir / "sweep.json").exists():
         try:
             chunk = json.loads((out_dir / "sweep.json").read_text()).get("chunk")
@@ -506,7 +513,7 @@ def run_sweep(
             if _chunk_path(out_dir, k).exists():
                 d = _read_chunk(_chunk_path(out_dir, k), rows)
                 if d is not None:
-                    done[k] = d
+                    done[k] = {"status": d["status"], "wall": d["wall"]}   # the arrays are read again at the end
     failures = sum(int(np.sum(~is_ok(d["status"]))) for d in done.values())
     bar = _progress(n, sum(len(chunk_rows[k]) for k in done), failures, progress)
     pending = [k for k in range(n_chunks) if k not in done]
@@ -520,7 +527,7 @@ def run_sweep(
                     f"could not write chunk {k} to {str(_chunk_path(out_dir, k))!r} ({err.strerror or err}); the "
                     f"{len(done)} finished chunk(s) are intact: free space or fix permissions and rerun with --resume"
                 ) from None
-            done[k] = _read_chunk(_chunk_path(out_dir, k), rows)
+            done[k] = {"status": res["status"], "wall": wall}
             failures += int(np.sum(~is_ok(res["status"])))
             if bar is not None:
                 bar.update(len(rows))
@@ -529,9 +536,12 @@ def run_sweep(
         if bar is not None:
             bar.close()
 
-    ds = _assemble(spec, [done[k] for k in range(n_chunks)], ts_np, keep)
     try:
-        _write_dataset(ds, out_dir / "results.nc")
+        if format == "zarr":
+            ds = _write_zarr(spec, chunk_rows, out_dir, ts_np, keep)
+        else:
+            ds = _assemble(spec, [_read_chunk(_chunk_path(out_dir, k), rows) for k, rows in enumerate(chunk_rows)], ts_np, keep)
+            _write_dataset(ds, out_dir / "results.nc")
         summary = summarize(ds, spec)
         summary["timing"] = {
             "chunk_wall_s": [float(done[k]["wall"]) for k in range(n_chunks)],
@@ -633,21 +643,22 @@ def _progress(total, initial, failures, enabled):
     return bar
 
 
-def _assemble(spec: SweepSpec, chunks: list[dict], ts_np: np.ndarray, keep) -> "xarray.Dataset":
+def _assemble(spec: SweepSpec, chunks: list[dict], ts_np: np.ndarray, keep, whole: bool = True) -> "xarray.Dataset":
+    """The dataset of ``chunks`` (all of the sweep's, in order; ``whole=False``: consecutive ones)."""
     import xarray as xr
 
     from . import __version__
 
     cat = lambda k: np.concatenate([c[k] for c in chunks])
     rows = cat("rows")
-    assert np.array_equal(rows, np.arange(spec.n_runs))
+    assert np.array_equal(rows, np.arange(spec.n_runs) if whole else np.arange(rows[0], rows[0] + len(rows)))
     orders = spec.base.example.plant.orders
     N, n_max = len(orders), max(orders)
     coords = {"run": rows, "output": [f"y{m + 1}" for m in range(N)], "step": np.arange(1, n_max + 1)}
     data = {}
     # the sampled inputs are coordinates on `run`: ds.set_index(run=[...]).unstack("run") makes a grid an N-d array
     for a in spec.axes:
-        coords[a.var_name] = ("run", spec.design[a.name], {"parameter": a.name, "kind": a.kind, "role": "input",
+        coords[a.var_name] = ("run", spec.design[a.name][rows], {"parameter": a.name, "kind": a.kind, "role": "input",
                                                            **{k: _attr(v) for k, v in a.spec.items() if k != "kind"}})
     data["status"] = ("run", cat("status"), {
         "flag_values": np.arange(len(STATUS_NAMES), dtype=np.int8), "flag_meanings": " ".join(STATUS_NAMES)})
@@ -720,15 +731,39 @@ def netcdf_engine() -> str:
     raise ParameterError("writing results.nc needs h5netcdf + h5py or netCDF4; pip install h5py")
 
 
+RESULT_FORMATS = ("netcdf", "zarr")
+
+
+def _write_zarr(spec: SweepSpec, chunk_rows, out_dir: Path, ts_np, keep):
+    """results.zarr, appended one chunk at a time along `run` (only one chunk in memory), built in a
+    hidden folder beside it and renamed into place; returns the store opened lazily."""
+    import xarray as xr
+
+    from .io import commit_dir, discard_dir, staging_dir
+
+    target = out_dir / "results.zarr"
+    staging = staging_dir(target)
+    try:
+        for k, rows in enumerate(chunk_rows):
+            part = _assemble(spec, [_read_chunk(_chunk_path(out_dir, k), rows)], ts_np, keep, whole=False)
+            part.to_zarr(staging, mode="w" if k == 0 else "a", append_dim=None if k == 0 else "run", zarr_format=2)
+        commit_dir(staging, target)
+    finally:
+        discard_dir(staging)
+    return xr.open_zarr(target)
+
+
 def _write_dataset(ds, path: Path) -> None:
     with atomic_path(path) as tmp:
         ds.to_netcdf(tmp, engine=netcdf_engine())
 
 
 def load_results(out_dir):
-    """The dataset of a finished sweep folder."""
+    """The dataset of a finished sweep folder (results.zarr opened lazily, if the sweep wrote one)."""
     import xarray as xr
 
+    if (Path(out_dir) / "results.zarr").is_dir():
+        return xr.open_zarr(Path(out_dir) / "results.zarr")
     with xr.open_dataset(Path(out_dir) / "results.nc", engine=netcdf_engine()) as ds:
         return ds.load()
 

@@ -413,6 +413,27 @@ def test_rerun_same_seed_identical_and_trajectory_switch(base_run, tmp_path):
     np.testing.assert_array_equal(no_traj["ISE"].values, ds["ISE"].values)
 
 
+def test_zarr_store_written_chunk_by_chunk_equals_netcdf(base_run, tmp_path):
+    """--format zarr: results.zarr appended one chunk at a time holds the netCDF dataset's values (issue 14)."""
+    pytest.importorskip("zarr")
+    ds, _, _ = base_run
+    out = tmp_path / "z"
+    sw.run_sweep(cfg(), out, progress=False, plots=False, _print=False, format="zarr")
+    assert (out / "results.zarr").is_dir() and not (out / "results.nc").exists()
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]
+    z = sw.load_results(out).load()
+    assert sorted(z.data_vars) == sorted(ds.data_vars) and set(z.coords) == set(ds.coords)
+    for v in list(ds.data_vars) + list(ds.coords):
+        x, y = ds[v].values, z[v].values
+        if x.dtype.kind in "fc":
+            np.testing.assert_array_equal(y, x, err_msg=v)
+        else:
+            assert [str(a) for a in x.ravel()] == [str(b) for b in y.ravel()], v
+    assert z.attrs["funnel_mu0"] == ds.attrs["funnel_mu0"]
+    with pytest.raises(ParameterError, match="--format 'hdf'"):
+        sw.run_sweep(cfg(), tmp_path / "bad", format="hdf")
+
+
 def test_resume_after_interrupt_equals_uninterrupted(base_run, tmp_path, capsys):
     ds, _, _ = base_run
     out = tmp_path / "out"
