@@ -84,6 +84,12 @@ def main(argv=None) -> int:
             dask = _timed_sweep(doc, Path(tmp) / "dask", client=client)
             chunk_file = next((Path(tmp) / "dask" / "chunks").iterdir())
             overhead = _noop_overhead(client, chunk_file.stat().st_size)
+        from ctrljax.sweep import load_results
+
+        a, b = load_results(Path(tmp) / "inproc"), load_results(Path(tmp) / "dask")
+        differ = [v for v in list(a.data_vars) + list(a.coords)
+                  if not (np.array_equal(a[v].values, b[v].values, equal_nan=True) if a[v].dtype.kind in "fc"
+                          else np.array_equal(a[v].values, b[v].values))]
     steps = np.asarray(inproc["steps"], dtype=float)
     # cost per solver step and lane, from the in-process chunks after the first (which compiles)
     later = inproc["chunk_wall_s"][1:]
@@ -99,6 +105,7 @@ def main(argv=None) -> int:
     doc_out = {
         "config": "sweeps/mc_ex1_feasible_ic.toml", "samples": args.samples, "t1": args.t1, "chunk": args.chunk,
         "workers": args.workers, "cpu_count": os.cpu_count(),
+        "datasets_identical": not differ, "variables_that_differ": differ,
         "in_process": inproc, "dask_local": dask, "cluster_startup_s": startup, "noop_tasks": overhead,
         "estimate_1e6_runs_20s": {
             "steps_per_run_20s": steps_20s, "source": f"results-table.json, case {default['case']!r}",

@@ -146,6 +146,8 @@ def dask_scale_table(doc) -> str:
              f"| `--dask local:{doc['workers']}` | {b['wall_s']:.1f} s (+ {doc['cluster_startup_s']:.1f} s cluster start) | "
              f"{b['runs_per_s']:.3f} | {_pair(sorted(b['chunk_wall_s'])[-doc['workers']:])} s (the {doc['workers']} longest: one compile per worker) | "
              f"{_pair(sorted(b['chunk_wall_s'])[:-doc['workers']])} s |", "",
+             f"`local:{doc['workers']}` / in process: {b['runs_per_s'] / a['runs_per_s']:.2f}x the runs per second. "
+             f"The two `results.nc` are {'identical, variable for variable (statuses, steps, metrics)' if doc['datasets_identical'] else 'NOT identical: ' + ', '.join(doc['variables_that_differ'])}. "
              f"Scheduling overhead per task (no-op tasks returning a chunk-sized {o['result_bytes']:,}-byte result): "
              f"{1e3 * o['latency_s']:.1f} ms one at a time, {1e3 * o['pipelined_per_task_s']:.1f} ms pipelined. "
              f"Estimate for 1,000,000 runs of 20 s: {e['steps_per_run_20s']:,} steps per run ({e['source']}) x "
