@@ -9,6 +9,7 @@ sub-command that needs them, so ``--help`` and ``--version`` answer at once.
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 from pathlib import Path
 
@@ -59,7 +60,8 @@ def cmd_simulate(args) -> int:
             for ctrl, res in results.items():
                 res.save(staging if len(controllers) == 1 else staging / ctrl)
             if len(controllers) > 1:   # the top-level files describe the paper's controller
-                results["paper"].save(staging)
+                for name in ("trajectory.npz", "metrics.json"):
+                    shutil.copy(staging / "paper" / name, staging / name)
             figures = write_figures(results, staging)
             commit_dir(staging, out)
         print(f"wrote {args.out}/trajectory.npz, metrics.json and {len(figures)} figures")

@@ -125,7 +125,7 @@ def _to_array(name, value, shape, origin) -> np.ndarray:
     read ``[1, 2]`` as one value per *step* for every subsystem, and ``[[1, 2]]`` as the same row
     for each subsystem, where a user may well have meant one value per subsystem. Index the
     entries instead (``gamma[2]=[1, 2]``, ``gamma[2,1]=1``); README, "Bad input, output folders, interruptions"."""
-    if isinstance(value, bool) or _has_bool(value):
+    if _has_bool(value):
         raise ParameterError(f"{origin}: {name}={value!r} is a boolean; give a number or a nested list of numbers")
     try:
         arr = np.asarray(value, dtype=np.float64)

@@ -320,12 +320,16 @@ def _chunk(loop: ClosedLoop, params: dict, ts):
 _solve_chunk = eqx.filter_jit(_chunk)
 
 
+def _check_device_count(devices) -> None:
+    if devices is not None and (not _is_int(devices) or devices < 1):
+        raise ParameterError(f"--devices {devices!r}: must be an integer >= 1")
+
+
 def _devices(devices):
     local = jax.local_devices()
+    _check_device_count(devices)
     if devices is None:
         return local
-    if not _is_int(devices) or devices < 1:
-        raise ParameterError(f"--devices {devices!r}: must be an integer >= 1")
     if devices > len(local):
         raise ParameterError(
             f"--devices {devices}: only {len(local)} local device(s) ({local[0].platform}); use --devices {len(local)} or fewer"
@@ -601,8 +605,7 @@ class _WorkerDevice:
 
 def _worker_devices(client, devices) -> list:
     """Devices per chunk on the workers (default 1), checked on every worker now, not mid-sweep."""
-    if devices is not None and (isinstance(devices, bool) or not isinstance(devices, int) or devices < 1):
-        raise ParameterError(f"--devices {devices!r}: must be an integer >= 1")
+    _check_device_count(devices)
     n = devices or 1
 
     def probe():

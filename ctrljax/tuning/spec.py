@@ -113,14 +113,17 @@ def _table(doc: Mapping, key: str, where: str) -> dict:
     return dict(value)
 
 
-def _number(value, where: str, low: float = -math.inf, high: float = math.inf, integer: bool = False, example="1"):
-    """``value`` if it is a finite number (an integer with ``integer``) in [low, high], else a ParameterError."""
+def _number(value, where: str, low: float = -math.inf, high: float = math.inf, integer: bool = False, example="1",
+            positive: bool = False):
+    """``value`` if it is a finite number (an integer with ``integer``) in [low, high] (and > 0 with
+    ``positive``), else a ParameterError."""
     kind = "an integer" if integer else "a finite number"
-    ok = not isinstance(value, bool) and isinstance(value, int if integer else (int, float)) and math.isfinite(value)
-    if not ok or not (low <= value <= high):
+    ok = not isinstance(value, bool) and isinstance(value, int if integer else (int, float))
+    ok = ok and (isinstance(value, int) or math.isfinite(value)) and low <= value <= high and (value > 0 or not positive)
+    if not ok:
         rng = f" in [{low:g}, {high:g}]" if math.isfinite(low) and math.isfinite(high) else (
             f" >= {low:g}" if math.isfinite(low) else (f" <= {high:g}" if math.isfinite(high) else ""))
-        _err(f"{where}={value!r}: must be {kind}{rng}; e.g. {example}")
+        _err(f"{where}={value!r}: must be {kind}{rng}{' and > 0' if positive else ''}; e.g. {example}")
     return value
 
 
@@ -254,8 +257,8 @@ def build_setup(source) -> TuneSetup:
     _number(objective["grid_power"], "objective grid_power", 1.0, 4.0, example="grid_power = 2")
     _number(objective["metrics_n_save"], "objective metrics_n_save", 2, N_SAVE_LIMIT, integer=True, example="metrics_n_save = 2001")
     _number(objective["max_u_p"], "objective max_u_p", 2.0, example="max_u_p = 16")
-    _number(objective["margin_target"], "objective margin_target", 1e-12, 1.0, example="margin_target = 0.2")
-    _number(objective["failure_penalty"], "objective failure_penalty", 1e-12, example="failure_penalty = 100")
+    _number(objective["margin_target"], "objective margin_target", 0.0, 1.0, example="margin_target = 0.2", positive=True)
+    _number(objective["failure_penalty"], "objective failure_penalty", 0.0, example="failure_penalty = 100", positive=True)
     if not isinstance(objective["normalise"], bool):
         _err(f"objective normalise={objective['normalise']!r}: must be true or false")
     objective = {key: type(default)(objective[key]) for key, default in OBJECTIVE_DEFAULTS.items()}
@@ -269,22 +272,12 @@ def build_setup(source) -> TuneSetup:
 
 
 def _check_settings(s: TuneSettings):
-    def pos_int(name, allow_zero=False):
-        v = getattr(s, name)
-        if isinstance(v, bool) or not isinstance(v, int) or v < (0 if allow_zero else 1):
-            _err(f"[tune] {name}={v!r}: must be an integer >= {0 if allow_zero else 1}")
-
-    def pos(name):
-        v = getattr(s, name)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 or not math.isfinite(v):
-            _err(f"[tune] {name}={v!r}: must be a positive number")
-
     for n in ("iterations", "validate_every", "patience", "cma_popsize"):
-        pos_int(n)
-    pos_int("cma_evaluations", True)
-    pos_int("seed", True)
+        _number(getattr(s, n), f"[tune] {n}", 1, integer=True, example=f"{n} = 10")
+    for n in ("cma_evaluations", "seed"):
+        _number(getattr(s, n), f"[tune] {n}", 0, integer=True, example=f"{n} = 0")
     for n in ("learning_rate", "clip_norm", "cma_sigma0"):
-        pos(n)
+        _number(getattr(s, n), f"[tune] {n}", example=f"{n} = 0.5", positive=True)
     if not (isinstance(s.min_delta, (int, float)) and s.min_delta >= 0):
         _err(f"[tune] min_delta={s.min_delta!r}: must be >= 0")
     if not (isinstance(s.lr_final_fraction, (int, float)) and 0 < s.lr_final_fraction <= 1):
