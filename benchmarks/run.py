@@ -1,4 +1,4 @@
-"""Benchmark entry point (issue 6): ``python -m benchmarks.run [--quick | --smoke]``.
+"""Benchmark entry point (issues 6, 12): ``python -m benchmarks.run [--quick | --smoke]``.
 
 Writes ``benchmarks/results/<machine>-<date>.json`` (and a batch plot ``.png``) and prints a
 markdown table. Every section runs in this one process, so the ratios compare like with like.
@@ -31,7 +31,8 @@ MODES = {
     "smoke": dict(examples=["ex1-feasible"], horizon=0.05, batch_horizon=0.05, batches=[2], grad=False,
                   vf=False, solver_study=None, matmul_n=512, repeats=1, min_time=0.0),
     # under 3 minutes: one example fully, the second for the contenders only
-    "quick": dict(examples=["ex1-feasible", "ex2"], horizon=0.5, batch_horizon=0.5, batches=[8, 64], grad=True,
+    # (batch 256: the size at which the vmapped target of issue 12 is judged)
+    "quick": dict(examples=["ex1-feasible", "ex2"], horizon=0.5, batch_horizon=0.5, batches=[8, 256], grad=True,
                   grad_horizon=0.5, vf=True,
                   solver_study=dict(horizon=0.5, solvers=["tsit5", "dopri5", "bosh3"], rtols=[1e-4, 1e-6, 1e-8]),
                   matmul_n=2048, repeats=3, min_time=0.5),
@@ -115,11 +116,19 @@ def run(mode: str = "full", out_dir: Path = RESULTS, horizon: float | None = Non
     if base is not None and "batch" in only:
         single = base["contenders"]["ctrljax (one run)"]["wall_s"]
         scipy_t = {k: v["wall_s"] for k, v in base["contenders"].items() if not k.startswith("ctrljax")}
-        sweep = _section(res, "batch_sweep", S.batch_sweep, wb, cfg["batches"], single, scipy_t)
+        nb = base.get("best_numba")
+        numba_best = {"name": nb, "per_core_s": base["contenders"][nb]["per_core_s"]} if nb else None
+        sweep = _section(res, "batch_sweep", S.batch_sweep, wb, cfg["batches"], single, scipy_t, numba_best=numba_best)
         if sweep is not None:
-            sweep["rows"].insert(0, {"batch": 1, "wall_s": single, "per_trajectory_s": single, "trajectories_per_s": 1 / single,
-                                     "speedup_vs_single": 1.0, "note": "un-vmapped single run",
-                                     **{f"speedup_vs_{k}": t / single for k, t in scipy_t.items()}})
+            se = base["contenders"]["ctrljax (one run)"]
+            row1 = {"batch": 1, "wall_s": single, "per_trajectory_s": single, "trajectories_per_s": 1 / single,
+                    "cores_used": se["cores_used"], "per_trajectory_per_core_s": se["per_core_s"],
+                    "speedup_vs_single": 1.0, "note": "un-vmapped single run",
+                    **{f"speedup_vs_{k}": t / single for k, t in scipy_t.items()}}
+            if numba_best:
+                row1["numba_best"] = nb
+                row1["speedup_per_core_vs_numba_best"] = numba_best["per_core_s"] / se["per_core_s"]
+            sweep["rows"].insert(0, row1)
             res["batch_sweep"] = sweep
             if plot:
                 png = out_dir / f"{_stem(info)}{tag}-batch.png"
@@ -167,29 +176,59 @@ def _print_contenders(c):
 
 # ---------------------------------------------------------------------------------------------
 def targets(res) -> list[dict]:
+    """The targets of issue 12 (item 3) and those of issue 6 that still apply, each met / missed.
+
+    Every ratio is per core (wall x cores used, cores measured as process CPU / wall over the timed
+    calls) and against the *best* numba contender, the fastest warm per-trajectory one that agrees
+    with the reference, measured in this same run on the same workload."""
     out = []
+    conts = res.get("contenders", [])
+    missing = next((c.get("numba_missing") for c in conts if c.get("numba_missing")), None)
     sweep = res.get("batch_sweep")
+    T_A = "vmapped ctrljax per trajectory at batch >= 256, per core, at least 3x faster than the best numba contender"
     if sweep:
-        big = [r for r in sweep["rows"] if r["batch"] >= 256]
-        rows = big or sweep["rows"][-1:]
-        r = max(rows, key=lambda r: r.get("speedup_vs_solve_ivp RK45", 0))
-        v = r.get("speedup_vs_solve_ivp RK45")
-        out.append({"target": "vmapped batch >= 256 at least 100x faster per trajectory than solve_ivp RK45",
-                    "value": v, "at_batch": r["batch"], "met": bool(big) and v is not None and v >= 100,
-                    "note": None if big else f"largest batch run was {r['batch']} (< 256): not measured in this mode"})
+        rows = [r for r in sweep["rows"] if r["batch"] > 1 and "speedup_per_core_vs_numba_best" in r]
+        big = [r for r in rows if r["batch"] >= 256]
+        if rows:
+            r = max(big or rows[-1:], key=lambda r: r["speedup_per_core_vs_numba_best"])
+            v = r["speedup_per_core_vs_numba_best"]
+            out.append({"target": T_A, "value": v, "unit": "x faster", "at_batch": r["batch"], "vs": r["numba_best"],
+                        "met": bool(big) and v >= 3,
+                        "note": None if big else f"largest batch run was {r['batch']} (< 256): not measured in this mode"})
+        else:
+            out.append({"target": T_A, "value": None, "met": False, "note": f"no numba contender in this run ({missing})"})
+    for c in conts:
+        nb = c.get("best_numba")
+        T_B = f"single ctrljax run within 2x of the best numba contender, per core ({c['example']}, {c['horizon_s']} s)"
+        ctrl = c["contenders"].get("ctrljax (one run)", {})
+        if nb is None or "per_core_s" not in ctrl:
+            out.append({"target": T_B, "value": None, "met": False,
+                        "note": "no agreeing numba contender was timed" + (f" ({c['numba_missing']})" if c.get("numba_missing") else "")})
+            continue
+        v = ctrl["per_core_s"] / c["contenders"][nb]["per_core_s"]
+        out.append({"target": T_B, "value": v, "unit": "x the numba time", "vs": nb, "met": v <= 2})
+    vf = res.get("vector_field")
+    if vf:
+        if "ratio_to_floor_per_lane" in vf:
+            v = vf["ratio_to_floor_per_lane"]
+            out.append({"target": f"per-lane vector-field evaluation (vmapped over {vf.get('lane_batch')}) within 3x of the FLOP floor",
+                        "value": v, "unit": "x the floor", "met": v <= 3})
+        v = vf["ratio_to_floor_constants"]
+        out.append({"target": "cost per vector-field evaluation within 5x of the floor (fused loop, one lane; issue 6)",
+                    "value": v, "unit": "x the floor", "met": v <= 5})
+    comp = [c["contenders"]["ctrljax (one run)"]["compile_s"] for c in conts if "ctrljax (one run)" in c["contenders"]]
+    if comp:
+        v = max(comp)
+        out.append({"target": "compile <= 10 s for simulate (ctrljax single run, trace + compile; worst example)",
+                    "value": v, "unit": "s", "met": v <= 10})
     g = res.get("gradients")
     if g:
         for k in ("reverse_RecursiveCheckpointAdjoint", "forward_mode_ForwardMode"):
+            v = g[k]["compile_s"]
+            out.append({"target": f"compile <= 20 s for a gradient ({k})", "value": v, "unit": "s", "met": v <= 20})
+        for k in ("reverse_RecursiveCheckpointAdjoint", "forward_mode_ForwardMode"):
             v = g[k]["ratio_to_forward"]
-            out.append({"target": f"gradient ({k}) at most 5x a forward solve", "value": v, "met": v <= 5})
-    comp = [c["contenders"]["ctrljax (one run)"]["compile_s"] for c in res.get("contenders", [])]
-    if comp:
-        v = max(comp)
-        out.append({"target": "compile under 30 s", "value": v, "met": v < 30})
-    vf = res.get("vector_field")
-    if vf:
-        v = vf["ratio_to_floor_constants"]
-        out.append({"target": "cost per vector-field evaluation within 5x of the floor (fused loop)", "value": v, "met": v <= 5})
+            out.append({"target": f"gradient ({k}) at most 5x a forward solve", "value": v, "unit": "x", "met": v <= 5})
     return out
 
 
@@ -216,21 +255,50 @@ def markdown(res) -> str:
     for c in res.get("contenders", []):
         L += [f"**Contenders, {c['example']}, {c['horizon_s']} s horizon** (rtol {c['rtol']:g}, atol {c['atol']:g}, "
               f"{c['n_save']} save points; reference DOP853 rtol 1e-11)", "",
-              "| contender | warm wall / trajectory (s) | compile wall / CPU (s) | steps | f evals | error vs ref (local tols) | agrees |",
-              "|---|---|---|---|---|---|---|"]
+              "| contender | warm wall / trajectory (s) | cores used | per core (s) | compile wall / CPU (s) | steps (rejected) | f evals | us / eval | error vs ref (local tols) | agrees |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
         for name, e in c["contenders"].items():
-            L.append(f"| {name} | {_f(e.get('wall_s'))} | {_f(e.get('compile_s'))} / {_f(e.get('compile_cpu_s'))} | {_f(e['stats'].get('steps'))} | "
-                     f"{_f(e.get('evals'))} | {_f(e['error_vs_reference'])} (<= {e['threshold']:.0f}) | {'yes' if e['agrees'] else 'NO'} |")
+            steps = _f(e["stats"].get("steps"))
+            if e["stats"].get("rejected") is not None:
+                steps += f" ({e['stats']['rejected']})"
+            comp = f"{_f(e.get('compile_s'))} / {_f(e.get('compile_cpu_s'))}"
+            if e.get("numba_based"):
+                comp = f"{_f(e.get('compile_s'))} ({'numba cache' if e.get('numba_cache_hit') else 'compiled'})"
+            L.append(f"| {name} | {_f(e.get('wall_s'))} | {_f(e.get('cores_used'), 2)} | {_f(e.get('per_core_s'))} | {comp} | {steps} | "
+                     f"{_f(e.get('evals'))} | {_f(e.get('us_per_eval'))} | {_f(e['error_vs_reference'])} (<= {e['threshold']:.0f}) | {'yes' if e['agrees'] else 'NO'} |")
+        L.append("")
+        rk = next((e for e in c["contenders"].values() if "steps_ctrljax" in e), None)
+        if c.get("best_numba"):
+            L.append(f"Best numba contender: **{c['best_numba']}**. The numba contenders run one thread; ctrljax (XLA) may use "
+                     f"more, so the ratios below are per core (wall x cores used; cores used = process CPU / wall over the timed calls).")
+        if rk:
+            spread = rk.get("steps_with_rtol_moved_by_ulps") or []
+            L.append(f"Steps: numba RK loop {rk['stats']['steps']} vs ctrljax {rk['steps_ctrljax']} "
+                     f"(ratio {_f(rk['steps_over_ctrljax'])}); the same numba loop with rtol moved by +-1, 2 ulps: "
+                     f"{', '.join(str(x) for x in spread)} steps (the step sequence is sensitive to rounding).")
+        nr = c.get("numba_rhs")
+        if nr:
+            L.append(f"The numba RHS alone in a compiled loop: {_f(nr['us_per_eval_args'])} us / evaluation with the parameters "
+                     f"passed as arrays (the RK loop's way, cached on disk), {_f(nr['us_per_eval_constants'])} us baked in as "
+                     f"constants (the closure the Python-called contenders use).")
+        if c.get("numba_missing"):
+            L.append(f"No numba contender: {c['numba_missing']}.")
         L.append("")
     sw = res.get("batch_sweep")
     if sw:
         L += [f"**Vmapped ctrljax, {sw['example']}, {sw['horizon_s']} s horizon**", "",
-              "| batch | wall (s) | per trajectory (s) | trajectories/s | x vs one run | x vs solve_ivp RK45 | x vs LSODA | compiled memory (MiB) | compile (s) |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "| batch | wall (s) | per trajectory (s) | cores used | per trajectory per core (s) | trajectories/s | x vs one run | x vs best numba (per core) | x vs solve_ivp RK45 | x vs LSODA | compiled memory (MiB) | compile (s) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in sw["rows"]:
-            L.append(f"| {r['batch']} | {_f(r['wall_s'])} | {_f(r['per_trajectory_s'])} | {_f(r['trajectories_per_s'])} | "
-                     f"{_f(r.get('speedup_vs_single'))} | {_f(r.get('speedup_vs_solve_ivp RK45'))} | {_f(r.get('speedup_vs_solve_ivp LSODA'))} | "
+            L.append(f"| {r['batch']} | {_f(r['wall_s'])} | {_f(r['per_trajectory_s'])} | {_f(r.get('cores_used'), 2)} | "
+                     f"{_f(r.get('per_trajectory_per_core_s'))} | {_f(r['trajectories_per_s'])} | "
+                     f"{_f(r.get('speedup_vs_single'))} | {_f(r.get('speedup_per_core_vs_numba_best'))} | "
+                     f"{_f(r.get('speedup_vs_solve_ivp RK45'))} | {_f(r.get('speedup_vs_solve_ivp LSODA'))} | "
                      f"{_f(r.get('mem_total_mib'))} | {_f(r.get('compile_s'))} |")
+        nb = next((r["numba_best"] for r in sw["rows"] if r.get("numba_best")), None)
+        if nb:
+            L.append("")
+            L.append(f"Best numba contender on this workload: {nb} (one thread).")
         L.append("")
     g = res.get("gradients")
     if g:
@@ -249,12 +317,15 @@ def markdown(res) -> str:
     if vf:
         L += ["**Vector field cost**", "", "| quantity | value |", "|---|---|",
               f"| FLOPs / evaluation (XLA cost analysis) | {_f(vf['flops_per_eval'])} |",
-              f"| HLO ops | {vf['hlo_ops']} |",
+              f"| HLO ops (lowered StableHLO lines with ' = ') | {vf['hlo_ops']} |",
+              f"| optimized HLO: ENTRY instructions / fusions | {vf.get('hlo_entry_instructions', '-')} / {vf.get('hlo_fusions', '-')} |",
               f"| floor = FLOPs / peak (us) | {_f(vf['floor_us'])} |",
               f"| fused loop, params constant (us / eval) | {_f(vf['us_per_eval_fused_params_as_constants'])} |",
               f"| fused loop, params as arguments (us / eval) | {_f(vf['us_per_eval_fused_params_as_arguments'])} |",
               f"| one Python call of the jitted f (us) | {_f(vf['us_per_eval_python_call'])} |",
               f"| ratio to floor (constants) | {_f(vf['ratio_to_floor_constants'])} |",
+              f"| per lane, vmapped over {vf.get('lane_batch', '-')} (us / eval; cores used) | {_f(vf.get('us_per_lane_eval'))}; {_f(vf.get('lane_cores_used'), 2)} |",
+              f"| per-lane ratio to floor | {_f(vf.get('ratio_to_floor_per_lane'))} |",
               f"| fraction of floor reached | {_f(vf['fraction_of_floor_reached'])} |", ""]
     ss = res.get("solver_study")
     if ss:
@@ -279,9 +350,11 @@ def markdown(res) -> str:
     if t:
         L += ["**Targets**", "", "| target | measured | met |", "|---|---|---|"]
         for e in t:
+            unit = f" {e['unit']}" if e.get("unit") and e.get("value") is not None else ""
             extra = f" (batch {e['at_batch']})" if "at_batch" in e else ""
+            vs = f", vs {e['vs']}" if e.get("vs") else ""
             note = f"; {e['note']}" if e.get("note") else ""
-            L.append(f"| {e['target']} | {_f(e['value'])}{extra}{note} | {'met' if e['met'] else 'missed'} |")
+            L.append(f"| {e['target']} | {_f(e['value'])}{unit}{extra}{vs}{note} | {'met' if e['met'] else 'missed'} |")
         L.append("")
     if res.get("errors"):
         L += ["**Errors**", ""] + [f"- {k}: {v}" for k, v in res["errors"].items()] + [""]
@@ -291,7 +364,7 @@ def markdown(res) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.run", description=__doc__)
     g = ap.add_mutually_exclusive_group()
-    g.add_argument("--quick", action="store_true", help="short horizons, batches up to 64 (under 3 minutes)")
+    g.add_argument("--quick", action="store_true", help="short horizons, batches 8 and 256, the vector-field and gradient sections")
     g.add_argument("--smoke", action="store_true", help="tiny run for CI (under a minute): contenders + a batch of 2")
     ap.add_argument("--horizon", type=float, default=None, help="override the contenders' horizon in seconds")
     ap.add_argument("--out", type=Path, default=RESULTS, help="results folder (default benchmarks/results)")

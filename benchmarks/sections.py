@@ -16,10 +16,12 @@ import ctrljax
 from ctrljax.simulate import make_solver
 
 from .common import Stopwatch, Workload, best_of, flat_vector_field, make_workload, normalised_error, timed
-from .contenders import ControlContender, CtrljaxSingle, ScipyContender, ravel_trajectory
+from .contenders import ControlContender, CtrljaxSingle, NumbaRK, ScipyContender, numba_contenders, ravel_trajectory
 
 #: explicit RK stages that cost a new vector-field evaluation per step (FSAL counted once)
-EVALS_PER_STEP = {"tsit5": 6, "dopri5": 6, "dopri8": 12, "bosh3": 3}
+#: (Dopri8 has 14 stages, the last at (t1, y1): 13 new ones per step; the loop of numba_peer counts
+#: 1 + 13 x steps for it, rejected steps included)
+EVALS_PER_STEP = {"tsit5": 6, "dopri5": 6, "dopri8": 13, "bosh3": 3}
 
 
 def _rss_mib() -> float:
@@ -40,8 +42,29 @@ def peak_flops(n: int = 2048, repeats: int = 3) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
-def vector_field_cost(w: Workload, peak_gflops: float, n_evals: int = 2000) -> dict:
-    """Time per vector-field evaluation in a fused loop vs the floor flops / peak."""
+def hlo_counts(compiled_text: str) -> dict:
+    """Instructions of the optimized HLO's ENTRY computation, and fusion instructions in the whole
+    module (``compiled.as_text()``)."""
+    entry, in_entry, fusions = 0, False, 0
+    for line in compiled_text.splitlines():
+        st = line.strip()
+        if st.startswith("ENTRY "):
+            in_entry = True
+            continue
+        if in_entry:
+            if st == "}":
+                in_entry = False
+            elif " = " in st:
+                entry += 1
+        if " = " in st and " fusion(" in st.split(" = ", 1)[1]:
+            fusions += 1
+    return {"hlo_entry_instructions": entry, "hlo_fusions": fusions}
+
+
+def vector_field_cost(w: Workload, peak_gflops: float, n_evals: int = 2000, lane_batch: int = 256, lane_evals: int = 200) -> dict:
+    """Time per vector-field evaluation in a fused loop vs the floor flops / peak; op counts per
+    evaluation (lowered StableHLO lines, optimized-HLO entry instructions and fusions); and the time
+    per lane of one evaluation vmapped over ``lane_batch`` states (the per-lane cost of the batch)."""
     f = flat_vector_field(w)
     compiled = jax.jit(f).lower(0.0, w.z0).compile()
     ca = compiled.cost_analysis()
@@ -50,6 +73,7 @@ def vector_field_cost(w: Workload, peak_gflops: float, n_evals: int = 2000) -> d
     flops = float(ca.get("flops", float("nan")))
     transcendentals = float(ca.get("transcendentals", 0.0))
     hlo_ops = sum(1 for line in jax.jit(f).lower(0.0, w.z0).as_text().splitlines() if " = " in line)
+    counts = hlo_counts(compiled.as_text())
     loop, unravel = w.loop, w.unravel
 
     def chain(params, z0):
@@ -61,7 +85,7 @@ def vector_field_cost(w: Workload, peak_gflops: float, n_evals: int = 2000) -> d
 
         return jax.lax.fori_loop(0, n_evals, body, z0)
 
-    out = {"flops_per_eval": flops, "transcendentals_per_eval": transcendentals, "hlo_ops": hlo_ops}
+    out = {"flops_per_eval": flops, "transcendentals_per_eval": transcendentals, "hlo_ops": hlo_ops, **counts}
     z0 = jnp.asarray(w.z0)
     for label, fn, args in (
         ("params_as_constants", jax.jit(lambda z: chain(w.params, z)), (z0,)),
@@ -70,6 +94,28 @@ def vector_field_cost(w: Workload, peak_gflops: float, n_evals: int = 2000) -> d
         timed(fn, *args)
         _, best, _ = best_of(fn, 3, *args)
         out[f"us_per_eval_fused_{label}"] = best / n_evals * 1e6
+    # per lane: the same chain vmapped over lane_batch states (params shared), as in the vmapped batch
+    def lanes(zb):
+        def body(i, zz):
+            t = i.astype(jnp.float64) * 1e-6
+            dz = jax.vmap(lambda z: jax.flatten_util.ravel_pytree(loop.vector_field(t, unravel(z), w.params))[0])(zz)
+            return zz + 1e-9 * dz
+
+        return jax.lax.fori_loop(0, lane_evals, body, zb)
+
+    zb = jnp.asarray(w.z0)[None, :] * (1.0 + 1e-6 * jnp.arange(lane_batch, dtype=jnp.float64)[:, None])
+    lane_fn = jax.jit(lanes)
+    timed(lane_fn, zb)
+    walls, cpus = [], []
+    for _ in range(3):
+        with Stopwatch() as sw:
+            jax.block_until_ready(lane_fn(zb))
+        walls.append(sw.wall)
+        cpus.append(sw.cpu)
+    out["lane_batch"] = lane_batch
+    out["us_per_lane_eval"] = min(walls) / (lane_batch * lane_evals) * 1e6
+    out["lane_cores_used"] = sum(cpus) / sum(walls)
+    out["us_per_lane_eval_per_core"] = out["us_per_lane_eval"] * out["lane_cores_used"]
     # one Python call of the jitted flat f (what solve_ivp pays per evaluation)
     fz = np.asarray(w.z0)
     np.asarray(f(np.float64(0.0), fz))
@@ -83,6 +129,8 @@ def vector_field_cost(w: Workload, peak_gflops: float, n_evals: int = 2000) -> d
     out["ratio_to_floor_constants"] = out["us_per_eval_fused_params_as_constants"] / floor_us
     out["ratio_to_floor_arguments"] = out["us_per_eval_fused_params_as_arguments"] / floor_us
     out["fraction_of_floor_reached"] = floor_us / out["us_per_eval_fused_params_as_constants"]
+    # per lane against the floor: both over the whole machine (the peak is an all-core matmul)
+    out["ratio_to_floor_per_lane"] = out["us_per_lane_eval"] / floor_us
     return out
 
 
@@ -108,17 +156,48 @@ def agreement_threshold(steps: int) -> float:
     return 10.0 * max(steps, 10)
 
 
+def _timed_runs(run, first: Stopwatch, repeats: int, min_time: float, slow_s: float = 2.0, budget_s: float = 20.0):
+    """Warm wall and CPU seconds of ``run``: at least ``repeats`` calls and ``min_time`` seconds, unless
+    the calls add up to more than ``budget_s``. A correctness run slower than ``slow_s`` (already warm:
+    every contender compiles in its constructor) counts as the first sample, so the slow Python
+    contenders at tight tolerances are not run four times."""
+    walls, cpus = ([first.wall], [first.cpu]) if first.wall >= slow_s else ([], [])
+    while (len(walls) < repeats or sum(walls) < min_time) and not (walls and sum(walls) > budget_s):
+        with Stopwatch() as sw:
+            run()
+        walls.append(sw.wall)
+        cpus.append(sw.cpu)
+        if len(walls) >= 50:
+            break
+    return walls, cpus
+
+
 def contenders(w: Workload, repeats: int = 3, min_time: float = 0.5, check_only: bool = False) -> dict:
-    """Build, check (against a tight reference and each other) and time every single-run contender."""
+    """Build, check (against a tight reference and each other) and time every single-run contender.
+
+    The numba contenders (issue 12) run in the same process, in every mode (CI's smoke run too:
+    compiling the peer costs a few seconds once per machine, numba caches it on disk). Every entry
+    reports the cores it used over its timed calls (process CPU / wall) and its time per core
+    (wall x cores used): the numba contenders run one thread, XLA may use more."""
     ctrl = CtrljaxSingle(w)
     entries = [ctrl, ScipyContender(w, "RK45"), ScipyContender(w, "LSODA"), ControlContender(w)]
     ref, ref_info = reference_solution(w, entries[1].f)
+    with Stopwatch() as sw:
+        numba_entries = numba_contenders(w)
+    entries += numba_entries
     results = {"example": w.name, "horizon_s": w.horizon, "rtol": w.rtol, "atol": w.atol,
-               "n_save": int(w.ts.shape[0]), "solver": w.cfg.options.solver, "reference": ref_info, "contenders": {}}
-    trajs, stats_all = {}, {}
+               "n_save": int(w.ts.shape[0]), "solver": w.cfg.options.solver, "reference": ref_info, "contenders": {},
+               "numba_setup_s": sw.wall if numba_entries else None}
+    if not numba_entries:
+        from . import numba_peer as NP
+
+        results["numba_missing"] = ("numba is not installed" if not NP.available() else
+                                    f"the peer does not implement this workload: {NP.supported(w)[1]}")
+    trajs, stats_all, first_runs = {}, {}, {}
     for c in entries:
-        y, stats = c.run()  # warm-up and correctness run
-        trajs[c.name], stats_all[c.name] = y, stats
+        with Stopwatch() as sw:
+            y, stats = c.run()  # correctness run (warm: each contender compiled in its constructor)
+        trajs[c.name], stats_all[c.name], first_runs[c.name] = y, stats, sw
     # one threshold for every contender: the step count of the explicit RK solves (ctrljax, RK45)
     threshold = agreement_threshold(max(stats_all[ctrl.name]["steps"], stats_all[entries[1].name]["steps"]))
     for c in entries:
@@ -126,26 +205,53 @@ def contenders(w: Workload, repeats: int = 3, min_time: float = 0.5, check_only:
         err_ref = normalised_error(y, ref, w.rtol, w.atol)
         entry = {"stats": stats, "error_vs_reference": err_ref, "threshold": threshold}
         entry["agrees"] = bool(np.isfinite(err_ref) and err_ref <= threshold)
+        entry["numba_based"] = bool(getattr(c, "numba_based", False))
         if isinstance(c, CtrljaxSingle):
             entry["compile_s"] = c.compile_s
             entry["compile_cpu_s"] = c.compile_cpu_s
             entry["trace_s"] = c.trace_s
-            entry["evals"] = 6 * stats["steps"] if w.cfg.options.solver == "tsit5" else None
+            per_step = EVALS_PER_STEP.get(w.cfg.options.solver)
+            entry["evals"] = per_step * stats["steps"] + 1 if per_step else None
             entry["status"] = stats["status"]
             entry["agrees"] = entry["agrees"] and stats["status"] == "ok"
         else:
             entry["evals"] = stats["nfev"]
+        if entry["numba_based"]:
+            entry["compile_s"] = c.compile_s  # first call: numba compile, or its on-disk cache loaded
+            entry["numba_cache_hit"] = c.cache_hit
+            entry["threads"] = 1
+        if isinstance(c, NumbaRK):
+            entry["steps_ctrljax"] = stats_all[ctrl.name]["steps"]
+            entry["steps_over_ctrljax"] = stats["steps"] / max(stats_all[ctrl.name]["steps"], 1)
+            entry["steps_with_rtol_moved_by_ulps"] = c.steps_under_rounding()
         if not check_only:
-            _, best, times = best_of(c.run, repeats, min_time=min_time)
-            entry["wall_s"] = best
-            entry["wall_s_all"] = times
+            walls, cpus = _timed_runs(c.run, first_runs[c.name], repeats, min_time)
+            entry["wall_s"] = min(walls)
+            entry["wall_s_all"] = walls
+            entry["cpu_s_all"] = cpus
+            entry["cores_used"] = sum(cpus) / sum(walls)
+            entry["per_core_s"] = entry["wall_s"] * entry["cores_used"]
+            if entry["evals"]:
+                entry["us_per_eval"] = entry["wall_s"] / entry["evals"] * 1e6
         results["contenders"][c.name] = entry
     base = trajs[ctrl.name]
     for name, y in trajs.items():
         results["contenders"][name]["error_vs_ctrljax"] = normalised_error(y, base, w.rtol, w.atol)
     results["all_agree"] = all(e["agrees"] for e in results["contenders"].values())
+    results["best_numba"] = best_numba(results)
+    if numba_entries and not check_only:
+        from . import numba_peer as NP
+
+        # the peer's RHS alone in a compiled loop: parameters as arrays (what the RK loop uses) vs baked in
+        results["numba_rhs"] = NP._bench_rhs(numba_entries[0].peer)
     results["_ctrljax"] = ctrl  # dropped before writing; reused by the batch sweep
     return results
+
+
+def best_numba(c: dict):
+    """Name of the fastest (warm wall per trajectory) numba contender that agrees with the reference."""
+    timed_ok = [(e["wall_s"], n) for n, e in c["contenders"].items() if e.get("numba_based") and e["agrees"] and "wall_s" in e]
+    return min(timed_ok)[1] if timed_ok else None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -163,8 +269,11 @@ def perturbed_params(w: Workload, batch: int, seed: int = 0, spread: float = 0.0
     return out
 
 
-def batch_sweep(w: Workload, batches, single_wall_s: float, scipy_wall_s: dict, repeats: int = 2) -> dict:
-    """Vmapped ctrljax: trajectories/s, per-trajectory time, compile time and compiled memory per batch."""
+def batch_sweep(w: Workload, batches, single_wall_s: float, scipy_wall_s: dict, repeats: int = 2,
+                numba_best: dict | None = None) -> dict:
+    """Vmapped ctrljax: trajectories/s, per-trajectory time (and per core: wall x cores used / batch,
+    cores used = process CPU / wall over the timed calls), compile time and compiled memory per batch.
+    ``numba_best``: {"name", "per_core_s"} of the fastest numba contender on the same workload."""
     loop, ts = w.loop, w.ts
     fn = jax.jit(jax.vmap(lambda p: ctrljax.solve_closed_loop(loop, p, ts)))
     rows = []
@@ -174,11 +283,19 @@ def batch_sweep(w: Workload, batches, single_wall_s: float, scipy_wall_s: dict, 
             compiled = fn.lower(pb).compile()
         compile_s = sw.wall
         mem = compiled.memory_analysis()
-        raw, first = timed(compiled, pb)
-        if b * first > 0 and first < 30:
-            _, best, _ = best_of(compiled, repeats, pb)
-        else:
-            best = first
+        with Stopwatch() as first_sw:
+            raw = jax.block_until_ready(compiled(pb))
+        first = first_sw.wall
+        walls, cpus = [first], [first_sw.cpu]
+        if first < 30:
+            walls, cpus = [], []
+            for _ in range(repeats):
+                with Stopwatch() as sw:
+                    jax.block_until_ready(compiled(pb))
+                walls.append(sw.wall)
+                cpus.append(sw.cpu)
+        best = min(walls)
+        cores = sum(cpus) / sum(walls)  # XLA's threads over the timed calls, measured
         status = np.asarray(raw.status)
         steps = np.asarray(raw.num_steps)
         row = {
@@ -187,6 +304,8 @@ def batch_sweep(w: Workload, batches, single_wall_s: float, scipy_wall_s: dict, 
             "compile_cpu_s": sw.cpu,
             "wall_s": best,
             "per_trajectory_s": best / b,
+            "cores_used": cores,
+            "per_trajectory_per_core_s": best * cores / b,
             "trajectories_per_s": b / best,
             "steps_mean": float(steps.mean()),
             "steps_max": int(steps.max()),
@@ -196,6 +315,9 @@ def batch_sweep(w: Workload, batches, single_wall_s: float, scipy_wall_s: dict, 
         }
         for name, t in scipy_wall_s.items():
             row[f"speedup_vs_{name}"] = t / (best / b)
+        if numba_best is not None:  # per core: the numba contender runs one thread
+            row["numba_best"] = numba_best["name"]
+            row["speedup_per_core_vs_numba_best"] = numba_best["per_core_s"] / (best * cores / b)
         if mem is not None:
             row["mem_temp_mib"] = mem.temp_size_in_bytes / 2**20
             row["mem_args_mib"] = mem.argument_size_in_bytes / 2**20

@@ -1,4 +1,4 @@
-"""Benchmarks (issue 6): the contenders agree on the trajectory, and the entry point runs.
+"""Benchmarks (issues 6, 12): the contenders agree on the trajectory, and the entry point runs.
 
 No timing assertions. Both tests share one process, so the ctrljax and flat-vector-field
 compilations of the first are reused by the second (the whole file takes well under a minute
@@ -65,3 +65,54 @@ def test_smoke_run(tmp_path):
     assert data["batch_sweep"]["rows"][-1]["ok"] == data["batch_sweep"]["rows"][-1]["batch"]
     assert "| contender |" in data["table_markdown"]
     assert list(tmp_path.glob("*.png"))
+    # issue 12: the numba peer runs in the same process, and the summary states its ratios
+    c = data["contenders"][0]
+    numba = {k: e for k, e in c["contenders"].items() if e.get("numba_based")}
+    if "numba_missing" in c:
+        assert not numba
+        return
+    assert any(k.startswith("numba RHS + RK loop") for k in numba), sorted(numba)
+    assert c["best_numba"] in numba
+    for e in c["contenders"].values():
+        assert e["cores_used"] > 0 and e["per_core_s"] > 0
+    names = [t["target"] for t in data["targets"]]
+    assert any(n.startswith("single ctrljax run within 2x of the best numba contender") for n in names)
+    assert any(n.startswith("vmapped ctrljax per trajectory at batch >= 256") for n in names)
+    assert "not measured in this mode" in next(t["note"] for t in data["targets"] if t["target"].startswith("vmapped"))
+    assert "x the numba time" in data["table_markdown"]
+
+
+def test_targets_summary():
+    """The four ratios of issue 12 from a hand-made result (no computation)."""
+    numba = "numba RHS + RK loop (dopri8, diffrax's step control)"
+    res = {
+        "contenders": [{"example": "ex1-feasible", "horizon_s": 0.5, "best_numba": numba, "contenders": {
+            "ctrljax (one run)": {"per_core_s": 3.0, "compile_s": 12.0},
+            numba: {"per_core_s": 1.0, "numba_based": True, "agrees": True, "wall_s": 1.0}}}],
+        "batch_sweep": {"rows": [{"batch": 1, "speedup_per_core_vs_numba_best": 1 / 3, "numba_best": numba},
+                                 {"batch": 256, "speedup_per_core_vs_numba_best": 4.0, "numba_best": numba}]},
+        "vector_field": {"ratio_to_floor_per_lane": 2.5, "lane_batch": 256, "ratio_to_floor_constants": 50.0},
+        "gradients": {"reverse_RecursiveCheckpointAdjoint": {"compile_s": 25.0, "ratio_to_forward": 4.0},
+                      "forward_mode_ForwardMode": {"compile_s": 15.0, "ratio_to_forward": 6.0}},
+    }
+    t = {e["target"].split(" (")[0] if e["target"].startswith(("single", "compile <= 20")) else e["target"]: e
+         for e in bench_run.targets(res)}
+    a = next(e for k, e in t.items() if k.startswith("vmapped"))
+    assert a["met"] and a["value"] == 4.0 and a["at_batch"] == 256
+    b = next(e for k, e in t.items() if k.startswith("single"))
+    assert not b["met"] and b["value"] == 3.0
+    c = next(e for k, e in t.items() if k.startswith("per-lane"))
+    assert c["met"]
+    d = [e for e in bench_run.targets(res) if e["target"].startswith("compile")]
+    assert [e["met"] for e in d] == [False, False, True]  # simulate 12 s > 10; reverse 25 s > 20; forward mode 15 s
+
+
+def test_hlo_counts():
+    import jax
+    import jax.numpy as jnp
+
+    from benchmarks.sections import hlo_counts
+
+    text = jax.jit(lambda x: jnp.sin(x) * 2.0 + jnp.cos(x)).lower(jnp.ones(3)).compile().as_text()
+    counts = hlo_counts(text)
+    assert counts["hlo_entry_instructions"] >= 1 and counts["hlo_fusions"] >= 1, counts
