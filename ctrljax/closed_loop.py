@@ -30,16 +30,17 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import _float64  # noqa: F401  (ctrljax computes in float64; README, "Float64")
-from .controller import ControlTerms, control_law, c_hat_rate, observer_nn_terms
+from .controller import ControlTerms, control_law, c_hat_rate, observer_nn_terms, step_masks
 from .funnel import funnel_bounds, performance_mu
 from .hysteresis import backlash_from_memory, backlash_rate
 from .observer import observer_rhs
 from .params import Options
 from .plant import NonstrictFeedbackPlant
 
-__all__ = ["State", "ClosedLoop", "MemoryRefresh", "BLOWUP_THRESHOLD"]
+__all__ = ["State", "StateLayout", "ClosedLoop", "MemoryRefresh", "BLOWUP_THRESHOLD"]
 
 #: States beyond this magnitude are treated as non-finite (the run has diverged).
 BLOWUP_THRESHOLD = 1e8
@@ -98,13 +99,40 @@ class ClosedLoop(eqx.Module):
 
     def initial_error_sign(self, params):
         """+1 where e(0) >= 0, -1 where e(0) < 0: selects (16) or (17)."""
+        if "_e0_sign" in params:  # precomputed by `prepare`
+            return params["_e0_sign"]
         return jnp.where(self.initial_error(params) >= 0, 1.0, -1.0)
 
     def infeasible_start(self, params):
         """|e(0)| >= mu0 for any output (only meaningful with a prescribed-performance controller)."""
         if not self.options.ppc:
             return jnp.asarray(False)
+        if "_infeasible" in params:
+            return params["_infeasible"]
         return jnp.any(jnp.abs(self.initial_error(params)) >= params["mu0"])
+
+    def prepare(self, params) -> dict:
+        """``params`` plus the run's constants that depend on y_d(0) (the sign of e(0), whether the
+        start is infeasible), computed once instead of in every vector-field evaluation."""
+        return dict(params, _e0_sign=self.initial_error_sign(params), _infeasible=self.infeasible_start(params))
+
+    def active_leaves(self) -> tuple:
+        """The State leaves the solver integrates under these options; the others keep their
+        initial values for the whole run (zero derivative) and are left out of the solver's state."""
+        law, rate = self.options.c_hat_law, self.options.hysteresis == "rate"
+        names = ["x", "z"] if self.plant.num_internal else ["x"]
+        names += ["x_hat", "W", "c_filter"]
+        names += [] if law == "fixed" else ["c_hat"]
+        names += ["xi", "zeta"] if law in ("swapping", "least-squares") else []
+        names += ["d_hat", "c_hat_P"] if law == "least-squares" else []
+        names += ["v_lp", "hf_energy"] if law == "hf-energy" else []
+        # u: the ODE state of (2), or (closed form) the memory point that MemoryRefresh moves with v_mem
+        names += ["u"] if rate else ["u", "v_mem"]
+        return tuple(names + ["cost"])
+
+    def layout(self, y0: State) -> "StateLayout":
+        names = self.active_leaves()
+        return StateLayout(names=names, shapes=tuple(tuple(getattr(y0, n).shape) for n in names))
 
     # ---- control ---------------------------------------------------------------------
     def control(self, t, y: State, params) -> ControlTerms:
@@ -185,6 +213,17 @@ class ClosedLoop(eqx.Module):
         return eqx.tree_at(lambda s: s.u, ys, u)
 
     def vector_field(self, t, y: State, params) -> State:
+        """dy/dt of the closed loop (zero for an infeasible start, which is a status, not a run)."""
+        frozen = self.infeasible_start(params)
+        return jax.tree_util.tree_map(lambda a: jnp.where(frozen, 0.0, a), self._rates(t, y, params))
+
+    def flat_vector_field(self, t, z, args):
+        """The vector field on the solver's flat state: ``args = (prepare(params), y0, layout)``."""
+        params, template, layout = args
+        dz = layout.pack(self._rates(t, layout.unpack(z, template), params))
+        return jnp.where(self.infeasible_start(params), 0.0, dz)
+
+    def _rates(self, t, y: State, params) -> State:
         if self.options.hysteresis == "rate":
             terms, v_dot, dy = self.control_rate(t, y, params)
             du = backlash_rate(terms.v, v_dot, y.u, params["rho"], params["c"], params["D"])  # (2)
@@ -193,47 +232,38 @@ class ClosedLoop(eqx.Module):
             terms = self.control(t, y, params)
             u = self.hysteresis_output(t, y, params, terms.v)  # (3)
             dy = self._rates_without_u(t, eqx.tree_at(lambda s: s.u, y, u), params, terms)
-        frozen = self.infeasible_start(params)
-        return jax.tree_util.tree_map(lambda a: jnp.where(frozen, 0.0, a), dy)
+        return dy
 
     def _rates_without_u(self, t, y: State, params, terms: ControlTerms) -> State:
         xs = self.split(y.x)
         dxs, dz = self.plant.dynamics(t, xs, y.u, y.z, params)
-        dx = self.pad(dxs)
-        nn = observer_nn_terms(y, params, self.orders)
+        exists, last = step_masks(self.orders, self.plant.max_order)
         c_eff = jnp.maximum(y.c_hat, params["c_hat_min"])
-        dx_hat = self.pad(
-            [
-                observer_rhs(y.x_hat[m, :n], y.x[m, 0], c_eff[m] * terms.v[m], nn[m], params["l"][m, :n])
-                for m, n in enumerate(self.orders)
-            ]
-        )
+        nn = observer_nn_terms(y, params, self.orders)
+        dx_hat = observer_rhs(y.x_hat, y.x[:, 0], c_eff * terms.v, nn, params["l"], exists, last)  # (7)
         dc_hat, dd_hat, dP = c_hat_rate(y, params, terms, self.orders, self.options)
+        law = self.options.c_hat_law
+        zeros = jnp.zeros_like
         # hf-energy law: v_lp low-passes v at omega_c; hf_energy averages q = v_hf^2/(1 + v_hf^2),
-        # v_hf = v - v_lp, at the same rate (both held constant under the other laws: no cost, no
-        # share of the error norm)
-        if self.options.c_hat_law == "hf-energy":
+        # v_hf = v - v_lp, at the same rate (both held constant under the other laws)
+        if law == "hf-energy":
             v_hf2 = (terms.v - y.v_lp) ** 2
             dv_lp = params["omega_c"] * (terms.v - y.v_lp)
             d_energy = params["omega_c"] * (v_hf2 / (1.0 + v_hf2) - y.hf_energy)
         else:
-            dv_lp, d_energy = jnp.zeros_like(y.v_lp), jnp.zeros_like(y.hf_energy)
+            dv_lp, d_energy = zeros(y.v_lp), zeros(y.hf_energy)
         # swapping filters of the c_hat law: dxi/dt = A xi + e_n v, dzeta/dt = A zeta + e_n c_hat v,
         # A the observer matrix of (7) (observer_rhs with y = 0 and no NN term is exactly A xi + e_n w)
-        dxi = self.pad(
-            [observer_rhs(y.xi[m, :n], 0.0, terms.v[m], 0.0, params["l"][m, :n]) for m, n in enumerate(self.orders)]
-        )
-        dzeta = self.pad(
-            [
-                observer_rhs(y.zeta[m, :n], 0.0, c_eff[m] * terms.v[m], 0.0, params["l"][m, :n])
-                for m, n in enumerate(self.orders)
-            ]
-        )
+        if law in ("swapping", "least-squares"):
+            dxi = observer_rhs(y.xi, 0.0, terms.v, 0.0, params["l"], exists, last)
+            dzeta = observer_rhs(y.zeta, 0.0, c_eff * terms.v, 0.0, params["l"], exists, last)
+        else:
+            dxi, dzeta = zeros(y.xi), zeros(y.zeta)
         mu, _ = performance_mu(t, params["mu0"], params["mu_inf"], params["a"])
         e = terms.e
         dcost = jnp.stack([e**2, jnp.abs(e), (e / mu) ** 2, terms.v**2], axis=1)
         return State(
-            x=dx,
+            x=self.pad(dxs),
             z=dz,
             x_hat=dx_hat,
             W=terms.W_dot,
@@ -245,8 +275,8 @@ class ClosedLoop(eqx.Module):
             v_lp=dv_lp,
             hf_energy=d_energy,
             c_hat_P=dP,
-            u=jnp.zeros_like(y.u),
-            v_mem=jnp.zeros_like(y.v_mem),
+            u=zeros(y.u),
+            v_mem=zeros(y.v_mem),
             cost=dcost,
         )
 
@@ -269,16 +299,46 @@ class ClosedLoop(eqx.Module):
         return jnp.any(jnp.abs(e) > self.options.e_max)
 
     def blown_up(self, t, y: State, params):
-        # every state leaf but the cost integrals (which may grow large in a long, poor run)
-        leaves = jax.tree_util.tree_leaves(eqx.tree_at(lambda s: s.cost, y, jnp.zeros((0,))))
+        # every integrated leaf but the cost integrals (which may grow large in a long, poor run)
+        leaves = [getattr(y, n) for n in self.active_leaves() if n != "cost"]
         bad = [jnp.any(~jnp.isfinite(a)) | jnp.any(jnp.abs(a) > BLOWUP_THRESHOLD) for a in leaves]
         return jnp.any(jnp.stack(bad))
+
+
+class StateLayout(eqx.Module):
+    """The solver's flat state: the active State leaves (``ClosedLoop.active_leaves``), raveled and
+    concatenated once, so every Runge-Kutta stage combination is one array operation."""
+
+    names: tuple = eqx.field(static=True)
+    shapes: tuple = eqx.field(static=True)
+
+    @property
+    def sizes(self):
+        return tuple(int(np.prod(shape, dtype=int)) for shape in self.shapes)
+
+    def span(self, name) -> slice:
+        k = self.names.index(name)
+        start = sum(self.sizes[:k])
+        return slice(start, start + self.sizes[k])
+
+    def pack(self, y: State) -> jax.Array:
+        return jnp.concatenate([jnp.ravel(getattr(y, n)) for n in self.names])
+
+    def unpack(self, z, template: State) -> State:
+        """``template`` (the initial state) with the active leaves read from ``z``."""
+        leaves = {f: getattr(template, f) for f in template.__dataclass_fields__}
+        start = 0
+        for name, shape, size in zip(self.names, self.shapes, self.sizes):
+            leaves[name] = z[start:start + size].reshape(shape)
+            start += size
+        return State(**leaves)
 
 
 class MemoryRefresh(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
     """Wraps a diffrax solver; after each step, moves the hysteresis memory point of the
     closed form (3) to the step's end (``ClosedLoop.refresh_memory``).
 
+    It runs on the flat state of ``ClosedLoop.flat_vector_field`` (``args = (params, y0, layout)``).
     Inside a step the memory leaves have zero derivative, so the wrapped solver, its error
     estimate and its dense output see a fixed memory point; a rejected step is discarded with
     its refresh. At the step's end u = H(v; old memory) equals u of the new memory point, so the
@@ -338,16 +398,19 @@ class MemoryRefresh(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolve
         y1, y_error, dense_info, solver_state, result = self.solver.step(
             terms, t0, t1, y0, args, solver_state, made_jump
         )
-        y1 = self.loop.refresh_memory(t1, y1, args)
+        params, template, layout = args
+        unpack = lambda z: layout.unpack(z, template)
+        s0, s1 = unpack(y0), self.loop.refresh_memory(t1, unpack(y1), params)
+        y1 = y1.at[layout.span("u")].set(s1.u).at[layout.span("v_mem")].set(s1.v_mem)
         # turning points inside the step: overshoot of v beyond [v(t0), v(t1)] on the dense output
         interp = self.solver.interpolation_cls(t0=t0, t1=t1, **dense_info)
         t_probe = t0 + (t1 - t0) * jnp.asarray(self.probes)
-        v_probe = jax.vmap(lambda t: self.loop.control(t, interp.evaluate(t), args).v)(t_probe)
-        lo, hi = jnp.minimum(y0.v_mem, y1.v_mem), jnp.maximum(y0.v_mem, y1.v_mem)
+        v_probe = jax.vmap(lambda t: self.loop.control(t, unpack(interp.evaluate(t)), params).v)(t_probe)
+        lo, hi = jnp.minimum(s0.v_mem, s1.v_mem), jnp.maximum(s0.v_mem, s1.v_mem)
         overshoot = jnp.max(jnp.maximum(jnp.maximum(v_probe - hi, lo - v_probe), 0.0), axis=0)
-        h_mem = y0.u - args["c"] * y0.v_mem
-        u_error = 2.0 * args["rho"] * jnp.abs(h_mem) * overshoot
-        y_error = eqx.tree_at(lambda s: s.u, y_error, u_error)
+        h_mem = s0.u - params["c"] * s0.v_mem
+        u_error = 2.0 * params["rho"] * jnp.abs(h_mem) * overshoot
+        y_error = y_error.at[layout.span("u")].set(u_error)
         return y1, y_error, dense_info, solver_state, result
 
     def func(self, terms, t0, y0, args):

@@ -46,13 +46,13 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from .basis import rbf_basis
 from .funnel import error_transform
 from .gain import gain_C_f, gain_C_h_plus
 from .observer import lyapunov_P
 
-__all__ = ["ControlTerms", "control_law", "c_hat_rate", "observer_nn_terms"]
+__all__ = ["ControlTerms", "control_law", "c_hat_rate", "observer_nn_terms", "step_masks"]
 
 
 class ControlTerms(NamedTuple):
@@ -66,110 +66,92 @@ class ControlTerms(NamedTuple):
     bracket: jax.Array       # (N,) the bracket of (57), v = bracket / c_hat
 
 
-def _subsystem(t, m, n, y, params, options, yd, yd_dot, e0_sign):
-    """Steps 1..n of the design for subsystem m of order n."""
-    kind = options.gain_kind
-    o, m_bar, tau = params["o"], params["m_bar"], params["tau"]
-    Cf = lambda s: gain_C_f(s, o, m_bar, kind)
-    Ch = lambda s: gain_C_h_plus(s, o, m_bar, kind)
-    S = lambda Z: rbf_basis(Z, params["rbf_centres"], params["rbf_width"])
-    gamma, mg, delta, r = (params[k][m] for k in ("gamma", "m", "delta", "r"))
-    l, varpi = params["l"][m], params["varpi"][m]
-    x_hat, W = y.x_hat[m], y.W[m]
-    y_m = y.x[m, 0]
-    e = y_m - yd[m]
-    x_tilde_1 = y_m - x_hat[0]
-
-    if options.ppc:
-        tr = error_transform(e, t, e0_sign[m], params["mu0"], params["mu_inf"], params["a"], params["k"])
-        s1, g, phi, F_phi_dot, F = tr.s1, tr.g, tr.phi, tr.F * tr.phi_dot, tr.F
-    else:
-        s1, g, phi, F_phi_dot, F = e, jnp.ones_like(e), jnp.ones_like(e), jnp.zeros_like(e), jnp.zeros_like(e)
-
-    # step 1, (29)-(30)
-    S1 = S(x_hat[:1])
-    step1_den = g if options.step1_term == "consistent" else g**2  # E1
-    alpha_prev = (
-        -gamma[0] * (Cf(s1) * phi + g * s1 / mg[0])
-        + F_phi_dot
-        - (2.0 + tau / 2.0) * Cf(s1) / step1_den
-        - W[0] @ S1
-        + yd_dot[m]
-    )
-    s_list, alpha_list, cdot_list = [s1], [alpha_prev], [jnp.zeros_like(e)]
-    W_dot = [delta[0] * Cf(s1) * S1 / g - r[0] * W[0]]
-    s_prev = s1
-    bracket = None
-    for j in range(2, n + 1):  # paper's 1-based step index
-        c_j = y.c_filter[m, j - 1]
-        c_dot = (alpha_prev - c_j) / varpi[j - 1]             # (32),(42),(52)
-        s_j = x_hat[j - 1] - c_j
-        S_j = S(x_hat[:j])
-        X_j = Cf(s_prev) / (g * Ch(s_j)) if j == 2 else Cf(s_prev) / Ch(s_j)
-        nn_j = W[j - 1] @ S_j
-        if j < n:  # (39),(49)
-            alpha_j = (
-                -gamma[j - 1] * (Cf(s_j) + s_j / mg[j - 1])
-                - (1.0 + tau / 2.0) * Cf(s_j)
-                + c_dot
-                - l[j - 1] * x_tilde_1
-                - nn_j
-                - X_j
-            )
-            alpha_list.append(alpha_j)
-            alpha_prev = alpha_j
-        else:  # (57)
-            stab = -gamma[j - 1] * (Cf(s_j) + s_j / mg[j - 1])
-            rest = -0.5 * Cf(s_j) - l[j - 1] * x_tilde_1 + c_dot - nn_j - X_j
-            bracket = stab + rest if options.last_step == "consistent" else stab - rest  # E2
-        s_list.append(s_j)
-        cdot_list.append(c_dot)
-        W_dot.append(delta[j - 1] * Cf(s_j) * S_j - r[j - 1] * W[j - 1])  # (40),(50),(58)
-        s_prev = s_j
-    return e, F, s_list, alpha_list, cdot_list, W_dot, bracket
+def step_masks(orders, n_max):
+    """(exists, last) boolean (N, n_max) numpy masks: step j of subsystem m exists / is its last step n_m."""
+    exists = np.array([[j < n for j in range(n_max)] for n in orders])
+    last = np.array([[j == n - 1 for j in range(n_max)] for n in orders])
+    return exists, last
 
 
-def _pad(values, n_max, tail=()):
-    stacked = jnp.stack(values)
-    pad = [(0, n_max - stacked.shape[0])] + [(0, 0)] * len(tail)
-    return jnp.pad(stacked, pad)
+def _cumulative_rbf(x, exists, centres, width):
+    """S(x_bar_j) for every (m, j) at once, (N, n_max, p): x_bar_j = (x_1..x_j) of subsystem m and
+    scalar centres, so ||x_bar_j - c_q (1..1)||^2 is a cumulative sum over j (Section 2.2)."""
+    d2 = jnp.where(exists[..., None], (x[..., None] - centres) ** 2, 0.0)
+    return jnp.exp(-jnp.cumsum(d2, axis=1) / width**2)
 
 
 def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTerms:
-    """All controller signals at (t, y); pure, so it can be linearised for dv/dt."""
-    n_max = max(orders)
-    p = y.W.shape[-1]
-    out = {k: [] for k in ("e", "F", "s", "alpha", "cdot", "W_dot", "bracket")}
-    for m, n in enumerate(orders):
-        e, F, s_list, a_list, cdot_list, W_dot, bracket = _subsystem(
-            t, m, n, y, params, options, yd, yd_dot, e0_sign
-        )
-        out["e"].append(e)
-        out["F"].append(F)
-        out["s"].append(_pad(s_list, n_max))
-        out["alpha"].append(_pad(a_list, n_max))
-        out["cdot"].append(_pad(cdot_list, n_max))
-        out["W_dot"].append(_pad(W_dot, n_max, (p,)))
-        out["bracket"].append(bracket)
-    bracket = jnp.stack(out["bracket"])
+    """All controller signals at (t, y), every subsystem and step at once on (N, n_max) arrays;
+    pure, so it can be linearised for dv/dt.
+
+    Only the DSC chain is sequential: with B_j all of alpha_j but its filter term,
+    alpha_j = B_j + dc_j/dt and dc_j/dt = (alpha_{j-1} - c_j)/varpi_j ((32),(42),(52)), a linear
+    recurrence of n_max - 1 vector updates. Padded steps (j >= n_m) carry zeros."""
+    n_max = y.x_hat.shape[1]
+    exists, last = step_masks(orders, n_max)
+    first = np.arange(n_max) == 0
+    kind = options.gain_kind
+    o, m_bar, tau = params["o"], params["m_bar"], params["tau"]
+    gamma, mg, delta, r = params["gamma"], params["m"], params["delta"], params["r"]
+    l, varpi = params["l"], params["varpi"]
+    x_hat, W, c_f = y.x_hat, y.W, y.c_filter
+    e = y.x[:, 0] - yd
+    x_tilde_1 = (y.x[:, 0] - x_hat[:, 0])[:, None]
+
+    if options.ppc:  # (18),(22)
+        tr = error_transform(e, t, e0_sign, params["mu0"], params["mu_inf"], params["a"], params["k"])
+        s1, g, phi, F_phi_dot, F = tr.s1, tr.g, tr.phi, tr.F * tr.phi_dot, tr.F
+    else:  # LF-DSC
+        s1, g, phi, F_phi_dot, F = e, jnp.ones_like(e), jnp.ones_like(e), jnp.zeros_like(e), jnp.zeros_like(e)
+
+    s = jnp.where(exists, jnp.where(first, s1[:, None], x_hat - c_f), 0.0)   # s_1 (22); s_j = x_hat_j - c_j
+    Cf = gain_C_f(s, o, m_bar, kind)
+    Ch = gain_C_h_plus(s, o, m_bar, kind)
+    S = _cumulative_rbf(x_hat, exists, params["rbf_centres"], params["rbf_width"])
+    nn = jnp.einsum("mjp,mjp->mj", W, S)                                    # W_j^T S(x_hat_bar_j)
+    g_col = jnp.where(first, g[:, None], 1.0)                                # g divides step 1 and X_2
+    stab = -gamma * (Cf + s / mg)
+    # X_j = C_f(s_{j-1}) / (g^[j=2] C_h+(s_j)), j >= 2 (column 0 unused)
+    Cf_prev = jnp.concatenate([jnp.zeros_like(Cf[:, :1]), Cf[:, :-1]], axis=1)
+    X = jnp.where(first, 0.0, Cf_prev / (jnp.where(np.arange(n_max) == 1, g[:, None], 1.0) * Ch))
+    # step 1, (29)
+    step1_den = g if options.step1_term == "consistent" else g**2  # E1
+    B1 = (-gamma[:, 0] * (Cf[:, 0] * phi + g * s1 / mg[:, 0]) + F_phi_dot
+          - (2.0 + tau / 2.0) * Cf[:, 0] / step1_den - nn[:, 0] + yd_dot)
+    # steps 2..n: (39),(49) and the bracket of (57), all but dc_j/dt
+    rest = jnp.where(last, -0.5, -(1.0 + tau / 2.0)) * Cf - l * x_tilde_1 - nn - X
+    if options.last_step == "consistent":
+        B, c_sign = stab + rest, 1.0
+    else:  # E2: every term but the gamma term of (57) flipped, dc_n/dt included
+        B, c_sign = jnp.where(last, stab - rest, stab + rest), jnp.where(last, -1.0, 1.0)
+    B = jnp.where(first, B1[:, None], B)
+    alpha, c_dot = [B[:, 0]], [jnp.zeros_like(e)]
+    for j in range(1, n_max):  # the DSC chain (32),(42),(52)
+        c_dot.append((alpha[-1] - c_f[:, j]) / varpi[:, j])
+        alpha.append(B[:, j] + (c_sign if np.ndim(c_sign) == 0 else c_sign[:, j]) * c_dot[-1])
+    alpha, c_dot = jnp.stack(alpha, axis=1), jnp.stack(c_dot, axis=1)
+    c_dot = jnp.where(exists, c_dot, 0.0)
+    bracket = jnp.sum(jnp.where(last, alpha, 0.0), axis=1)
+    W_dot = jnp.where(exists[..., None], (delta * Cf / g_col)[..., None] * S - r[..., None] * W, 0.0)  # (30),(40),(50),(58)
     c_eff = jnp.maximum(y.c_hat, params["c_hat_min"])
     return ControlTerms(
         v=bracket / c_eff,
-        e=jnp.stack(out["e"]),
-        F=jnp.stack(out["F"]),
-        s=jnp.stack(out["s"]),
-        alpha=jnp.stack(out["alpha"]),
-        c_filter_dot=jnp.stack(out["cdot"]),
-        W_dot=jnp.stack(out["W_dot"]),
+        e=e,
+        F=F,
+        s=s,
+        alpha=jnp.where(exists & ~last, alpha, 0.0),
+        c_filter_dot=c_dot,
+        W_dot=W_dot,
         bracket=bracket,
     )
 
 
 def observer_nn_terms(y, params, orders):
-    """W_{m,j}^T S(X_hat) of the observer (7), X_hat = all observer states stacked."""
-    X_hat = jnp.concatenate([y.x_hat[m, :n] for m, n in enumerate(orders)])
-    S = rbf_basis(X_hat, params["rbf_centres"], params["rbf_width"])
-    return [y.W[m, :n] @ S for m, n in enumerate(orders)]
+    """W_{m,j}^T S(X_hat) of the observer (7), X_hat = all observer states stacked, as (N, n_max)."""
+    exists, _ = step_masks(orders, y.x_hat.shape[1])
+    d2 = jnp.sum(jnp.where(exists[..., None], (y.x_hat[..., None] - params["rbf_centres"]) ** 2, 0.0), axis=(0, 1))
+    S = jnp.exp(-d2 / params["rbf_width"] ** 2)
+    return jnp.where(exists, y.W @ S, 0.0)
 
 
 def c_hat_rate(y, params, terms: ControlTerms, orders, options):

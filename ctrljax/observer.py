@@ -42,9 +42,16 @@ def lyapunov_P(l, Q_scale=1.0):
     return 0.5 * (P + P.T)
 
 
-def observer_rhs(x_hat, y, c_hat_v, nn_terms, l):
-    """Right-hand side of (7) for one subsystem; nn_terms[j] = W_j^T S(X_hat)."""
-    x_tilde_1 = y - x_hat[0]
-    shifted = jnp.concatenate([x_hat[1:], jnp.zeros((1,))])
-    last = jnp.zeros_like(x_hat).at[-1].set(c_hat_v)
-    return shifted + l * x_tilde_1 + nn_terms + last
+def observer_rhs(x_hat, y, c_hat_v, nn_terms, l, exists=None, last=None):
+    """Right-hand side of (7); nn_terms[j] = W_j^T S(X_hat).
+
+    One subsystem (``x_hat`` of shape (n,)), or all at once on padded (N, n_max) arrays with the
+    boolean masks ``exists`` (step j of subsystem m exists) and ``last`` (j = n_m - 1); padded
+    entries of ``x_hat`` must be zero and stay zero."""
+    x_hat = jnp.asarray(x_hat)
+    if last is None:
+        last = jnp.arange(x_hat.shape[-1]) == x_hat.shape[-1] - 1
+    x_tilde_1 = jnp.asarray(y) - x_hat[..., 0]
+    shifted = jnp.concatenate([x_hat[..., 1:], jnp.zeros_like(x_hat[..., :1])], axis=-1)
+    rhs = shifted + l * x_tilde_1[..., None] + nn_terms + jnp.where(last, jnp.asarray(c_hat_v)[..., None], 0.0)
+    return rhs if exists is None else jnp.where(exists, rhs, 0.0)

@@ -74,12 +74,15 @@ def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=Non
     needs JAX's x64 mode (on by default, README "Float64")."""
     require_float64("solve_closed_loop")
     opt = loop.options
+    params = loop.prepare(params)
     y0 = loop.initial_state(params)
+    layout = loop.layout(y0)
+    unpack = lambda z, args: layout.unpack(z, args[1])
     event = diffrax.Event(
         (
-            lambda t, y, args, **kw: loop.funnel_margin(t, y, args),
-            lambda t, y, args, **kw: loop.blown_up(t, y, args),
-            lambda t, y, args, **kw: loop.diverged(t, y, args),
+            lambda t, z, args, **kw: loop.funnel_margin(t, unpack(z, args), args[0]),
+            lambda t, z, args, **kw: loop.blown_up(t, unpack(z, args), args[0]),
+            lambda t, z, args, **kw: loop.diverged(t, unpack(z, args), args[0]),
         )
     )
     solver = make_solver(opt.solver)
@@ -90,15 +93,16 @@ def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=Non
             kind = "lax" if isinstance(adjoint, diffrax.ForwardMode) else "bounded"
             solver = eqx.tree_at(lambda s: s.scan_kind, solver, kind, is_leaf=lambda x: x is None)
         solver = MemoryRefresh(solver, loop)
+    # one flat array of the active leaves is the solver's state; the saved states are full States
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(loop.vector_field),
+        diffrax.ODETerm(loop.flat_vector_field),
         solver,
         t0=0.0,
         t1=ts[-1],
         dt0=opt.dt0,
-        y0=y0,
-        args=params,
-        saveat=diffrax.SaveAt(ts=ts, t1=True),
+        y0=layout.pack(y0),
+        args=(params, y0, layout),
+        saveat=diffrax.SaveAt(ts=ts, t1=True, fn=lambda t, z, args: unpack(z, args)),
         stepsize_controller=diffrax.PIDController(rtol=opt.rtol, atol=opt.atol),
         max_steps=opt.max_steps,
         event=event,

@@ -1,0 +1,274 @@
+"""Test oracle: the per-subsystem, per-step formulation of the controller and closed-loop vector
+field (Python loops over m and j, as ctrljax computed them before the vectorised
+``ctrljax.controller.control_law``). tests/test_vectorised.py checks the library against it.
+
+Observer-based adaptive NN dynamic-surface controller, eqs. (22)-(59).
+
+Consistent reading (README "Deviations from the printed paper", NOTES section 7), per subsystem m (index dropped),
+e = y - y_d, x_hat_bar_j = [x_hat_1..x_hat_j], x_tilde_1 = y - x_hat_1:
+
+  s_1 = F/(1-F) (22);   s_j = x_hat_j - c_j (j >= 2);   varpi_j dc_j/dt + c_j = alpha_{j-1}  (32),(42),(52)
+  alpha_1 = -gamma_1 (C_f(s_1) phi + g s_1/m_1) + F dphi/dt - (2 + tau/2) C_f(s_1)/g
+            - W_1^T S(x_hat_bar_1) + dy_d/dt                                                  (29)
+  dW_1/dt = delta_1 C_f(s_1) S(x_hat_bar_1)/g - r_1 W_1                                        (30)
+  alpha_j = -gamma_j (C_f(s_j) + s_j/m_j) - (1 + tau/2) C_f(s_j) + dc_j/dt - l_j x_tilde_1
+            - W_j^T S(x_hat_bar_j) - X_j                                                     (39),(49)
+  dW_j/dt = delta_j C_f(s_j) S(x_hat_bar_j) - r_j W_j                                          (40),(50)
+  X_2 = C_f(s_1)/(g C_h+(s_2)),  X_j = C_f(s_{j-1})/C_h+(s_j) (j >= 3)
+  v = (1/c_hat)[-gamma_n (C_f(s_n) + s_n/m_n) - C_f(s_n)/2 - l_n x_tilde_1 + dc_n/dt
+                - W_n^T S(x_hat_m) - X_n]                                                   (57)
+  dW_n/dt = delta_n C_f(s_n) S(x_hat_m) - r_n W_n                                              (58)
+
+Printed readings kept selectable: ``step1_term="printed"`` uses C_f(s_1)/((1-F)^4 phi^2) in (29)
+(E1); ``last_step="printed"`` flips the signs of every term but the gamma term in (57) (E2).
+LF-PPC: C(i) = i. LF-DSC: C(i) = i and no PPC (s_1 = e, phi = g = 1, no F dphi/dt term).
+
+c_hat laws (E4):
+  printed (59):  dc_hat/dt = -eps q c_hat ||P||^2 v^2 - a_c c_hat, projected to c_hat >= c_hat_min
+  output-error:  dc_hat/dt = Proj_[c_hat_min, c_hat_max]( gamma_c x_tilde_1 v - sigma_c (c_hat - c_hat0) )
+  swapping:      dc_hat/dt = Proj_[c_hat_min, c_hat_max]( gamma_c (z - c_hat phi) phi/(1 + phi^2) - sigma_c (c_hat - c_hat0) ),
+                 z = l_n (x_tilde_1 + zeta_1), phi = l_n xi_1, with the filters dxi/dt = A xi + e_n v and
+                 dzeta/dt = A zeta + e_n c_hat v (A of (7)), zeta_1(0) = -x_tilde_1(0): the normalised-gradient
+                 law of the swapping lemma (Ioannou & Sun, Robust Adaptive Control, ch. 4) on the regression
+                 z = c phi + G0[h + approximation errors], G0 = l_n/det(sI - A) of unit DC gain.
+  least-squares: the same regression with an offset, z = c phi + d: theta = (c_hat, d_hat),
+                 dtheta/dt = P (z - theta.r) r/m^2, dP/dt = -P r r^T P/m^2, r = (phi, 1), m^2 = 1 + |r|^2,
+                 P(0) = diag(gamma_c, gamma_d), c_hat projected.  Derivation and measurements: docs/c_hat.md.
+  hf-energy:     dc_hat/dt = Proj_[.., c_hat_max]( gamma_c c_hat max(E - kappa_c, 0) ), with
+                 dv_lp/dt = omega_c (v - v_lp), dE/dt = omega_c (q - E), q = v_hf^2/(1 + v_hf^2), v_hf = v - v_lp:
+                 c_hat grows (at most at the relative rate gamma_c) while the normalised energy E in [0, 1) of v
+                 above omega_c exceeds kappa_c, i.e. while the last step's loop gain c/c_hat makes the loop
+                 chatter; a dead zone as in lambda-tracking. It identifies nothing (docs/c_hat.md: c is not
+                 identifiable from x_tilde_1 in this observer structure).
+  fixed:         dc_hat/dt = 0
+v always divides by max(c_hat, c_hat_min).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+import equinox as eqx
+
+from ctrljax.basis import rbf_basis
+from ctrljax.funnel import error_transform, performance_mu
+from ctrljax.gain import gain_C_f, gain_C_h_plus
+from ctrljax.hysteresis import backlash_from_memory, backlash_rate
+from ctrljax.observer import lyapunov_P
+
+__all__ = ["control_law", "reference_vector_field"]
+
+
+class ControlTerms(NamedTuple):  # noqa: D101 (as in ctrljax.controller)
+    v: jax.Array             # (N,) control signals (hysteresis inputs)
+    e: jax.Array             # (N,) tracking errors
+    F: jax.Array             # (N,) e/phi (0 for LF-DSC)
+    s: jax.Array             # (N, n_max) surfaces s_1..s_n
+    alpha: jax.Array         # (N, n_max) virtual controls alpha_1..alpha_{n-1} (column j-1)
+    c_filter_dot: jax.Array  # (N, n_max) dc_j/dt in column j-1 (j >= 2)
+    W_dot: jax.Array         # (N, n_max, p) NN adaptive laws (30),(40),(50),(58)
+    bracket: jax.Array       # (N,) the bracket of (57), v = bracket / c_hat
+
+
+def _subsystem(t, m, n, y, params, options, yd, yd_dot, e0_sign):
+    """Steps 1..n of the design for subsystem m of order n."""
+    kind = options.gain_kind
+    o, m_bar, tau = params["o"], params["m_bar"], params["tau"]
+    Cf = lambda s: gain_C_f(s, o, m_bar, kind)
+    Ch = lambda s: gain_C_h_plus(s, o, m_bar, kind)
+    S = lambda Z: rbf_basis(Z, params["rbf_centres"], params["rbf_width"])
+    gamma, mg, delta, r = (params[k][m] for k in ("gamma", "m", "delta", "r"))
+    l, varpi = params["l"][m], params["varpi"][m]
+    x_hat, W = y.x_hat[m], y.W[m]
+    y_m = y.x[m, 0]
+    e = y_m - yd[m]
+    x_tilde_1 = y_m - x_hat[0]
+
+    if options.ppc:
+        tr = error_transform(e, t, e0_sign[m], params["mu0"], params["mu_inf"], params["a"], params["k"])
+        s1, g, phi, F_phi_dot, F = tr.s1, tr.g, tr.phi, tr.F * tr.phi_dot, tr.F
+    else:
+        s1, g, phi, F_phi_dot, F = e, jnp.ones_like(e), jnp.ones_like(e), jnp.zeros_like(e), jnp.zeros_like(e)
+
+    # step 1, (29)-(30)
+    S1 = S(x_hat[:1])
+    step1_den = g if options.step1_term == "consistent" else g**2  # E1
+    alpha_prev = (
+        -gamma[0] * (Cf(s1) * phi + g * s1 / mg[0])
+        + F_phi_dot
+        - (2.0 + tau / 2.0) * Cf(s1) / step1_den
+        - W[0] @ S1
+        + yd_dot[m]
+    )
+    s_list, alpha_list, cdot_list = [s1], [alpha_prev], [jnp.zeros_like(e)]
+    W_dot = [delta[0] * Cf(s1) * S1 / g - r[0] * W[0]]
+    s_prev = s1
+    bracket = None
+    for j in range(2, n + 1):  # paper's 1-based step index
+        c_j = y.c_filter[m, j - 1]
+        c_dot = (alpha_prev - c_j) / varpi[j - 1]             # (32),(42),(52)
+        s_j = x_hat[j - 1] - c_j
+        S_j = S(x_hat[:j])
+        X_j = Cf(s_prev) / (g * Ch(s_j)) if j == 2 else Cf(s_prev) / Ch(s_j)
+        nn_j = W[j - 1] @ S_j
+        if j < n:  # (39),(49)
+            alpha_j = (
+                -gamma[j - 1] * (Cf(s_j) + s_j / mg[j - 1])
+                - (1.0 + tau / 2.0) * Cf(s_j)
+                + c_dot
+                - l[j - 1] * x_tilde_1
+                - nn_j
+                - X_j
+            )
+            alpha_list.append(alpha_j)
+            alpha_prev = alpha_j
+        else:  # (57)
+            stab = -gamma[j - 1] * (Cf(s_j) + s_j / mg[j - 1])
+            rest = -0.5 * Cf(s_j) - l[j - 1] * x_tilde_1 + c_dot - nn_j - X_j
+            bracket = stab + rest if options.last_step == "consistent" else stab - rest  # E2
+        s_list.append(s_j)
+        cdot_list.append(c_dot)
+        W_dot.append(delta[j - 1] * Cf(s_j) * S_j - r[j - 1] * W[j - 1])  # (40),(50),(58)
+        s_prev = s_j
+    return e, F, s_list, alpha_list, cdot_list, W_dot, bracket
+
+
+def _pad(values, n_max, tail=()):
+    stacked = jnp.stack(values)
+    pad = [(0, n_max - stacked.shape[0])] + [(0, 0)] * len(tail)
+    return jnp.pad(stacked, pad)
+
+
+def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTerms:
+    """All controller signals at (t, y); pure, so it can be linearised for dv/dt."""
+    n_max = max(orders)
+    p = y.W.shape[-1]
+    out = {k: [] for k in ("e", "F", "s", "alpha", "cdot", "W_dot", "bracket")}
+    for m, n in enumerate(orders):
+        e, F, s_list, a_list, cdot_list, W_dot, bracket = _subsystem(
+            t, m, n, y, params, options, yd, yd_dot, e0_sign
+        )
+        out["e"].append(e)
+        out["F"].append(F)
+        out["s"].append(_pad(s_list, n_max))
+        out["alpha"].append(_pad(a_list, n_max))
+        out["cdot"].append(_pad(cdot_list, n_max))
+        out["W_dot"].append(_pad(W_dot, n_max, (p,)))
+        out["bracket"].append(bracket)
+    bracket = jnp.stack(out["bracket"])
+    c_eff = jnp.maximum(y.c_hat, params["c_hat_min"])
+    return ControlTerms(
+        v=bracket / c_eff,
+        e=jnp.stack(out["e"]),
+        F=jnp.stack(out["F"]),
+        s=jnp.stack(out["s"]),
+        alpha=jnp.stack(out["alpha"]),
+        c_filter_dot=jnp.stack(out["cdot"]),
+        W_dot=jnp.stack(out["W_dot"]),
+        bracket=bracket,
+    )
+
+
+def observer_nn_terms(y, params, orders):
+    """W_{m,j}^T S(X_hat) of the observer (7), X_hat = all observer states stacked."""
+    X_hat = jnp.concatenate([y.x_hat[m, :n] for m, n in enumerate(orders)])
+    S = rbf_basis(X_hat, params["rbf_centres"], params["rbf_width"])
+    return [y.W[m, :n] @ S for m, n in enumerate(orders)]
+
+
+def c_hat_rate(y, params, terms: ControlTerms, orders, options):
+    """(d c_hat/dt, d d_hat/dt, d P/dt) under the chosen law (E4); d_hat and the covariance P belong
+    to the least-squares law and stay constant under the others (docs/c_hat.md)."""
+    c_hat, v = y.c_hat, terms.v
+    lo, hi = params["c_hat_min"], params["c_hat_max"]
+    zero = jnp.zeros_like(c_hat)
+    no_P = jnp.zeros_like(y.c_hat_P)
+    if options.c_hat_law == "fixed":
+        return zero, zero, no_P
+    if options.c_hat_law == "printed":  # (59)
+        P_norm2 = jnp.stack(
+            [jnp.linalg.norm(lyapunov_P(params["l"][m, :n], params["Q_scale"]), 2) ** 2 for m, n in enumerate(orders)]
+        )
+        raw = -params["eps"] * params["q"] * c_hat * P_norm2 * v**2 - params["a_c"] * c_hat
+        return jnp.where((c_hat <= lo) & (raw < 0), 0.0, raw), zero, no_P
+    if options.c_hat_law == "hf-energy":  # c_hat grows while v's normalised high-frequency energy exceeds kappa_c
+        raw = params["gamma_c"] * c_hat * jnp.maximum(y.hf_energy - params["kappa_c"], 0.0)
+        return jnp.where((c_hat >= hi) & (raw > 0), 0.0, raw), zero, no_P
+    x_tilde_1 = y.x[:, 0] - y.x_hat[:, 0]
+    leak = params["sigma_c"] * (c_hat - params["c_hat0"])
+    dd, dP = zero, no_P
+    if options.c_hat_law == "output-error":
+        raw = params["gamma_c"] * x_tilde_1 * v - leak
+    else:  # swapping / least-squares: z = c phi + G0[h + approximation errors] (docs/c_hat.md)
+        l_n = jnp.stack([params["l"][m, n - 1] for m, n in enumerate(orders)])
+        phi = l_n * y.xi[:, 0]                       # G0[v], G0 = l_n G the unit-DC-gain observer filter
+        z = l_n * (x_tilde_1 + y.zeta[:, 0])         # G0[u] + G0[approximation errors]
+        if options.c_hat_law == "least-squares":     # theta = (c, d), regressor (phi, 1)
+            reg = jnp.stack([phi, jnp.ones_like(phi)], -1)
+            m2 = 1.0 + jnp.sum(reg**2, -1)
+            eps = (z - c_hat * phi - y.d_hat) / m2
+            Pr = jnp.einsum("nij,nj->ni", y.c_hat_P, reg)
+            raw = Pr[:, 0] * eps - leak
+            dd = Pr[:, 1] * eps
+            dP = -jnp.einsum("ni,nj->nij", Pr, Pr) / m2[:, None, None]
+        else:
+            raw = params["gamma_c"] * (z - c_hat * phi) * phi / (1.0 + phi**2) - leak
+    blocked = ((c_hat <= lo) & (raw < 0)) | ((c_hat >= hi) & (raw > 0))
+    return jnp.where(blocked, 0.0, raw), dd, dP
+
+
+def _observer_rhs(x_hat, y, c_hat_v, nn_terms, l):
+    x_tilde_1 = y - x_hat[0]
+    shifted = jnp.concatenate([x_hat[1:], jnp.zeros((1,))])
+    last = jnp.zeros_like(x_hat).at[-1].set(c_hat_v)
+    return shifted + l * x_tilde_1 + nn_terms + last
+
+
+def reference_vector_field(loop, t, y, params):
+    """The closed-loop vector field of ``loop`` (a ctrljax ClosedLoop) computed subsystem by subsystem."""
+    orders, options = loop.orders, loop.options
+    n_max = max(orders)
+    pad = lambda parts: jnp.stack([jnp.pad(p, (0, n_max - p.shape[0])) for p in parts])
+    yd, yd_dot = loop.reference(t, params)
+    sign = loop.initial_error_sign(params)
+    control = lambda tt, yy: control_law(tt, yy, params, orders, options, *loop.reference(tt, params), sign)
+
+    def rates(yy, terms):
+        xs = tuple(yy.x[m, :n] for m, n in enumerate(orders))
+        dxs, dz = loop.plant.dynamics(t, xs, yy.u, yy.z, params)
+        nn = observer_nn_terms(yy, params, orders)
+        c_eff = jnp.maximum(yy.c_hat, params["c_hat_min"])
+        dx_hat = pad([_observer_rhs(yy.x_hat[m, :n], yy.x[m, 0], c_eff[m] * terms.v[m], nn[m], params["l"][m, :n])
+                      for m, n in enumerate(orders)])
+        dc_hat, dd_hat, dP = c_hat_rate(yy, params, terms, orders, options)
+        if options.c_hat_law == "hf-energy":
+            v_hf2 = (terms.v - yy.v_lp) ** 2
+            dv_lp = params["omega_c"] * (terms.v - yy.v_lp)
+            d_energy = params["omega_c"] * (v_hf2 / (1.0 + v_hf2) - yy.hf_energy)
+        else:
+            dv_lp, d_energy = jnp.zeros_like(yy.v_lp), jnp.zeros_like(yy.hf_energy)
+        swap = options.c_hat_law in ("swapping", "least-squares")
+        dxi = pad([_observer_rhs(yy.xi[m, :n], 0.0, terms.v[m], 0.0, params["l"][m, :n]) * swap for m, n in enumerate(orders)])
+        dzeta = pad([_observer_rhs(yy.zeta[m, :n], 0.0, c_eff[m] * terms.v[m], 0.0, params["l"][m, :n]) * swap
+                     for m, n in enumerate(orders)])
+        mu, _ = performance_mu(t, params["mu0"], params["mu_inf"], params["a"])
+        e = terms.e
+        dcost = jnp.stack([e**2, jnp.abs(e), (e / mu) ** 2, terms.v**2], axis=1)
+        return type(yy)(x=pad(dxs), z=dz, x_hat=dx_hat, W=terms.W_dot, c_filter=terms.c_filter_dot, c_hat=dc_hat,
+                        xi=dxi, zeta=dzeta, d_hat=dd_hat, v_lp=dv_lp, hf_energy=d_energy, c_hat_P=dP,
+                        u=jnp.zeros_like(yy.u), v_mem=jnp.zeros_like(yy.v_mem), cost=dcost)
+
+    if options.hysteresis == "rate":
+        terms, tangent = jax.linearize(control, t, y)
+        dy = rates(y, terms)
+        v_dot = tangent(jnp.ones_like(t), dy).v
+        dy = eqx.tree_at(lambda s: s.u, dy, backlash_rate(terms.v, v_dot, y.u, params["rho"], params["c"], params["D"]))
+    else:
+        terms = control(t, y)
+        u = backlash_from_memory(terms.v, y.v_mem, y.u, params["rho"], params["c"], params["D"])
+        dy = rates(eqx.tree_at(lambda s: s.u, y, u), terms)
+    frozen = loop.infeasible_start(params)
+    return jax.tree_util.tree_map(lambda a: jnp.where(frozen, 0.0, a), dy)
