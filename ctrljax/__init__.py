@@ -19,13 +19,13 @@ except PackageNotFoundError:  # a source tree that was never installed
 #: public name -> module that defines it
 _EXPORTS = {
     "rbf_basis": "basis",
-    "ClosedLoop": "closed_loop", "MemoryRefresh": "closed_loop", "State": "closed_loop",
+    "ClosedLoop": "closed_loop", "MemoryRefresh": "closed_loop", "State": "closed_loop", "StateLayout": "closed_loop",
     "Config": "config", "load_config": "config", "param_table": "config",
     "ControlTerms": "controller", "control_law": "controller",
     "EXAMPLES": "examples", "Example": "examples", "get_example": "examples", "register_example": "examples",
     "FeasibilityReport": "feasibility", "reference_feasibility": "feasibility",
     "error_transform": "funnel", "funnel_bounds": "funnel", "performance_mu": "funnel",
-    "gain_C": "gain", "gain_C_d": "gain", "gain_C_f": "gain", "gain_C_h_plus": "gain",
+    "gain_C": "gain", "gain_C_d": "gain", "gain_C_f": "gain", "gain_C_h_plus": "gain", "gain_C_f_h": "gain",
     "backlash_closed_form": "hysteresis", "backlash_from_memory": "hysteresis", "backlash_rate": "hysteresis",
     "is_hurwitz": "observer", "lyapunov_P": "observer", "observer_matrix": "observer",
     "Options": "params", "ParameterError": "params",

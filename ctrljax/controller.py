@@ -49,7 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .funnel import error_transform
-from .gain import gain_C_f, gain_C_h_plus
+from .gain import gain_C_f_h
 from .observer import lyapunov_P
 
 __all__ = ["ControlTerms", "control_law", "c_hat_rate", "observer_nn_terms", "step_masks"]
@@ -75,9 +75,12 @@ def step_masks(orders, n_max):
 
 def _cumulative_rbf(x, exists, centres, width):
     """S(x_bar_j) for every (m, j) at once, (N, n_max, p): x_bar_j = (x_1..x_j) of subsystem m and
-    scalar centres, so ||x_bar_j - c_q (1..1)||^2 is a cumulative sum over j (Section 2.2)."""
+    scalar centres, so ||x_bar_j - c_q (1..1)||^2 is a running sum over j (Section 2.2)."""
     d2 = jnp.where(exists[..., None], (x[..., None] - centres) ** 2, 0.0)
-    return jnp.exp(-jnp.cumsum(d2, axis=1) / width**2)
+    running = [d2[:, 0]]
+    for j in range(1, x.shape[1]):
+        running.append(running[-1] + d2[:, j])
+    return jnp.exp(-jnp.stack(running, axis=1) / width**2)
 
 
 def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTerms:
@@ -105,8 +108,7 @@ def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTe
         s1, g, phi, F_phi_dot, F = e, jnp.ones_like(e), jnp.ones_like(e), jnp.zeros_like(e), jnp.zeros_like(e)
 
     s = jnp.where(exists, jnp.where(first, s1[:, None], x_hat - c_f), 0.0)   # s_1 (22); s_j = x_hat_j - c_j
-    Cf = gain_C_f(s, o, m_bar, kind)
-    Ch = gain_C_h_plus(s, o, m_bar, kind)
+    Cf, Ch = gain_C_f_h(s, o, m_bar, kind)
     S = _cumulative_rbf(x_hat, exists, params["rbf_centres"], params["rbf_width"])
     nn = jnp.einsum("mjp,mjp->mj", W, S)                                    # W_j^T S(x_hat_bar_j)
     g_col = jnp.where(first, g[:, None], 1.0)                                # g divides step 1 and X_2

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-__all__ = ["gain_C", "gain_C_d", "gain_C_f", "gain_C_h_plus", "GAIN_KINDS"]
+__all__ = ["gain_C", "gain_C_d", "gain_C_f", "gain_C_h_plus", "gain_C_f_h", "GAIN_KINDS"]
 
 GAIN_KINDS = ("nonlinear", "linear")
 
@@ -63,3 +63,12 @@ def gain_C_h_plus(i, o, m_bar, kind: str = "nonlinear"):
     inside = jnp.abs(i) <= m_bar
     i_safe = jnp.where(inside, 1.0, i)
     return jnp.where(inside, 2.0, gain_C_f(i_safe, o, m_bar, kind) / i_safe)
+
+
+def gain_C_f_h(i, o, m_bar, kind: str = "nonlinear"):
+    """(C_f(i), C_h+(i)) sharing one evaluation of C_f, (19)-(21)."""
+    if kind == "linear":
+        return 2.0 * i, 2.0 * jnp.ones_like(i)
+    inside = jnp.abs(i) <= m_bar
+    Cf = gain_C_f(i, o, m_bar, kind)
+    return Cf, jnp.where(inside, 2.0, Cf / jnp.where(inside, 1.0, i))

@@ -17,7 +17,11 @@ the cost states' own error control). The control v is a high-gain function of e
 (max|v| / max|e| = 88 here, measured: V_GAIN = 100), so |delta v| <= V_GAIN E_TOL and the
 v-derived metrics get: max|v| -> V_GAIN E_TOL, max|u| (u ~ c v) -> c V_GAIN E_TOL,
 int v^2 -> 2 sqrt(t1 int v^2) V_GAIN E_TOL (Cauchy-Schwarz), TV/s of v -> 2 (grid points in
-the window) V_GAIN E_TOL / window (each plus 10 rtol relative). A wrong row, a wrong padding or
+the window) V_GAIN E_TOL / window (each plus 10 rtol relative). The last step's states are driven
+by v: dx_2/dt = u + f with u ~ c v (1) and dx_hat_2/dt = c_hat v + ... (7), so x_2 - x_hat_2 of each
+solution can be off by (c + c_hat) V_GAIN E_TOL t1 (c_hat = c here), and observer_error_rms of
+step 2 gets E_TOL plus twice that (measured on run 5 against Dopri8 at rtol 1e-10: the rtol-1e-6
+solutions are off by 2.7e-5 to 1.8e-4, the bound is 3.0e-4 each). A wrong row, a wrong padding or
 a lost parameter changes the results by 1e-3 or more.
 """
 
@@ -79,8 +83,10 @@ def assert_same_dataset(a, b):
 
 def tolerance(name, want, iae):
     """(rtol, atol) for comparing two solutions of the same run, see the module docstring."""
-    if name in ("e", "y", "final_abs_e", "observer_error_rms", "t_end"):
+    if name in ("e", "y", "final_abs_e", "t_end"):
         return 0.0, E_TOL
+    if name == "observer_error_rms":  # (run, output, step): the last step's x_hat_n is driven by c_hat v (7)
+        return 0.0, np.array([E_TOL, E_TOL + 2 * (C_HYST + ORACLE["c_hat0"]) * V_GAIN * E_TOL * T1])
     if name == "max_funnel_ratio":
         return 0.0, E_TOL / MU_MIN
     if name == "IAE":
