@@ -130,15 +130,12 @@ def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=Non
 
 
 @eqx.filter_jit
-def _solve_jit(loop, params, ts):
-    return solve_closed_loop(loop, params, ts)
-
-
-@eqx.filter_jit
-def _signals_and_metrics(loop: ClosedLoop, params, raw: RawSolution):
-    """Controller signals on the save grid and the run's metrics (ctrljax.metrics)."""
+def _solve_jit(loop: ClosedLoop, params, ts):
+    """The solve, the controller signals on the save grid and the run's metrics (ctrljax.metrics),
+    in one compiled function."""
+    raw = solve_closed_loop(loop, params, ts)
     sig = signals(loop, params, raw.ts, raw.ys)
-    return sig, run_metrics(loop, params, raw, sig)
+    return raw, sig, run_metrics(loop, params, raw, sig)
 
 
 @dataclass
@@ -280,12 +277,11 @@ def simulate(
     params = {k: jnp.asarray(v) for k, v in cfg.params.items()}
     ts = jnp.linspace(0.0, cfg.options.t1, cfg.options.n_save)
     start = time.perf_counter()
-    raw = _solve_jit(loop, params, ts)
-    raw = jax.block_until_ready(raw)
+    raw, sig, run = jax.block_until_ready(_solve_jit(loop, params, ts))
     wall = time.perf_counter() - start
     status = STATUS_NAMES[int(raw.status)]
     t_end = float(raw.t_end)
-    sig, run = jax.tree_util.tree_map(np.asarray, _signals_and_metrics(loop, params, raw))
+    sig, run = jax.tree_util.tree_map(np.asarray, (sig, run))
     ys = jax.tree_util.tree_map(np.asarray, raw.ys)
     valid = np.asarray(valid_rows(ts, raw.t_end, status == "infeasible_start"))
 
