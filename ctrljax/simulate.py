@@ -74,12 +74,15 @@ def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=Non
     needs JAX's x64 mode (on by default, README "Float64")."""
     require_float64("solve_closed_loop")
     opt = loop.options
+    params = loop.prepare(params)
     y0 = loop.initial_state(params)
+    layout = loop.layout(y0)
+    unpack = lambda z, args: layout.unpack(z, args[1])
     event = diffrax.Event(
         (
-            lambda t, y, args, **kw: loop.funnel_margin(t, y, args),
-            lambda t, y, args, **kw: loop.blown_up(t, y, args),
-            lambda t, y, args, **kw: loop.diverged(t, y, args),
+            lambda t, z, args, **kw: loop.funnel_margin(t, unpack(z, args), args[0]),
+            lambda t, z, args, **kw: loop.blown_up(t, unpack(z, args), args[0]),
+            lambda t, z, args, **kw: loop.diverged(t, unpack(z, args), args[0]),
         )
     )
     solver = make_solver(opt.solver)
@@ -90,15 +93,16 @@ def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=Non
             kind = "lax" if isinstance(adjoint, diffrax.ForwardMode) else "bounded"
             solver = eqx.tree_at(lambda s: s.scan_kind, solver, kind, is_leaf=lambda x: x is None)
         solver = MemoryRefresh(solver, loop)
+    # one flat array of the active leaves is the solver's state; the saved states are full States
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(loop.vector_field),
+        diffrax.ODETerm(loop.flat_vector_field),
         solver,
         t0=0.0,
         t1=ts[-1],
         dt0=opt.dt0,
-        y0=y0,
-        args=params,
-        saveat=diffrax.SaveAt(ts=ts, t1=True),
+        y0=layout.pack(y0),
+        args=(params, y0, layout),
+        saveat=diffrax.SaveAt(ts=ts, t1=True, fn=lambda t, z, args: unpack(z, args)),
         stepsize_controller=diffrax.PIDController(rtol=opt.rtol, atol=opt.atol),
         max_steps=opt.max_steps,
         event=event,
@@ -126,15 +130,12 @@ def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=Non
 
 
 @eqx.filter_jit
-def _solve_jit(loop, params, ts):
-    return solve_closed_loop(loop, params, ts)
-
-
-@eqx.filter_jit
-def _signals_and_metrics(loop: ClosedLoop, params, raw: RawSolution):
-    """Controller signals on the save grid and the run's metrics (ctrljax.metrics)."""
+def _solve_jit(loop: ClosedLoop, params, ts):
+    """The solve, the controller signals on the save grid and the run's metrics (ctrljax.metrics),
+    in one compiled function."""
+    raw = solve_closed_loop(loop, params, ts)
     sig = signals(loop, params, raw.ts, raw.ys)
-    return sig, run_metrics(loop, params, raw, sig)
+    return raw, sig, run_metrics(loop, params, raw, sig)
 
 
 @dataclass
@@ -276,12 +277,11 @@ def simulate(
     params = {k: jnp.asarray(v) for k, v in cfg.params.items()}
     ts = jnp.linspace(0.0, cfg.options.t1, cfg.options.n_save)
     start = time.perf_counter()
-    raw = _solve_jit(loop, params, ts)
-    raw = jax.block_until_ready(raw)
+    raw, sig, run = jax.block_until_ready(_solve_jit(loop, params, ts))
     wall = time.perf_counter() - start
     status = STATUS_NAMES[int(raw.status)]
     t_end = float(raw.t_end)
-    sig, run = jax.tree_util.tree_map(np.asarray, _signals_and_metrics(loop, params, raw))
+    sig, run = jax.tree_util.tree_map(np.asarray, (sig, run))
     ys = jax.tree_util.tree_map(np.asarray, raw.ys)
     valid = np.asarray(valid_rows(ts, raw.t_end, status == "infeasible_start"))
 
