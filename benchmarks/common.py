@@ -11,7 +11,6 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.flatten_util import ravel_pytree
 
 import ctrljax
 
@@ -39,6 +38,15 @@ class Workload:
     ts: jax.Array
     z0: np.ndarray
     unravel: Callable
+    args: tuple = ()      # (prepared params, y0, StateLayout): the solver's own flat vector field arguments
+
+    @property
+    def layout(self):
+        return self.args[2]
+
+    def ravel(self, ys) -> np.ndarray:
+        """States with a leading time axis -> (T, n) on the flat layout (the active leaves)."""
+        return np.asarray(jax.vmap(self.layout.pack)(ys))
 
     @property
     def rtol(self) -> float:
@@ -64,9 +72,12 @@ def make_workload(example: str, horizon: float, n_save: int | None = None, **opt
     loop = ctrljax.make_loop(cfg)
     params = {k: jnp.asarray(v) for k, v in cfg.params.items()}
     ts = jnp.linspace(0.0, cfg.options.t1, cfg.options.n_save)
-    y0 = loop.initial_state(params)
-    z0, unravel = ravel_pytree(y0)
-    return Workload(example, float(horizon), cfg, loop, params, ts, np.asarray(z0), unravel)
+    prepared = loop.prepare(params)
+    y0 = loop.initial_state(prepared)
+    layout = loop.layout(y0)  # the solver's flat state: the leaves the options integrate
+    unravel = lambda z: layout.unpack(jnp.asarray(z), y0)
+    return Workload(example, float(horizon), cfg, loop, params, ts, np.asarray(layout.pack(y0)), unravel,
+                    (prepared, y0, layout))
 
 
 _FLAT_CACHE: dict = {}
@@ -77,17 +88,16 @@ def workload_key(w: Workload):
 
 
 def flat_vector_field(w: Workload):
-    """Jitted ``f(t, z) -> dz`` on the raveled state: what a user without ctrljax would hand to
-    solve_ivp. Params are baked in as constants (the fastest way to call it from Python).
+    """Jitted ``f(t, z) -> dz`` on the flat state (``ClosedLoop.flat_vector_field``, the function
+    ctrljax's solver integrates): what a user without ctrljax would hand to solve_ivp. Params are baked in as constants (the fastest way to call it from Python).
     Cached per workload so that every Python contender shares one compiled function."""
     key = workload_key(w)
     if key in _FLAT_CACHE:
         return _FLAT_CACHE[key]
-    loop, unravel = w.loop, w.unravel
-    params = w.params
+    loop, args = w.loop, w.args
 
     def f(t, z):
-        return ravel_pytree(loop.vector_field(jnp.asarray(t, dtype=jnp.float64), unravel(z), params))[0]
+        return loop.flat_vector_field(jnp.asarray(t, dtype=jnp.float64), z, args)
 
     jf = jax.jit(f)
     if jax.default_backend() != "cpu":

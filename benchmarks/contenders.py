@@ -20,7 +20,6 @@ import warnings
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.flatten_util import ravel_pytree
 from scipy.integrate import solve_ivp
 
 import ctrljax
@@ -31,9 +30,9 @@ __all__ = ["ScipyContender", "ControlContender", "CtrljaxSingle", "ravel_traject
            "NumbaCVODE", "numba_contenders", "numba_peer"]
 
 
-def ravel_trajectory(ys) -> np.ndarray:
-    """State PyTree with a leading time axis -> (T, n) numpy array (same order as ravel_pytree)."""
-    return np.asarray(jax.vmap(lambda y: ravel_pytree(y)[0])(ys))
+def ravel_trajectory(ys, w: Workload) -> np.ndarray:
+    """States with a leading time axis -> (T, n) numpy array on the workload's flat layout."""
+    return w.ravel(ys)
 
 
 class _Counted:
@@ -145,7 +144,7 @@ class CtrljaxSingle:
     def run(self):
         raw = self.raw()
         status = ctrljax.STATUS_NAMES[int(raw.status)]
-        return ravel_trajectory(raw.ys), {"steps": int(raw.num_steps), "status": status}
+        return ravel_trajectory(raw.ys, self.w), {"steps": int(raw.num_steps), "status": status}
 
 
 # ---------------------------------------------------------------------------------------------

@@ -555,13 +555,8 @@ def ctrljax_leaf_indices(w) -> dict[str, np.ndarray]:
 
     n = int(np.asarray(w.z0).size)
     marked = w.unravel(jnp.arange(n, dtype=jnp.float64))
-    out = {}
-    for f in dataclasses.fields(marked):
-        leaf = getattr(marked, f.name, None)
-        if leaf is None or not hasattr(leaf, "shape"):
-            continue
-        out[f.name] = np.asarray(leaf).astype(np.int64)
-    return out
+    # only the leaves on the flat layout carry indices (the others are the run's constants)
+    return {name: np.asarray(getattr(marked, name)).astype(np.int64) for name in w.layout.names}
 
 
 def filters_integrated(w) -> bool:
@@ -684,7 +679,7 @@ class NumbaPeer:
             offsets[name] = off
             off += sel.size
         self.n = off
-        self.n_norm = int(np.asarray(w.z0).size)  # diffrax's RMS runs over ctrljax's whole state
+        self.n_norm = int(np.asarray(w.z0).size)  # diffrax's RMS runs over ctrljax's flat state (its active leaves)
         # ---- parameter arrays
         yd0 = np.array([_reference(EXAMPLE_CODES[w.name], m, 0.0, float(p["ref_scale"]))[0] for m in range(N)])
         e0 = p["x0"][:, 0] - yd0
@@ -732,7 +727,14 @@ class NumbaPeer:
     def from_ctrljax_flat(self, zc: np.ndarray) -> np.ndarray:
         """ctrljax's raveled state (..., n_ctrljax) -> numba state (..., n)."""
         zc = np.asarray(zc, dtype=np.float64)
-        return np.concatenate([zc[..., self.cidx[name].ravel()[sel]] for name, sel, _ in self.layout], axis=-1)
+        template = self.w.args[1]  # leaves ctrljax keeps constant (off its flat layout) come from y0
+
+        def part(name, sel):
+            if name in self.cidx:
+                return zc[..., self.cidx[name].ravel()[sel]]
+            return np.broadcast_to(np.ravel(np.asarray(getattr(template, name)))[sel], zc.shape[:-1] + (sel.size,))
+
+        return np.concatenate([part(name, sel) for name, sel, _ in self.layout], axis=-1)
 
     def derivative_by_name(self, dz: np.ndarray) -> dict[str, np.ndarray]:
         """numba derivative -> {leaf name: array of ctrljax's leaf shape}; every leaf of ctrljax's
@@ -740,6 +742,10 @@ class NumbaPeer:
         dz = np.asarray(dz, dtype=np.float64)
         out = {name: np.zeros(idx.shape) for name, idx in self.cidx.items()}
         for name, sel, off in self.layout:
+            if name not in out:  # constant in ctrljax (off its flat layout): must be constant here too
+                if np.any(dz[off: off + sel.size] != 0):
+                    raise AssertionError(f"the peer moves {name}, which ctrljax holds constant")
+                continue
             flat = out[name].reshape(-1)
             flat[sel] = dz[off: off + sel.size]
         return out
@@ -751,7 +757,8 @@ class NumbaPeer:
         base = np.asarray(self.w.z0 if base is None else base, dtype=np.float64)
         out = np.broadcast_to(base, (Z.shape[0], base.size)).copy()
         for name, sel, off in self.layout:
-            out[:, self.cidx[name].ravel()[sel]] = Z[:, off: off + sel.size]
+            if name in self.cidx:
+                out[:, self.cidx[name].ravel()[sel]] = Z[:, off: off + sel.size]
         return out
 
     # ---- right-hand sides -------------------------------------------------------------------------
@@ -838,7 +845,7 @@ def check_states(w, peer: NumbaPeer | None = None, solve_times=(0.05, 0.3)):
         horizon = max(solve_times)
         ws = make_workload(w.name, horizon, n_save=int(round(horizon / 0.05)) + 1)
         raw = jax.jit(lambda p: ctrljax.solve_closed_loop(ws.loop, p, ws.ts))(ws.params)
-        Y = ravel_trajectory(raw.ys)
+        Y = ravel_trajectory(raw.ys, w)
         tsv = np.asarray(ws.ts)
         for tt in solve_times:
             i = int(np.argmin(np.abs(tsv - tt)))
@@ -859,7 +866,10 @@ def check_states(w, peer: NumbaPeer | None = None, solve_times=(0.05, 0.3)):
         z[idx["x"].ravel()] = x.ravel()
         ch = {"high": p["c_hat_max"] * 1.5, "low": p["c_hat_min"] * 0.5, "tie": p["c_hat_min"],
               "mid": 0.5 * (p["c_hat_min"] + p["c_hat_max"])}[chat]
-        z[idx["c_hat"].ravel()] = ch
+        if "c_hat" in idx:  # under the fixed law c_hat is a constant of the run, off the flat state
+            z[idx["c_hat"].ravel()] = ch
+        else:
+            label = label.split(", c_hat")[0] + " (c_hat fixed)"
         if "hf_energy" in idx:  # above the dead zone: the hf-energy law drives c_hat up (where not blocked)
             z[idx["hf_energy"].ravel()] = p["kappa_c"] + 0.2
         states.append((label, base_t, z))

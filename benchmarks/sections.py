@@ -74,14 +74,16 @@ def vector_field_cost(w: Workload, peak_gflops: float, n_evals: int = 2000, lane
     transcendentals = float(ca.get("transcendentals", 0.0))
     hlo_ops = sum(1 for line in jax.jit(f).lower(0.0, w.z0).as_text().splitlines() if " = " in line)
     counts = hlo_counts(compiled.as_text())
-    loop, unravel = w.loop, w.unravel
+    loop, layout = w.loop, w.layout
 
     def chain(params, z0):
         # each evaluation feeds the next (tiny Euler step), so nothing can be hoisted or skipped
+        prepared = loop.prepare(params)
+        args = (prepared, loop.initial_state(prepared), layout)
+
         def body(i, z):
             t = i.astype(jnp.float64) * 1e-6
-            dz = jax.flatten_util.ravel_pytree(loop.vector_field(t, unravel(z), params))[0]
-            return z + 1e-9 * dz
+            return z + 1e-9 * loop.flat_vector_field(t, z, args)
 
         return jax.lax.fori_loop(0, n_evals, body, z0)
 
@@ -98,7 +100,7 @@ def vector_field_cost(w: Workload, peak_gflops: float, n_evals: int = 2000, lane
     def lanes(zb):
         def body(i, zz):
             t = i.astype(jnp.float64) * 1e-6
-            dz = jax.vmap(lambda z: jax.flatten_util.ravel_pytree(loop.vector_field(t, unravel(z), w.params))[0])(zz)
+            dz = jax.vmap(lambda z: loop.flat_vector_field(t, z, w.args))(zz)
             return zz + 1e-9 * dz
 
         return jax.lax.fori_loop(0, lane_evals, body, zb)
@@ -439,7 +441,7 @@ def solver_study(example: str, horizon: float, solvers, rtols, max_steps: int = 
     t0 = time.perf_counter()
     ys, n, _, ok = jax.block_until_ready(ref_fn(w.params, 1e-12, 1e-14))
     out["reference"] = {"solver": "dopri8", "rtol": 1e-12, "atol": 1e-14, "steps": int(n), "ok": bool(ok), "compile_plus_run_s": time.perf_counter() - t0}
-    ref = ravel_trajectory(ys)
+    ref = ravel_trajectory(ys, w)
     scale = np.max(np.abs(ref), axis=0, keepdims=True) + 1e-8
     ref_ys = jax.tree_util.tree_map(np.asarray, ys)
     for name in solvers:
@@ -457,7 +459,7 @@ def solver_study(example: str, horizon: float, solvers, rtols, max_steps: int = 
                 _, best, _ = best_of(compiled, 2, w.params, rtol, atol)
             else:
                 best = first
-            y = ravel_trajectory(ys)
+            y = ravel_trajectory(ys, w)
             err = float(np.nanmax(np.abs(y - ref) / scale)) if bool(ok) else float("nan")
             fields = _field_errors(ys, ref_ys) if bool(ok) else {}
             row = {"solver": name, "rtol": rtol, "atol": atol, "steps": int(n), "rejected": int(nrej), "ok": bool(ok),

@@ -88,10 +88,12 @@ def test_mapping_by_leaf_name(ex1):
     assert set(d) == set(peer.cidx)
     for name, idx in peer.cidx.items():
         assert d[name].shape == idx.shape
-    assert np.all(d["d_hat"] == 0) and np.all(d["c_hat_P"] == 0) and np.all(d["v_mem"] == 0)
+    # the leaves constant under these options are off ctrljax's flat layout, and so off the peer's
+    assert not {"d_hat", "c_hat_P", "v_mem", "xi", "zeta"} & set(peer.cidx)
+    assert not {"d_hat", "c_hat_P", "v_mem", "xi", "zeta"} & {name for name, _, _ in peer.layout}
     assert np.all(d["c_filter"][:, 0] == 0)  # column 1 of the DSC filters is unused
     # leaves are filled in the peer's order, each exactly once
-    got = np.concatenate([d[name].ravel()[sel] for name, sel, _ in peer.layout])
+    got = np.concatenate([d[name].ravel()[sel] for name, sel, _ in peer.layout if name in d])
     np.testing.assert_array_equal(got, np.arange(peer.n, dtype=float) + 1.0)
 
 
