@@ -14,6 +14,9 @@ does not depend on which lanes share its chunk) evaluates the waste of
   initial funnel ratio max_m |e_m(0)| / mu0 (a run that starts near the funnel edge is stiff);
 - chunks formed after sorting by the measured counts (the best any ordering can do),
 
+- re-batching (estimated, not implemented): a first pass with max_steps = 2x the median count,
+  the runs that need more restarted together in a second pass (:func:`two_pass`),
+
 each for chunks of 8, 16, 32 (the ready config's) and ``--chunk`` runs.
 
 Writes ``benchmarks/results/lockstep.json``.
@@ -49,6 +52,20 @@ def waste(steps: np.ndarray, chunk: int, order=None) -> dict:
         useful += c.sum()
         cost += chunk * lanes.max()
     return {"waste": 1.0 - useful / cost, "per_chunk": per, "speedup_if_no_waste": cost / useful}
+
+
+def two_pass(steps: np.ndarray, chunk: int, budget: float) -> dict:
+    """Cost of re-batching (not implemented in ``ctrljax.sweep``; estimated from the measured counts):
+    every chunk runs with max_steps = ``budget``; the runs that need more start again from t = 0 in a
+    second pass, batched together in chunks of ``chunk``. Cost in lane-steps, against the as-run cost."""
+    s = np.asarray(steps, dtype=float)
+    cost1 = sum(chunk * min(s[k:k + chunk].max(), budget) for k in range(0, len(s), chunk))
+    late = np.sort(s[s > budget])
+    cost2 = sum(chunk * late[k:k + chunk].max() for k in range(0, len(late), chunk))
+    as_run = sum(chunk * s[k:k + chunk].max() for k in range(0, len(s), chunk))
+    return {"budget_steps": float(budget), "runs_in_second_pass": int(late.size), "cost_lane_steps": float(cost1 + cost2),
+            "as_run_lane_steps": float(as_run), "speedup_vs_as_run": float(as_run / (cost1 + cost2)),
+            "waste": float(1.0 - s.sum() / (cost1 + cost2))}
 
 
 def main(argv=None) -> int:
@@ -99,6 +116,7 @@ def main(argv=None) -> int:
                 "as_run": waste(steps, k),
                 "sorted_by_initial_funnel_ratio": waste(steps, k, np.argsort(e0)),
                 "sorted_by_measured_steps": waste(steps, k, np.argsort(steps)),
+                "two_pass_budget_2x_median": two_pass(steps, k, 2.0 * float(np.median(steps))),
             }
             for k in sorted({8, 16, 32, a.chunk})
             if k <= len(steps)
@@ -108,7 +126,8 @@ def main(argv=None) -> int:
     atomic_write_text(a.out, json.dumps(res, indent=1))
     for chunk, rows in res["by_chunk"].items():
         for k, r in rows.items():
-            print(f"chunk {chunk}, {k}: waste {r['waste']:.1%} (x{r['speedup_if_no_waste']:.2f} if none)")
+            extra = f", x{r['speedup_vs_as_run']:.2f} vs as run" if "speedup_vs_as_run" in r else f" (x{r['speedup_if_no_waste']:.2f} if none)"
+            print(f"chunk {chunk}, {k}: waste {r['waste']:.1%}{extra}")
     print(f"steps {res['steps_quantiles']}, Spearman(steps, |e(0)|/mu0) = {spearman:.2f}; wrote {a.out} ({wall:.0f} s)")
     return 0
 
