@@ -228,7 +228,9 @@ def targets(res) -> list[dict]:
             out.append({"target": f"compile <= 20 s for a gradient ({k})", "value": v, "unit": "s", "met": v <= 20})
         for k in ("reverse_RecursiveCheckpointAdjoint", "forward_mode_ForwardMode"):
             v = g[k]["ratio_to_forward"]
-            out.append({"target": f"gradient ({k}) at most 5x a forward solve", "value": v, "unit": "x", "met": v <= 5})
+            finite = bool(np.isfinite(g[k].get("rel_diff_vs_fd", np.nan)))
+            out.append({"target": f"gradient ({k}) at most 5x a forward solve", "value": v, "unit": "x", "met": finite and v <= 5,
+                        "note": None if finite else "the gradient is not finite (NaN): not a gradient"})
     return out
 
 

@@ -10,9 +10,14 @@ README.md is replaced by the table NAME built from:
 - ``robustness-unknown-hysteresis``: benchmarks/results/robustness-unknown-hysteresis.json
   (``python sweeps/make_robustness_unknown_hysteresis.py --collect DIR`` after the sweep);
 - ``ci-timing``: benchmarks/results/ci-timing.json (``python scripts/ci_timing.py``);
-- ``dask-scale``: benchmarks/results/dask-scale.json (``python -m benchmarks.dask_scale``).
+- ``dask-scale``: benchmarks/results/dask-scale.json (``python -m benchmarks.dask_scale``);
+- ``bench-targets``: the quick benchmark run ``BENCH_QUICK`` (``make bench-quick``);
+- ``op-counts``: benchmarks/results/op-counts.json (``python -m benchmarks.op_counts``);
+- ``step-overhead``: benchmarks/results/step-overhead.json (``python -m benchmarks.step_overhead``);
+- ``lockstep``: benchmarks/results/lockstep.json (``python -m benchmarks.lockstep``).
 
-``--check`` exits 1 if the README is not what the result files say (nothing is written).
+The blocks may sit in README.md or benchmarks/README.md (``DOCUMENTS``).
+``--check`` exits 1 if a document is not what the result files say (nothing is written).
 """
 
 from __future__ import annotations
@@ -26,6 +31,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 README = ROOT / "README.md"
+DOCUMENTS = (README, ROOT / "benchmarks" / "README.md")
+#: the quick benchmark run the bench-targets block reports (rename when a newer run replaces it)
+BENCH_QUICK = "cpu-intel_r_xeon_r_processor-2c-2026-12-14.json"
 
 
 def _g(x, digits=3):
@@ -157,6 +165,64 @@ def dask_scale_table(doc) -> str:
     return "\n".join(lines)
 
 
+def bench_targets_table(doc) -> str:
+    m = doc["machine"]
+    lines = [f"`make bench-quick` on {m['cpu_model']} ({m['cpu_cores']} cores, load average at start "
+             f"{_pair(m.get('load_average_at_start') or [], 2)}), {doc['date']}, file `results/{BENCH_QUICK}`:", "",
+             "| target | measured | met |", "|---|---|---|"]
+    sys.path.insert(0, str(ROOT))
+    from benchmarks.run import targets  # the rules of the current tree, applied to the run's measurements
+
+    for t in targets(doc):
+        where = f" (batch {t['at_batch']})" if "at_batch" in t else ""
+        vs = f" vs {t['vs']}" if t.get("vs") else ""
+        note = f"; {t['note']}" if t.get("note") else ""
+        lines.append(f"| {t['target']} | {_g(t['value'])} {t.get('unit', '')}{where}{vs}{note} | {'met' if t['met'] else '**missed**'} |")
+    return "\n".join(lines)
+
+
+def op_counts_table(doc) -> str:
+    before, after = doc["before"], doc["after"]
+    lines = [f"Per evaluation of the flat vector field, parameters as constants (`python -m benchmarks.op_counts`; "
+             f"before: commit {before['commit']}, after: commit {after['commit']}):", "",
+             "| workload | StableHLO ops | arithmetic ops | XLA kernels (fusions) | FLOPs | state size |", "|---|---|---|---|---|---|"]
+    for k, a in after["rows"].items():
+        b = before["rows"][k]
+        cell = lambda q, digits=4: f"{_g(b[q], digits)} → {_g(a[q], digits)} ({b[q] / a[q]:.2g}x)"
+        lines.append(f"| {k} | {cell('stablehlo_ops')} | {cell('arithmetic_ops')} | {cell('fusions')} | "
+                     f"{_g(b['flops'], 4)} → {_g(a['flops'], 4)} | {b['state_size']} → {a['state_size']} |")
+    return "\n".join(lines)
+
+
+def step_overhead_table(doc) -> str:
+    u = doc["us_per_step"]
+    return "\n".join([
+        f"{doc['steps']:,} Dopri8 steps of {doc['stages']} evaluations, ex1-feasible rate form, state of {doc['state_size']} "
+        f"(`python -m benchmarks.step_overhead`, µs per step, best of 3):", "",
+        "| the 13 evaluations of a step ... | µs per step |", "|---|---|",
+        f"| in a plain `fori_loop` | {u['bare_loop']:.1f} |",
+        f"| in a hand-written RK step with a (13, n) stage buffer | {u['stage_buffer_loop']:.1f} |",
+        f"| in `diffeqsolve` (Dopri8, constant step) | {u['diffrax_fixed_step']:.1f} |",
+        f"| `diffeqsolve` of `-z + sin t` (diffrax's own work) | {u['diffrax_trivial_field']:.1f} |", "",
+        f"One evaluation costs {doc['us_per_evaluation_bare']:.2f} µs in the plain loop and "
+        f"{doc['us_per_evaluation_in_diffrax']:.2f} µs inside diffrax's stage loop ({doc['in_diffrax_over_bare']:.1f}x)."])
+
+
+def lockstep_table(doc) -> str:
+    q = doc["steps_quantiles"]
+    lines = [f"`{doc['config']}`, {doc['samples']} runs of {doc['t1_s']:g} s (`python -m benchmarks.lockstep`): steps per run "
+             f"min {q['0.0']:,.0f}, median {q['0.5']:,.0f}, 90 % {q['0.9']:,.0f}, max {q['1.0']:,.0f} "
+             f"({sum(s != 'ok' for s in doc['status'])} not ok); Spearman(steps, max|e(0)|/μ₀) = "
+             f"{doc['spearman_steps_vs_initial_funnel_ratio']:.2f}. Waste = 1 − Σ steps / (chunk × slowest lane), per chunking:", "",
+             "| chunk | as run | sorted by max\\|e(0)\\|/μ₀ | sorted by the measured steps (best possible order) | two passes, budget 2x median (estimate) |",
+             "|---|---|---|---|---|"]
+    for c, r in doc["by_chunk"].items():
+        tp = r["two_pass_budget_2x_median"]
+        lines.append(f"| {c} | {r['as_run']['waste']:.0%} | {r['sorted_by_initial_funnel_ratio']['waste']:.0%} | "
+                     f"{r['sorted_by_measured_steps']['waste']:.0%} | {tp['waste']:.0%} ({tp['speedup_vs_as_run']:.2f}x vs as run) |")
+    return "\n".join(lines)
+
+
 BUILDERS = {
     "ci-timing": ("ci-timing.json", ci_timing_line),
     "dask-scale": ("dask-scale.json", dask_scale_table),
@@ -167,6 +233,10 @@ BUILDERS = {
     "smoothness": ("smoothness-map.json", smoothness_table),
     "stiffness": ("stiffness-bound.json", stiffness_table),
     "robustness-unknown-hysteresis": ("robustness-unknown-hysteresis.json", robustness_table),
+    "bench-targets": (BENCH_QUICK, bench_targets_table),
+    "op-counts": ("op-counts.json", op_counts_table),
+    "step-overhead": ("step-overhead.json", step_overhead_table),
+    "lockstep": ("lockstep.json", lockstep_table),
 }
 
 
@@ -184,15 +254,20 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true")
     args = ap.parse_args(argv)
-    old = README.read_text()
-    new = render(old)
+    stale = []
+    for doc in DOCUMENTS:
+        old = doc.read_text()
+        new = render(old)
+        if new == old:
+            continue
+        stale.append(doc.relative_to(ROOT))
+        if not args.check:
+            tmp = doc.with_suffix(".md.tmp")
+            tmp.write_text(new)
+            tmp.replace(doc)
     if args.check:
-        return 0 if new == old else 1
-    if new != old:
-        tmp = README.with_suffix(".md.tmp")
-        tmp.write_text(new)
-        tmp.replace(README)
-    print("README.md tables up to date" if new == old else "README.md tables rewritten")
+        return 1 if stale else 0
+    print(f"tables rewritten in {', '.join(map(str, stale))}" if stale else "tables up to date")
     return 0
 
 

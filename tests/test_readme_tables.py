@@ -1,4 +1,5 @@
-"""The README's generated tables are what the committed result files say (scripts/readme_tables.py)."""
+"""The generated tables of README.md and benchmarks/README.md are what the committed result files say
+(scripts/readme_tables.py)."""
 
 import subprocess
 import sys
@@ -18,6 +19,6 @@ def test_every_generated_block_has_a_builder():
 
     import readme_tables
 
-    names = re.findall(r"<!-- BEGIN generated:([\w-]+)", (ROOT / "README.md").read_text())
+    names = [n for doc in readme_tables.DOCUMENTS for n in re.findall(r"<!-- BEGIN generated:([\w-]+)", doc.read_text())]
     assert names, "no generated blocks in README.md"
     assert set(names) <= set(readme_tables.BUILDERS), set(names) - set(readme_tables.BUILDERS)

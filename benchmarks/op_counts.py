@@ -1,0 +1,108 @@
+"""Ops per vector-field evaluation (issue 12): ``python -m benchmarks.op_counts [--label L]``.
+
+For ex1-feasible and ex2, each hysteresis formulation, counts on the flat vector field the solver
+integrates (parameters baked in as constants, as ``benchmarks.common.flat_vector_field`` does):
+
+- ``stablehlo_ops``: lines with `` = `` in the lowered StableHLO text (the issue's count);
+- ``arithmetic_ops``: the same without constants, broadcasts, reshapes, converts, slices,
+  concatenations and calls (the ops that compute, not the ones that move or name data);
+- ``fusions``: kernels in the optimized HLO's entry computation (what XLA's CPU runtime launches);
+- ``flops`` and ``transcendentals``: XLA's cost analysis.
+
+Works on this tree and on the tree before the vectorisation (commit be35277, where the state was a
+raveled PyTree): ``git worktree add /tmp/old be35277 && PYTHONPATH=/tmp/old python
+benchmarks/op_counts.py --label before`` run from this repository (as a script, so that ``ctrljax``
+is the old tree's). Results go to
+``benchmarks/results/op-counts.json`` under the label (default ``after``), with the commit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "benchmarks" / "results" / "op-counts.json"
+DATA_OPS = {"stablehlo.constant", "stablehlo.broadcast_in_dim", "stablehlo.reshape", "stablehlo.convert",
+            "stablehlo.slice", "stablehlo.concatenate", "call", "func.return", "stablehlo.return"}
+
+
+def flat_field(example: str, hysteresis: str):
+    """(f(t, z), z0) on the flat state of the installed ctrljax (the raveled State before issue 12)."""
+    import jax.numpy as jnp
+
+    import ctrljax
+
+    cfg = ctrljax.load_config(example).with_overrides([], hysteresis=hysteresis)
+    loop = ctrljax.make_loop(cfg)
+    params = {k: jnp.asarray(v) for k, v in cfg.params.items()}
+    if hasattr(loop, "flat_vector_field"):
+        prepared = loop.prepare(params)
+        y0 = loop.initial_state(prepared)
+        layout = loop.layout(y0)
+        return (lambda t, z: loop.flat_vector_field(t, z, (prepared, y0, layout))), layout.pack(y0)
+    from jax.flatten_util import ravel_pytree
+
+    y0 = loop.initial_state(params)
+    z0, unravel = ravel_pytree(y0)
+    return (lambda t, z: ravel_pytree(loop.vector_field(t, unravel(z), params))[0]), z0
+
+
+def counts(f, z0) -> dict:
+    import jax
+
+    lowered = jax.jit(f).lower(0.0, z0)
+    kinds = collections.Counter()
+    for line in lowered.as_text().splitlines():
+        m = re.search(r" = (\"?[\w.]+)", line)
+        if m:
+            kinds[m.group(1).strip('"')] += 1
+    compiled = lowered.compile()
+    text = compiled.as_text()
+    entry = text[text.index("\nENTRY"):]
+    entry = entry[:entry.index("\n}")]
+    ca = compiled.cost_analysis()
+    ca = ca[0] if isinstance(ca, list) else ca
+    return {
+        "stablehlo_ops": sum(kinds.values()),
+        "arithmetic_ops": sum(v for k, v in kinds.items() if k not in DATA_OPS),
+        "fusions": sum(1 for line in entry.splitlines() if " fusion(" in line),
+        "flops": float(ca.get("flops", float("nan"))),
+        "transcendentals": float(ca.get("transcendentals", 0.0)),
+        "state_size": int(z0.shape[0]),
+        "most_common": kinds.most_common(8),
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.op_counts", description=__doc__)
+    ap.add_argument("--label", default="after")
+    ap.add_argument("--out", type=Path, default=OUT)
+    a = ap.parse_args(argv)
+    import ctrljax
+
+    src = Path(ctrljax.__file__).resolve().parents[1]
+    commit = subprocess.run(["git", "-C", str(src), "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    dirty = bool(subprocess.run(["git", "-C", str(src), "status", "--porcelain", "ctrljax"], capture_output=True, text=True).stdout.strip())
+    rows = {}
+    for example in ("ex1-feasible", "ex2"):
+        for hysteresis in ("rate", "closed-form"):
+            rows[f"{example} / {hysteresis}"] = counts(*flat_field(example, hysteresis))
+            print(a.label, example, hysteresis, {k: v for k, v in rows[f"{example} / {hysteresis}"].items() if k != "most_common"}, flush=True)
+    doc = json.loads(a.out.read_text()) if a.out.exists() else {"doc": __doc__}
+    doc[a.label] = {"ctrljax_source": str(src), "commit": commit + ("+local changes" if dirty else ""), "rows": rows}
+    from ctrljax.io import atomic_write_text
+
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(a.out, json.dumps(doc, indent=1) + "\n")
+    print(f"wrote {a.out} [{a.label}]")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
