@@ -4,7 +4,8 @@ jax.config.update("jax_enable_x64", True)
 
 #: the longest test files (measured: `pytest --durations`), started first so that `make test`'s two
 #: workers (pytest-xdist, --dist loadfile, which hands out files in collection order) finish together
-LONGEST_FIRST = ("test_notebooks.py", "test_tune.py", "test_closed_loop.py", "test_benchmarks.py", "test_sweep_dask.py")
+LONGEST_FIRST = ("test_notebooks.py", "test_tune.py", "test_closed_loop.py", "test_benchmarks.py", "test_numba_peer.py",
+                 "test_sweep_dask.py", "test_vectorised.py")
 
 
 def pytest_collection_modifyitems(items):
