@@ -23,24 +23,7 @@ Printed readings kept selectable: ``step1_term="printed"`` uses C_f(s_1)/((1-F)^
 (E1); ``last_step="printed"`` flips the signs of every term but the gamma term in (57) (E2).
 LF-PPC: C(i) = i. LF-DSC: C(i) = i and no PPC (s_1 = e, phi = g = 1, no F dphi/dt term).
 
-c_hat laws (E4):
-  printed (59):  dc_hat/dt = -eps q c_hat ||P||^2 v^2 - a_c c_hat, projected to c_hat >= c_hat_min
-  output-error:  dc_hat/dt = Proj_[c_hat_min, c_hat_max]( gamma_c x_tilde_1 v - sigma_c (c_hat - c_hat0) )
-  swapping:      dc_hat/dt = Proj_[c_hat_min, c_hat_max]( gamma_c (z - c_hat phi) phi/(1 + phi^2) - sigma_c (c_hat - c_hat0) ),
-                 z = l_n (x_tilde_1 + zeta_1), phi = l_n xi_1, with the filters dxi/dt = A xi + e_n v and
-                 dzeta/dt = A zeta + e_n c_hat v (A of (7)), zeta_1(0) = -x_tilde_1(0): the normalised-gradient
-                 law of the swapping lemma (Ioannou & Sun, Robust Adaptive Control, ch. 4) on the regression
-                 z = c phi + G0[h + approximation errors], G0 = l_n/det(sI - A) of unit DC gain.
-  least-squares: the same regression with an offset, z = c phi + d: theta = (c_hat, d_hat),
-                 dtheta/dt = P (z - theta.r) r/m^2, dP/dt = -P r r^T P/m^2, r = (phi, 1), m^2 = 1 + |r|^2,
-                 P(0) = diag(gamma_c, gamma_d), c_hat projected.  Derivation and measurements: docs/c_hat.md.
-  hf-energy:     dc_hat/dt = Proj_[.., c_hat_max]( gamma_c c_hat max(E - kappa_c, 0) ), with
-                 dv_lp/dt = omega_c (v - v_lp), dE/dt = omega_c (q - E), q = v_hf^2/(1 + v_hf^2), v_hf = v - v_lp:
-                 c_hat grows (at most at the relative rate gamma_c) while the normalised energy E in [0, 1) of v
-                 above omega_c exceeds kappa_c, i.e. while the last step's loop gain c/c_hat makes the loop
-                 chatter; a dead zone as in lambda-tracking. It identifies nothing (docs/c_hat.md: c is not
-                 identifiable from x_tilde_1 in this observer structure).
-  fixed:         dc_hat/dt = 0
+The c_hat laws are ctrljax's own ``c_hat_rate`` (not vectorised; tests/test_c_hat_laws.py).
 v always divides by max(c_hat, c_hat_min).
 """
 
@@ -54,10 +37,10 @@ import jax.numpy as jnp
 import equinox as eqx
 
 from ctrljax.basis import rbf_basis
+from ctrljax.controller import c_hat_rate  # not vectorised: the same function (tests/test_c_hat_laws.py checks it)
 from ctrljax.funnel import error_transform, performance_mu
 from ctrljax.gain import gain_C_f, gain_C_h_plus
 from ctrljax.hysteresis import backlash_from_memory, backlash_rate
-from ctrljax.observer import lyapunov_P
 
 __all__ = ["control_law", "reference_vector_field"]
 
@@ -177,47 +160,6 @@ def observer_nn_terms(y, params, orders):
     X_hat = jnp.concatenate([y.x_hat[m, :n] for m, n in enumerate(orders)])
     S = rbf_basis(X_hat, params["rbf_centres"], params["rbf_width"])
     return [y.W[m, :n] @ S for m, n in enumerate(orders)]
-
-
-def c_hat_rate(y, params, terms: ControlTerms, orders, options):
-    """(d c_hat/dt, d d_hat/dt, d P/dt) under the chosen law (E4); d_hat and the covariance P belong
-    to the least-squares law and stay constant under the others (docs/c_hat.md)."""
-    c_hat, v = y.c_hat, terms.v
-    lo, hi = params["c_hat_min"], params["c_hat_max"]
-    zero = jnp.zeros_like(c_hat)
-    no_P = jnp.zeros_like(y.c_hat_P)
-    if options.c_hat_law == "fixed":
-        return zero, zero, no_P
-    if options.c_hat_law == "printed":  # (59)
-        P_norm2 = jnp.stack(
-            [jnp.linalg.norm(lyapunov_P(params["l"][m, :n], params["Q_scale"]), 2) ** 2 for m, n in enumerate(orders)]
-        )
-        raw = -params["eps"] * params["q"] * c_hat * P_norm2 * v**2 - params["a_c"] * c_hat
-        return jnp.where((c_hat <= lo) & (raw < 0), 0.0, raw), zero, no_P
-    if options.c_hat_law == "hf-energy":  # c_hat grows while v's normalised high-frequency energy exceeds kappa_c
-        raw = params["gamma_c"] * c_hat * jnp.maximum(y.hf_energy - params["kappa_c"], 0.0)
-        return jnp.where((c_hat >= hi) & (raw > 0), 0.0, raw), zero, no_P
-    x_tilde_1 = y.x[:, 0] - y.x_hat[:, 0]
-    leak = params["sigma_c"] * (c_hat - params["c_hat0"])
-    dd, dP = zero, no_P
-    if options.c_hat_law == "output-error":
-        raw = params["gamma_c"] * x_tilde_1 * v - leak
-    else:  # swapping / least-squares: z = c phi + G0[h + approximation errors] (docs/c_hat.md)
-        l_n = jnp.stack([params["l"][m, n - 1] for m, n in enumerate(orders)])
-        phi = l_n * y.xi[:, 0]                       # G0[v], G0 = l_n G the unit-DC-gain observer filter
-        z = l_n * (x_tilde_1 + y.zeta[:, 0])         # G0[u] + G0[approximation errors]
-        if options.c_hat_law == "least-squares":     # theta = (c, d), regressor (phi, 1)
-            reg = jnp.stack([phi, jnp.ones_like(phi)], -1)
-            m2 = 1.0 + jnp.sum(reg**2, -1)
-            eps = (z - c_hat * phi - y.d_hat) / m2
-            Pr = jnp.einsum("nij,nj->ni", y.c_hat_P, reg)
-            raw = Pr[:, 0] * eps - leak
-            dd = Pr[:, 1] * eps
-            dP = -jnp.einsum("ni,nj->nij", Pr, Pr) / m2[:, None, None]
-        else:
-            raw = params["gamma_c"] * (z - c_hat * phi) * phi / (1.0 + phi**2) - leak
-    blocked = ((c_hat <= lo) & (raw < 0)) | ((c_hat >= hi) & (raw > 0))
-    return jnp.where(blocked, 0.0, raw), dd, dP
 
 
 def _observer_rhs(x_hat, y, c_hat_v, nn_terms, l):
