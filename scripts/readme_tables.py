@@ -14,7 +14,8 @@ README.md is replaced by the table NAME built from:
 - ``bench-targets``: the quick benchmark run ``BENCH_QUICK`` (``make bench-quick``);
 - ``op-counts``: benchmarks/results/op-counts.json (``python -m benchmarks.op_counts``);
 - ``step-overhead``: benchmarks/results/step-overhead.json (``python -m benchmarks.step_overhead``);
-- ``lockstep``: benchmarks/results/lockstep.json (``python -m benchmarks.lockstep``).
+- ``lockstep``: benchmarks/results/lockstep.json (``python -m benchmarks.lockstep``);
+- ``cpu-threads``: benchmarks/results/cpu-threads.json (``python -m benchmarks.cpu_threads``).
 
 The blocks may sit in README.md or benchmarks/README.md (``DOCUMENTS``).
 ``--check`` exits 1 if a document is not what the result files say (nothing is written).
@@ -223,6 +224,21 @@ def lockstep_table(doc) -> str:
     return "\n".join(lines)
 
 
+def cpu_threads_table(doc) -> str:
+    nb = doc["numba_rk_loop_s"]
+    label = {"default": "default (all cores visible, one device)", "pinned": "pinned to one core (`taskset -c 0`)",
+             "devices": "one host device per core, batch sharded (`--devices`)"}
+    lines = [f"ex1-feasible, rate form, {doc['horizon_s']:g} s, warm, best of 3 (`python -m benchmarks.cpu_threads`, "
+             f"{doc['machine']['cpu_model']}, {doc['machine']['cpu_cores']} cores); numba RK loop {1e3 * nb:.1f} ms (one thread):", "",
+             f"| ctrljax | single run | cores | / numba, per core | vmapped batch of {doc['batch']}, per trajectory | cores | per trajectory per core vs numba |",
+             "|---|---|---|---|---|---|---|"]
+    for mode, r in doc["modes"].items():
+        lines.append(f"| {label.get(mode, mode)} | {1e3 * r['single_wall_s']:.0f} ms | {r['single_cores_used']:.2f} | "
+                     f"{r['single_per_core_over_numba']:.1f}x | {1e3 * r['batch_per_trajectory_s']:.1f} ms | {r['batch_cores_used']:.2f} | "
+                     f"{r['batch_per_trajectory_per_core_speedup_vs_numba']:.2f}x |")
+    return "\n".join(lines)
+
+
 BUILDERS = {
     "ci-timing": ("ci-timing.json", ci_timing_line),
     "dask-scale": ("dask-scale.json", dask_scale_table),
@@ -237,6 +253,7 @@ BUILDERS = {
     "op-counts": ("op-counts.json", op_counts_table),
     "step-overhead": ("step-overhead.json", step_overhead_table),
     "lockstep": ("lockstep.json", lockstep_table),
+    "cpu-threads": ("cpu-threads.json", cpu_threads_table),
 }
 
 
