@@ -30,7 +30,7 @@ MODES = {
     # CI: contenders on a very short horizon, a tiny vmapped batch; no gradients / solver study
     "smoke": dict(examples=["ex1-feasible"], horizon=0.05, batch_horizon=0.05, batches=[2], grad=False,
                   vf=False, solver_study=None, matmul_n=512, repeats=1, min_time=0.0),
-    # under 3 minutes: one example fully, the second for the contenders only
+    # several minutes on 2 cores (the JSON's total_seconds): one example fully, the second for the contenders only
     # (batch 256: the size at which the vmapped target of issue 12 is judged)
     "quick": dict(examples=["ex1-feasible", "ex2"], horizon=0.5, batch_horizon=0.5, batches=[8, 256], grad=True,
                   grad_horizon=0.5, vf=True,
@@ -138,7 +138,9 @@ def run(mode: str = "full", out_dir: Path = RESULTS, horizon: float | None = Non
     if cfg["vf"] and peak is not None:
         res["vector_field"] = _section(res, "vector_field", S.vector_field_cost, make_workload(ex, 0.1), peak["gflops"])
     if cfg["grad"]:
-        res["gradients"] = _section(res, "gradients", S.gradients, make_workload(ex, cfg["grad_horizon"]))
+        # the formulation the tuner differentiates (the default closed form (3)): reverse mode through
+        # the rate form (2) gives NaN (benchmarks/README.md, "Gradients")
+        res["gradients"] = _section(res, "gradients", S.gradients, make_workload(ex, cfg["grad_horizon"], hysteresis="closed-form"))
     if cfg["solver_study"]:
         ss = cfg["solver_study"]
         res["solver_study"] = _section(res, "solver_study", S.solver_study, ex, ss["horizon"], ss["solvers"], ss["rtols"])
