@@ -49,7 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .funnel import error_transform
-from .gain import gain_C_f_h
+from .gain import gain_C_f, gain_C_f_h
 from .observer import lyapunov_P
 
 __all__ = ["ControlTerms", "control_law", "c_hat_rate", "observer_nn_terms", "step_masks"]
@@ -108,32 +108,35 @@ def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTe
         s1, g, phi, F_phi_dot, F = e, jnp.ones_like(e), jnp.ones_like(e), jnp.zeros_like(e), jnp.zeros_like(e)
 
     s = jnp.where(exists, jnp.where(first, s1[:, None], x_hat - c_f), 0.0)   # s_1 (22); s_j = x_hat_j - c_j
-    Cf, Ch = gain_C_f_h(s, o, m_bar, kind)
+    # C_f at every step; C_h+ only at steps j >= 2, where X_j needs it (columns 1: below)
+    Cf1 = gain_C_f(s[:, 0], o, m_bar, kind)
+    Cf_hi, Ch_hi = gain_C_f_h(s[:, 1:], o, m_bar, kind)
+    Cf = jnp.concatenate([Cf1[:, None], Cf_hi], axis=1)
     S = _cumulative_rbf(x_hat, exists, params["rbf_centres"], params["rbf_width"])
     nn = jnp.einsum("mjp,mjp->mj", W, S)                                    # W_j^T S(x_hat_bar_j)
-    g_col = jnp.where(first, g[:, None], 1.0)                                # g divides step 1 and X_2
-    stab = -gamma * (Cf + s / mg)
-    # X_j = C_f(s_{j-1}) / (g^[j=2] C_h+(s_j)), j >= 2 (column 0 unused)
-    Cf_prev = jnp.concatenate([jnp.zeros_like(Cf[:, :1]), Cf[:, :-1]], axis=1)
-    X = jnp.where(first, 0.0, Cf_prev / (jnp.where(np.arange(n_max) == 1, g[:, None], 1.0) * Ch))
     # step 1, (29)
     step1_den = g if options.step1_term == "consistent" else g**2  # E1
-    B1 = (-gamma[:, 0] * (Cf[:, 0] * phi + g * s1 / mg[:, 0]) + F_phi_dot
-          - (2.0 + tau / 2.0) * Cf[:, 0] / step1_den - nn[:, 0] + yd_dot)
-    # steps 2..n: (39),(49) and the bracket of (57), all but dc_j/dt
-    rest = jnp.where(last, -0.5, -(1.0 + tau / 2.0)) * Cf - l * x_tilde_1 - nn - X
+    B1 = (-gamma[:, 0] * (Cf1 * phi + g * s1 / mg[:, 0]) + F_phi_dot
+          - (2.0 + tau / 2.0) * Cf1 / step1_den - nn[:, 0] + yd_dot)
+    # steps 2..n: (39),(49) and the bracket of (57), all but dc_j/dt;
+    # X_j = C_f(s_{j-1}) / (g^[j=2] C_h+(s_j))
+    second = np.arange(1, n_max) == 1
+    X = Cf[:, :-1] / (jnp.where(second, g[:, None], 1.0) * Ch_hi)
+    last_hi = last[:, 1:]
+    stab = -gamma[:, 1:] * (Cf_hi + s[:, 1:] / mg[:, 1:])
+    rest = jnp.where(last_hi, -0.5, -(1.0 + tau / 2.0)) * Cf_hi - l[:, 1:] * x_tilde_1 - nn[:, 1:] - X
     if options.last_step == "consistent":
-        B, c_sign = stab + rest, 1.0
+        B, c_sign = stab + rest, np.ones(last_hi.shape)
     else:  # E2: every term but the gamma term of (57) flipped, dc_n/dt included
-        B, c_sign = jnp.where(last, stab - rest, stab + rest), jnp.where(last, -1.0, 1.0)
-    B = jnp.where(first, B1[:, None], B)
-    alpha, c_dot = [B[:, 0]], [jnp.zeros_like(e)]
+        B, c_sign = jnp.where(last_hi, stab - rest, stab + rest), np.where(last_hi, -1.0, 1.0)
+    alpha, c_dot = [B1], [jnp.zeros_like(e)]
     for j in range(1, n_max):  # the DSC chain (32),(42),(52)
         c_dot.append((alpha[-1] - c_f[:, j]) / varpi[:, j])
-        alpha.append(B[:, j] + (c_sign if np.ndim(c_sign) == 0 else c_sign[:, j]) * c_dot[-1])
+        alpha.append(B[:, j - 1] + c_sign[:, j - 1] * c_dot[-1])
     alpha, c_dot = jnp.stack(alpha, axis=1), jnp.stack(c_dot, axis=1)
     c_dot = jnp.where(exists, c_dot, 0.0)
     bracket = jnp.sum(jnp.where(last, alpha, 0.0), axis=1)
+    g_col = jnp.where(first, g[:, None], 1.0)                                # g divides step 1's law (30)
     W_dot = jnp.where(exists[..., None], (delta * Cf / g_col)[..., None] * S - r[..., None] * W, 0.0)  # (30),(40),(50),(58)
     c_eff = jnp.maximum(y.c_hat, params["c_hat_min"])
     return ControlTerms(

@@ -5,7 +5,10 @@ Both evaluate the same expressions in float64; they differ only in the order of 
 (cumulative RBF distances, einsum), so they agree to a few hundred ulps of each leaf's scale:
 the tolerance is RTOL = 1e-12 relative to max(|leaf|, 1), where for the DSC filters dc_j/dt =
 (alpha_{j-1} - c_j)/varpi_j (a difference that cancels at t = 0, where c_j(0) = alpha_{j-1}(0)) the
-scale is that of its operands, max|c_j|/varpi_j."""
+scale is that of its operands, max|c_j|/varpi_j, and for the plant under the closed form (3) it
+is |du/dv| |v|: at y0 (u = 0, v = 252) the slope of H is D + rho |u - c v| = 1260, so the few hundred
+ulps by which two compiled programs' v differ (measured: 8.9e-12 under jit against the eager v_mem)
+move dx_2/dt by 1e-11."""
 
 import itertools
 
@@ -46,6 +49,14 @@ def _random_states(loop, params, n, seed):
     return out
 
 
+def _hysteresis_scale(loop, t, y, params):
+    """|du/dv| |v| of the closed form (3) at the memory point: u = H(v; v_mem, u_mem) has slope
+    D + rho |u_mem - c v_mem| there, which multiplies the rounding of v into dx_n/dt = b u + f."""
+    v = np.asarray(loop.control(t, y, params).v)
+    slope = np.asarray(params["D"]) + np.asarray(params["rho"]) * np.abs(np.asarray(y.u) - np.asarray(params["c"]) * np.asarray(y.v_mem))
+    return float(np.max(slope * np.abs(v)))
+
+
 def _check(loop, params, seed=0, n=3):
     vf = jax.jit(lambda t, y: loop.vector_field(t, y, params))
     ref = jax.jit(lambda t, y: reference_vector_field(loop, t, y, params))
@@ -58,6 +69,8 @@ def _check(loop, params, seed=0, n=3):
             scale = max(float(np.max(np.abs(r), initial=0.0)), 1.0)
             if name == "c_filter":
                 scale = max(scale, float(np.max(np.abs(y.c_filter)) / np.min(np.asarray(params["varpi"]))))
+            if name == "x" and loop.options.hysteresis == "closed-form":
+                scale = max(scale, _hysteresis_scale(loop, t, y, params))
             err = float(np.max(np.abs(x - r), initial=0.0)) / scale
             assert err <= RTOL, f"{name} at state {k}: relative difference {err:.3e}"
 
