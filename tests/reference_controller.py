@@ -2,26 +2,9 @@
 field (Python loops over m and j, as ctrljax computed them before the vectorised
 ``ctrljax.controller.control_law``). tests/test_vectorised.py checks the library against it.
 
-Observer-based adaptive NN dynamic-surface controller, eqs. (22)-(59).
-
-Consistent reading (README "Deviations from the printed paper", NOTES section 7), per subsystem m (index dropped),
-e = y - y_d, x_hat_bar_j = [x_hat_1..x_hat_j], x_tilde_1 = y - x_hat_1:
-
-  s_1 = F/(1-F) (22);   s_j = x_hat_j - c_j (j >= 2);   varpi_j dc_j/dt + c_j = alpha_{j-1}  (32),(42),(52)
-  alpha_1 = -gamma_1 (C_f(s_1) phi + g s_1/m_1) + F dphi/dt - (2 + tau/2) C_f(s_1)/g
-            - W_1^T S(x_hat_bar_1) + dy_d/dt                                                  (29)
-  dW_1/dt = delta_1 C_f(s_1) S(x_hat_bar_1)/g - r_1 W_1                                        (30)
-  alpha_j = -gamma_j (C_f(s_j) + s_j/m_j) - (1 + tau/2) C_f(s_j) + dc_j/dt - l_j x_tilde_1
-            - W_j^T S(x_hat_bar_j) - X_j                                                     (39),(49)
-  dW_j/dt = delta_j C_f(s_j) S(x_hat_bar_j) - r_j W_j                                          (40),(50)
-  X_2 = C_f(s_1)/(g C_h+(s_2)),  X_j = C_f(s_{j-1})/C_h+(s_j) (j >= 3)
-  v = (1/c_hat)[-gamma_n (C_f(s_n) + s_n/m_n) - C_f(s_n)/2 - l_n x_tilde_1 + dc_n/dt
-                - W_n^T S(x_hat_m) - X_n]                                                   (57)
-  dW_n/dt = delta_n C_f(s_n) S(x_hat_m) - r_n W_n                                              (58)
-
-Printed readings kept selectable: ``step1_term="printed"`` uses C_f(s_1)/((1-F)^4 phi^2) in (29)
-(E1); ``last_step="printed"`` flips the signs of every term but the gamma term in (57) (E2).
-LF-PPC: C(i) = i. LF-DSC: C(i) = i and no PPC (s_1 = e, phi = g = 1, no F dphi/dt term).
+The equations, with their numbers from the paper, are those of ``ctrljax/controller.py``'s docstring
+((22)-(58), the printed readings E1 and E2, LF-PPC and LF-DSC); this module evaluates them one
+subsystem and one step at a time.
 
 The c_hat laws are ctrljax's own ``c_hat_rate`` (not vectorised; tests/test_c_hat_laws.py).
 v always divides by max(c_hat, c_hat_min).
@@ -29,7 +12,6 @@ v always divides by max(c_hat, c_hat_min).
 
 from __future__ import annotations
 
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -37,23 +19,12 @@ import jax.numpy as jnp
 import equinox as eqx
 
 from ctrljax.basis import rbf_basis
-from ctrljax.controller import c_hat_rate  # not vectorised: the same function (tests/test_c_hat_laws.py checks it)
+from ctrljax.controller import ControlTerms, c_hat_rate  # the same result type; not vectorised: the same function (tests/test_c_hat_laws.py checks it)
 from ctrljax.funnel import error_transform, performance_mu
 from ctrljax.gain import gain_C_f, gain_C_h_plus
 from ctrljax.hysteresis import backlash_from_memory, backlash_rate
 
 __all__ = ["control_law", "reference_vector_field"]
-
-
-class ControlTerms(NamedTuple):  # noqa: D101 (as in ctrljax.controller)
-    v: jax.Array             # (N,) control signals (hysteresis inputs)
-    e: jax.Array             # (N,) tracking errors
-    F: jax.Array             # (N,) e/phi (0 for LF-DSC)
-    s: jax.Array             # (N, n_max) surfaces s_1..s_n
-    alpha: jax.Array         # (N, n_max) virtual controls alpha_1..alpha_{n-1} (column j-1)
-    c_filter_dot: jax.Array  # (N, n_max) dc_j/dt in column j-1 (j >= 2)
-    W_dot: jax.Array         # (N, n_max, p) NN adaptive laws (30),(40),(50),(58)
-    bracket: jax.Array       # (N,) the bracket of (57), v = bracket / c_hat
 
 
 def _subsystem(t, m, n, y, params, options, yd, yd_dot, e0_sign):
