@@ -12,14 +12,13 @@ v always divides by max(c_hat, c_hat_min).
 
 from __future__ import annotations
 
-
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-import equinox as eqx
-
 from ctrljax.basis import rbf_basis
-from ctrljax.controller import ControlTerms, c_hat_rate  # the same result type; not vectorised: the same function (tests/test_c_hat_laws.py checks it)
+# the library's result type, and its c_hat laws (not vectorised, checked by tests/test_c_hat_laws.py)
+from ctrljax.controller import ControlTerms, c_hat_rate
 from ctrljax.funnel import error_transform, performance_mu
 from ctrljax.gain import gain_C_f, gain_C_h_plus
 from ctrljax.hysteresis import backlash_from_memory, backlash_rate
