@@ -26,13 +26,8 @@ import ctrljax
 
 from .common import Stopwatch, Workload, flat_vector_field, workload_key
 
-__all__ = ["ScipyContender", "ControlContender", "CtrljaxSingle", "ravel_trajectory", "NumbaRK", "NumbaScipy",
+__all__ = ["ScipyContender", "ControlContender", "CtrljaxSingle", "NumbaRK", "NumbaScipy",
            "NumbaCVODE", "numba_contenders", "numba_peer"]
-
-
-def ravel_trajectory(ys, w: Workload) -> np.ndarray:
-    """States with a leading time axis -> (T, n) numpy array on the workload's flat layout."""
-    return w.ravel(ys)
 
 
 class _Counted:
@@ -144,7 +139,7 @@ class CtrljaxSingle:
     def run(self):
         raw = self.raw()
         status = ctrljax.STATUS_NAMES[int(raw.status)]
-        return ravel_trajectory(raw.ys, self.w), {"steps": int(raw.num_steps), "status": status}
+        return self.w.ravel(raw.ys), {"steps": int(raw.num_steps), "status": status}
 
 
 # ---------------------------------------------------------------------------------------------

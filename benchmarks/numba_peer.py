@@ -28,8 +28,8 @@ and **ex2** (the CE 150 helicopter (71) with its two LuGre bristle states). Any 
   loop uses the cached array form.
 - State: ctrljax's ``State`` leaves that the options integrate, by **leaf name**
   (``LEAF_ORDER``): x, z, x_hat, W, c_filter (columns 2..n only; column 1 is unused and constant),
-  c_hat, xi and zeta (only while ctrljax still integrates the swapping filters under this law:
-  detected from ctrljax's own derivative at y0, see ``filters_integrated``), v_lp and hf_energy
+  c_hat, xi and zeta (only where ctrljax integrates the swapping filters, i.e. they are on its
+  flat layout, see ``filters_integrated``), v_lp and hf_energy
   (``hf-energy`` law), u, cost. d_hat, c_hat_P and v_mem are constant under these options and
   are left out. ``to_numba(state)``, ``derivative_by_name(dz)`` and ``to_ctrljax_flat(Z)`` are the
   only places that know both layouts; they go through ``ctrljax_leaf_indices(w)``, which finds each
@@ -560,15 +560,9 @@ def ctrljax_leaf_indices(w) -> dict[str, np.ndarray]:
 
 
 def filters_integrated(w) -> bool:
-    """Does ctrljax integrate the swapping filters xi, zeta under this workload's law? (Today it
-    does under every law; the peer follows, so that both solve the same ODE with the same norm.)"""
-    from .common import flat_vector_field
-
-    idx = ctrljax_leaf_indices(w)
-    if "xi" not in idx and "zeta" not in idx:
-        return False
-    dz = np.asarray(flat_vector_field(w)(np.float64(0.0), w.z0))
-    return bool(any(np.any(dz[idx[k].ravel()] != 0) for k in ("xi", "zeta") if k in idx))
+    """Does ctrljax integrate the swapping filters xi, zeta under this workload's law? Read from its
+    flat layout (``ClosedLoop.active_leaves``), so that both solve the same ODE with the same norm."""
+    return "xi" in w.layout.names
 
 
 def _prevbefore(x: float, k: int = 100) -> float:
@@ -838,14 +832,13 @@ def check_states(w, peer: NumbaPeer | None = None, solve_times=(0.05, 0.3)):
     import jax
 
     from .common import make_workload
-    from .contenders import ravel_trajectory
 
     states = [("y0", 0.0, np.asarray(w.z0))]
     if solve_times:
         horizon = max(solve_times)
         ws = make_workload(w.name, horizon, n_save=int(round(horizon / 0.05)) + 1)
         raw = jax.jit(lambda p: ctrljax.solve_closed_loop(ws.loop, p, ws.ts))(ws.params)
-        Y = ravel_trajectory(raw.ys, w)
+        Y = w.ravel(raw.ys)
         tsv = np.asarray(ws.ts)
         for tt in solve_times:
             i = int(np.argmin(np.abs(tsv - tt)))

@@ -16,7 +16,7 @@ import ctrljax
 from ctrljax.simulate import make_solver
 
 from .common import Stopwatch, Workload, best_of, flat_vector_field, make_workload, normalised_error, timed
-from .contenders import ControlContender, CtrljaxSingle, NumbaRK, ScipyContender, numba_contenders, ravel_trajectory
+from .contenders import ControlContender, CtrljaxSingle, NumbaRK, ScipyContender, numba_contenders
 
 #: explicit RK stages that cost a new vector-field evaluation per step (FSAL counted once)
 #: (Dopri8 has 14 stages, the last at (t1, y1): 13 new ones per step; the loop of numba_peer counts
@@ -441,7 +441,7 @@ def solver_study(example: str, horizon: float, solvers, rtols, max_steps: int = 
     t0 = time.perf_counter()
     ys, n, _, ok = jax.block_until_ready(ref_fn(w.params, 1e-12, 1e-14))
     out["reference"] = {"solver": "dopri8", "rtol": 1e-12, "atol": 1e-14, "steps": int(n), "ok": bool(ok), "compile_plus_run_s": time.perf_counter() - t0}
-    ref = ravel_trajectory(ys, w)
+    ref = w.ravel(ys)
     scale = np.max(np.abs(ref), axis=0, keepdims=True) + 1e-8
     ref_ys = jax.tree_util.tree_map(np.asarray, ys)
     for name in solvers:
@@ -459,7 +459,7 @@ def solver_study(example: str, horizon: float, solvers, rtols, max_steps: int = 
                 _, best, _ = best_of(compiled, 2, w.params, rtol, atol)
             else:
                 best = first
-            y = ravel_trajectory(ys, w)
+            y = w.ravel(ys)
             err = float(np.nanmax(np.abs(y - ref) / scale)) if bool(ok) else float("nan")
             fields = _field_errors(ys, ref_ys) if bool(ok) else {}
             row = {"solver": name, "rtol": rtol, "atol": atol, "steps": int(n), "rejected": int(nrej), "ok": bool(ok),

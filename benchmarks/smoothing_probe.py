@@ -19,7 +19,6 @@ import numpy as np
 from ctrljax.io import atomic_write_text
 
 from .common import make_workload
-from .contenders import ravel_trajectory
 from .run import RESULTS, _stem
 from .common import machine_info
 
@@ -53,7 +52,7 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         ys_r, n_r, ok_r = jax.block_until_ready(ref(eps))
         t_ref = time.perf_counter() - t0
-        a, b = ravel_trajectory(ys), ravel_trajectory(ys_r)
+        a, b = w.ravel(ys), w.ravel(ys_r)
         row = {"eps": eps, "tsit5_steps": int(n), "tsit5_ok": bool(ok), "kvaerno5_steps": int(n_r), "kvaerno5_ok": bool(ok_r),
                "tsit5_s_incl_first_compile": t_fast, "kvaerno5_s_incl_first_compile": t_ref,
                "state_error": float(np.max(np.abs(a - b) / (np.max(np.abs(b), axis=0) + 1e-8))),

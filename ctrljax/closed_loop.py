@@ -176,8 +176,8 @@ class ClosedLoop(eqx.Module):
         return eqx.tree_at(lambda s: s.v_mem, y, v0)
 
     def step_mask(self):
-        n_max = self.plant.max_order
-        return jnp.asarray([[1.0 if j < n else 0.0 for j in range(n_max)] for n in self.orders])
+        """1.0 where step j of subsystem m exists, 0.0 on the padding, (N, n_max)."""
+        return jnp.asarray(step_masks(self.orders, self.plant.max_order)[0], dtype=float)
 
     # ---- vector field ----------------------------------------------------------------
     def control_rate(self, t, y: State, params):

@@ -73,10 +73,15 @@ def step_masks(orders, n_max):
     return exists, last
 
 
+def _squared_distances(x, exists, centres):
+    """(x_{m,j} - c_q)^2 for every existing step and scalar centre, 0 on the padding, (N, n_max, p)."""
+    return jnp.where(exists[..., None], (x[..., None] - centres) ** 2, 0.0)
+
+
 def _cumulative_rbf(x, exists, centres, width):
     """S(x_bar_j) for every (m, j) at once, (N, n_max, p): x_bar_j = (x_1..x_j) of subsystem m and
     scalar centres, so ||x_bar_j - c_q (1..1)||^2 is a running sum over j (Section 2.2)."""
-    d2 = jnp.where(exists[..., None], (x[..., None] - centres) ** 2, 0.0)
+    d2 = _squared_distances(x, exists, centres)
     running = [d2[:, 0]]
     for j in range(1, x.shape[1]):
         running.append(running[-1] + d2[:, j])
@@ -154,7 +159,7 @@ def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTe
 def observer_nn_terms(y, params, orders):
     """W_{m,j}^T S(X_hat) of the observer (7), X_hat = all observer states stacked, as (N, n_max)."""
     exists, _ = step_masks(orders, y.x_hat.shape[1])
-    d2 = jnp.sum(jnp.where(exists[..., None], (y.x_hat[..., None] - params["rbf_centres"]) ** 2, 0.0), axis=(0, 1))
+    d2 = jnp.sum(_squared_distances(y.x_hat, exists, params["rbf_centres"]), axis=(0, 1))
     S = jnp.exp(-d2 / params["rbf_width"] ** 2)
     return jnp.where(exists, y.W @ S, 0.0)
 

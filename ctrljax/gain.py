@@ -58,15 +58,12 @@ def gain_C_h_plus(i, o, m_bar, kind: str = "nonlinear"):
 
     Inside |i| <= m_bar, C_f(i) = 2 i exactly, so C_h+ = 2 there; outside, i != 0.
     """
-    if kind == "linear":
-        return 2.0 * jnp.ones_like(i)
-    inside = jnp.abs(i) <= m_bar
-    i_safe = jnp.where(inside, 1.0, i)
-    return jnp.where(inside, 2.0, gain_C_f(i_safe, o, m_bar, kind) / i_safe)
+    return gain_C_f_h(i, o, m_bar, kind)[1]
 
 
 def gain_C_f_h(i, o, m_bar, kind: str = "nonlinear"):
-    """(C_f(i), C_h+(i)) sharing one evaluation of C_f, (19)-(21)."""
+    """(C_f(i), C_h+(i)) sharing one evaluation of C_f, (19)-(21). C_h+ divides by i only outside
+    |i| <= m_bar (inside it is 2), so the unused branch of the ``where`` never divides by zero."""
     if kind == "linear":
         return 2.0 * i, 2.0 * jnp.ones_like(i)
     inside = jnp.abs(i) <= m_bar
