@@ -105,12 +105,17 @@ def main(argv=None) -> int:
         params = dict(cfg.params, x0=np.stack([x01, np.zeros(2)], axis=1))
         e0.append(np.max(np.abs(np.asarray(loop.initial_error(params)))) / float(cfg.params["mu0"]))
     e0 = np.asarray(e0)
-    spearman = float(np.corrcoef(np.argsort(np.argsort(e0)), np.argsort(np.argsort(steps)))[0, 1])
+    rank_corr = lambda x: float(np.corrcoef(np.argsort(np.argsort(x)), np.argsort(np.argsort(steps)))[0, 1])
+    spearman = rank_corr(e0)
+    from ctrljax.sweep import input_names
+
+    per_input = {v: rank_corr(ds[v].values) for v in input_names(ds)}
     res = {
         "config": "sweeps/mc_ex1_feasible_ic.toml", "samples": a.samples, "t1_s": a.t1, "chunk": a.chunk,
         "wall_s": wall if a.from_sweep is None else None, "steps": steps.tolist(), "status": status, "initial_funnel_ratio": e0.tolist(),
         "steps_quantiles": {q: float(np.quantile(steps, q)) for q in (0.0, 0.25, 0.5, 0.75, 0.9, 1.0)},
         "spearman_steps_vs_initial_funnel_ratio": spearman,
+        "spearman_steps_vs_inputs": per_input,
         "by_chunk": {
             str(k): {
                 "as_run": waste(steps, k),

@@ -221,6 +221,10 @@ def lockstep_table(doc) -> str:
         tp = r["two_pass_budget_2x_median"]
         lines.append(f"| {c} | {r['as_run']['waste']:.0%} | {r['sorted_by_initial_funnel_ratio']['waste']:.0%} | "
                      f"{r['sorted_by_measured_steps']['waste']:.0%} | {tp['waste']:.0%} ({tp['speedup_vs_as_run']:.2f}x vs as run) |")
+    rho = doc.get("spearman_steps_vs_inputs", {})
+    if rho:
+        lines += ["", f"Rank correlation of the steps with each sampled input: largest |Spearman| "
+                      f"{max(abs(v) for v in rho.values()):.2f} ({', '.join(f'{k} {v:+.2f}' for k, v in rho.items())})."]
     return "\n".join(lines)
 
 
