@@ -1,11 +1,12 @@
 """Which c_hat design works on the smooth loop? Fixed values and adaptive laws over 20 s (issue 11).
 
 Every row is one ``simulate`` run at the example's defaults (smooth loop: varpi = 5e-4, mu_inf = 0.05,
-Dopri8 at 1e-9; c_hat from the printed c_hat(0) = 0.05 / 0.1 under the hf-energy law) with the
+Dopri8 at 1e-9; c_hat from the printed c_hat(0) = 0.05 / 0.1 under the funnel-balance law) with the
 c_hat settings of the row, capped at ``--max-steps`` steps (a chattering loop needs millions; the
 cap turns it into status ``max_steps`` at the time it was reached):
 
-- the default and its neighbours (gamma_c, kappa_c one step either side);
+- the default (funnel-balance) and its neighbours (eps_e, gamma_e one step either side, gamma_c and
+  kappa_c one step down), and the hf-energy law alone (the previous default, gamma_c = 30, and at 300);
 - ``fixed c_hat0=c``: the oracle, told the true slope c = 5 (the previous default);
 - ``fixed c_hat0=<printed>``: the paper's initial value held fixed (0.05 / 0.1);
 - ``fixed c_hat0=0.5 | 1 | 20``: how far from c a fixed design still works;
@@ -39,11 +40,15 @@ PRINTED_C_HAT0 = {"ex1-feasible": 0.05, "ex2": 0.1}
 def rows(example: str) -> list[tuple[str, list[str]]]:
     c0 = PRINTED_C_HAT0[example]
     return [
-        ("default: hf-energy, gamma_c = 30, kappa_c = 0.3", []),
-        ("hf-energy, gamma_c = 10", ["gamma_c=10"]),
-        ("hf-energy, gamma_c = 100", ["gamma_c=100"]),
-        ("hf-energy, kappa_c = 0.1", ["kappa_c=0.1"]),
-        ("hf-energy, kappa_c = 0.6", ["kappa_c=0.6"]),
+        ("default: funnel-balance, gamma_c = 300, eps_e = 0.005, gamma_e = 1", []),
+        ("funnel-balance, eps_e = 0.0025", ["eps_e=0.0025"]),
+        ("funnel-balance, eps_e = 0.01", ["eps_e=0.01"]),
+        ("funnel-balance, gamma_e = 0.3", ["gamma_e=0.3"]),
+        ("funnel-balance, gamma_e = 3", ["gamma_e=3"]),
+        ("funnel-balance, gamma_c = 100", ["gamma_c=100"]),
+        ("funnel-balance, kappa_c = 0.1", ["kappa_c=0.1"]),
+        ("hf-energy (previous default), gamma_c = 30", ["c_hat_law=hf-energy", "gamma_c=30"]),
+        ("hf-energy, gamma_c = 300", ["c_hat_law=hf-energy"]),
         ("fixed, c_hat0 = c = 5 (oracle)", ["c_hat_law=fixed", "c_hat0=5"]),
         (f"fixed, c_hat0 = {c0} (printed)", ["c_hat_law=fixed"]),
         ("fixed, c_hat0 = 0.5", ["c_hat_law=fixed", "c_hat0=0.5"]),

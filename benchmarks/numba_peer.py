@@ -5,7 +5,7 @@ What it implements
 ------------------
 The ODE that ``benchmarks.common.make_workload(example, horizon)`` builds: the rate form (2) of
 the hysteresis (``hysteresis="rate"``), controller ``"paper"`` (nonlinear gain (19)-(21), consistent
-readings E1/E2), c_hat law ``"hf-energy"`` or ``"fixed"``; examples **ex1 / ex1-feasible** (eq. 70)
+readings E1/E2), c_hat law ``"funnel-balance"``, ``"hf-energy"`` or ``"fixed"``; examples **ex1 / ex1-feasible** (eq. 70)
 and **ex2** (the CE 150 helicopter (71) with its two LuGre bristle states). Any other option raises
 ``NotImplementedError`` (``supported(w)`` says why). Every number comes from ``w.params``.
 
@@ -30,7 +30,7 @@ and **ex2** (the CE 150 helicopter (71) with its two LuGre bristle states). Any 
   (``LEAF_ORDER``): x, z, x_hat, W, c_filter (columns 2..n only; column 1 is unused and constant),
   c_hat, xi and zeta (only where ctrljax integrates the swapping filters, i.e. they are on its
   flat layout, see ``filters_integrated``), v_lp and hf_energy
-  (``hf-energy`` law), u, cost. d_hat, c_hat_P and v_mem are constant under these options and
+  (``funnel-balance`` / ``hf-energy`` laws), u, cost. d_hat, c_hat_P and v_mem are constant under these options and
   are left out. ``to_numba(state)``, ``derivative_by_name(dz)`` and ``to_ctrljax_flat(Z)`` are the
   only places that know both layouts; they go through ``ctrljax_leaf_indices(w)``, which finds each
   leaf's positions in ctrljax's raveled state by unravelling ``arange`` -- a change of ctrljax's
@@ -105,7 +105,7 @@ LEAF_ORDER = ("x", "z", "x_hat", "W", "c_filter", "c_hat", "xi", "zeta", "v_lp",
 CONSTANT_LEAVES = ("d_hat", "c_hat_P", "v_mem")
 
 EXAMPLE_CODES = {"ex1": 0, "ex1-feasible": 0, "ex2": 1}
-LAW_CODES = {"fixed": 0, "hf-energy": 1}
+LAW_CODES = {"fixed": 0, "hf-energy": 1, "funnel-balance": 2}
 
 
 def available() -> bool:
@@ -115,8 +115,8 @@ def available() -> bool:
 # index constants of the parameter arrays (module-level ints are compile-time constants in numba)
 S_MU0, S_MUINF, S_A, S_K, S_LNO, S_MBAR, S_TAU, S_W2, S_REFSCALE = range(9)
 N_PS = 9
-M_CMIN, M_CMAX, M_GAMMAC, M_OMEGAC, M_KAPPAC, M_RHO, M_C, M_D, M_E0SIGN = range(9)
-N_PM = 9
+M_CMIN, M_CMAX, M_GAMMAC, M_OMEGAC, M_KAPPAC, M_RHO, M_C, M_D, M_E0SIGN, M_GAMMAE, M_EPSE = range(11)
+N_PM = 11
 J_GAMMA, J_M, J_DELTA, J_R, J_VARPI, J_L, J_DAMP = range(7)
 N_PJ = 7
 # plant constants of ex2: inertia, m g l_c, then per axis sigma0, sigma1, sigma2, T_c, T_s, omega_s
@@ -267,10 +267,16 @@ def rhs_impl(t, z, out, PS, PM, PJ, CENT, PP, ORD, FL):
         # c_hat law and c_eff = max(c_hat, c_hat_min)
         ch = z[OCH + m]
         cmin = PM[M_CMIN, m]
-        if law == 1:
-            dd = z[OHF + m] - PM[M_KAPPAC, m]
-            raw = PM[M_GAMMAC, m] * ch * (dd if dd > 0.0 else 0.0)
-            dch = 0.0 if (ch >= PM[M_CMAX, m] and raw > 0.0) else raw
+        if law == 1 or law == 2:
+            en, kap = z[OHF + m], PM[M_KAPPAC, m]
+            rel = PM[M_GAMMAC, m] * (en - kap if en > kap else 0.0)
+            if law == 2:  # funnel-balance: while v is smooth, balance the funnel use e/mu around eps_e
+                gate = 1.0 - en / kap
+                fu2, eps2 = (e / mu) * (e / mu), PM[M_EPSE, m] * PM[M_EPSE, m]
+                rel += PM[M_GAMMAE, m] * (gate if gate > 0.0 else 0.0) * (eps2 - fu2) / (eps2 + fu2)
+            raw = ch * rel
+            blocked = (ch >= PM[M_CMAX, m] and raw > 0.0) or (ch <= cmin and raw < 0.0)
+            dch = 0.0 if blocked else raw
         else:
             dch = 0.0
         out[OCH + m] = dch
@@ -388,8 +394,8 @@ def rhs_impl(t, z, out, PS, PM, PJ, CENT, PP, ORD, FL):
         # hysteresis (2), rate form
         u = z[OU + m]
         out[OU + m] = PM[M_RHO, m] * abs(dv) * (PM[M_C, m] * v - u) + PM[M_D, m] * dv
-        # hf-energy law's filters
-        if law == 1:
+        # hf-energy / funnel-balance laws' filters
+        if law == 1 or law == 2:
             vh = v - z[OVLP + m]
             vh2 = vh * vh
             out[OVLP + m] = PM[M_OMEGAC, m] * vh
@@ -661,7 +667,7 @@ class NumbaPeer:
         }
         if self.filters:
             keep["xi"] = keep["zeta"] = np.arange(N * NM)
-        if law == 1:
+        if law in (1, 2):
             keep["v_lp"] = keep["hf_energy"] = np.arange(N)
         self.layout, off = [], 0
         offsets = {}
@@ -685,7 +691,8 @@ class NumbaPeer:
         PS[S_W2] = float(p["rbf_width"]) * float(p["rbf_width"])
         PM = np.zeros((N_PM, N))
         for i, k in ((M_CMIN, "c_hat_min"), (M_CMAX, "c_hat_max"), (M_GAMMAC, "gamma_c"), (M_OMEGAC, "omega_c"),
-                     (M_KAPPAC, "kappa_c"), (M_RHO, "rho"), (M_C, "c"), (M_D, "D")):
+                     (M_KAPPAC, "kappa_c"), (M_RHO, "rho"), (M_C, "c"), (M_D, "D"), (M_GAMMAE, "gamma_e"),
+                     (M_EPSE, "eps_e")):
             PM[i] = p[k]
         PM[M_E0SIGN] = e0_sign
         PJ = np.zeros((N_PJ, N, NM))
@@ -827,7 +834,8 @@ def compare_rhs(peer: NumbaPeer, t: float, zc: np.ndarray, ulp_probes: int = 8, 
 def check_states(w, peer: NumbaPeer | None = None, solve_times=(0.05, 0.3)):
     """(label, t, raveled ctrljax state) at which the RHS is compared: y0, states of a short ctrljax
     solve at ``solve_times``, and perturbed states (errors on both sides of each funnel, c_hat above
-    its ceiling and below its floor, hf_energy above its dead zone, a surface inside |s| <= m_bar)."""
+    its ceiling and below its floor, hf_energy above its dead zone and inside it with |e| < eps_e mu, a
+    surface inside |s| <= m_bar)."""
     import ctrljax
     import jax
 
@@ -849,22 +857,26 @@ def check_states(w, peer: NumbaPeer | None = None, solve_times=(0.05, 0.3)):
     base_t, base = states[-1][1], states[-1][2]
     yd = np.array([_reference(EXAMPLE_CODES[w.name], m, base_t, float(p["ref_scale"]))[0] for m in range(N)])
     mu = (p["mu0"] - p["mu_inf"]) * np.exp(-p["a"] * base_t) + p["mu_inf"]
+    half_eps = 0.5 * float(np.max(p["eps_e"]))
     for label, frac, chat in (("e at +0.6 mu, c_hat above c_hat_max (its growth blocked)", (0.6, 0.6), "high"),
                               ("e at -0.6 k mu, c_hat below c_hat_min (c_eff = c_hat_min)", (-0.6, -0.6), "low"),
                               ("e at +-0.3 mu, c_hat exactly at c_hat_min (max(): half derivative)", (0.3, -0.3), "tie"),
-                              ("e of mixed signs, c_hat between its bounds and growing", (-0.3, 0.3), "mid")):
+                              ("e of mixed signs, c_hat between its bounds and growing", (-0.3, 0.3), "mid"),
+                              ("e at +-eps_e/2 mu, v smooth (E = kappa_c/2), c_hat between its bounds", (half_eps, -half_eps),
+                               "smooth")):
         z = np.array(base, dtype=np.float64)
         x = z[idx["x"]].copy()
         x[:, 0] = yd + np.asarray(frac) * mu * np.where(np.asarray(frac) < 0, float(p["k"]), 1.0)
         z[idx["x"].ravel()] = x.ravel()
         ch = {"high": p["c_hat_max"] * 1.5, "low": p["c_hat_min"] * 0.5, "tie": p["c_hat_min"],
-              "mid": 0.5 * (p["c_hat_min"] + p["c_hat_max"])}[chat]
+              "mid": 0.5 * (p["c_hat_min"] + p["c_hat_max"]), "smooth": 0.5 * (p["c_hat_min"] + p["c_hat_max"])}[chat]
         if "c_hat" in idx:  # under the fixed law c_hat is a constant of the run, off the flat state
             z[idx["c_hat"].ravel()] = ch
         else:
             label = label.split(", c_hat")[0] + " (c_hat fixed)"
-        if "hf_energy" in idx:  # above the dead zone: the hf-energy law drives c_hat up (where not blocked)
-            z[idx["hf_energy"].ravel()] = p["kappa_c"] + 0.2
+        if "hf_energy" in idx:  # above the dead zone the chatter term drives c_hat up (where not blocked);
+            # below it (E = kappa_c/2) the funnel-balance law's funnel-use term acts, half-gated
+            z[idx["hf_energy"].ravel()] = 0.5 * p["kappa_c"] if chat == "smooth" else p["kappa_c"] + 0.2
         states.append((label, base_t, z))
     # a surface inside the linear part of the gain: s_2 = x_hat_2 - c_2 within m_bar
     z = np.array(states[1][2] if len(states) > 1 else w.z0, dtype=np.float64)

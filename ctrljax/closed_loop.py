@@ -62,7 +62,7 @@ class State(eqx.Module):
     zeta: jax.Array      # swapping filter of c_hat v, (N, n_max)
     d_hat: jax.Array     # offset estimate of the least-squares c_hat law, (N,)
     v_lp: jax.Array      # low-passed v of the "hf-energy" c_hat law, (N,): v - v_lp is v's high-frequency part
-    hf_energy: jax.Array # normalised high-frequency energy of v, in [0, 1), (N,) ("hf-energy" law)
+    hf_energy: jax.Array # normalised high-frequency energy of v, in [0, 1), (N,) ("hf-energy", "funnel-balance" laws)
     c_hat_P: jax.Array   # covariance of the least-squares law for (c_hat, d_hat), (N, 2, 2)
     u: jax.Array         # hysteresis outputs u_m, (N,): the ODE state of (2) ("rate"), or u at the
                          # memory point ("closed-form"; the saved trajectories carry u(t) itself)
@@ -125,7 +125,7 @@ class ClosedLoop(eqx.Module):
         names += [] if law == "fixed" else ["c_hat"]
         names += ["xi", "zeta"] if law in ("swapping", "least-squares") else []
         names += ["d_hat", "c_hat_P"] if law == "least-squares" else []
-        names += ["v_lp", "hf_energy"] if law == "hf-energy" else []
+        names += ["v_lp", "hf_energy"] if law in ("hf-energy", "funnel-balance") else []
         # u: the ODE state of (2), or (closed form) the memory point that MemoryRefresh moves with v_mem
         names += ["u"] if rate else ["u", "v_mem"]
         return tuple(names + ["cost"])
@@ -241,12 +241,14 @@ class ClosedLoop(eqx.Module):
         c_eff = jnp.maximum(y.c_hat, params["c_hat_min"])
         nn = observer_nn_terms(y, params, self.orders)
         dx_hat = observer_rhs(y.x_hat, y.x[:, 0], c_eff * terms.v, nn, params["l"], exists, last)  # (7)
-        dc_hat, dd_hat, dP = c_hat_rate(y, params, terms, self.orders, self.options)
+        mu, _ = performance_mu(t, params["mu0"], params["mu_inf"], params["a"])
+        e = terms.e
+        dc_hat, dd_hat, dP = c_hat_rate(y, params, terms, self.orders, self.options, funnel_use=e / mu)
         law = self.options.c_hat_law
         zeros = jnp.zeros_like
-        # hf-energy law: v_lp low-passes v at omega_c; hf_energy averages q = v_hf^2/(1 + v_hf^2),
-        # v_hf = v - v_lp, at the same rate (both held constant under the other laws)
-        if law == "hf-energy":
+        # hf-energy and funnel-balance laws: v_lp low-passes v at omega_c; hf_energy averages
+        # q = v_hf^2/(1 + v_hf^2), v_hf = v - v_lp, at the same rate (both held constant under the other laws)
+        if law in ("hf-energy", "funnel-balance"):
             v_hf2 = (terms.v - y.v_lp) ** 2
             dv_lp = params["omega_c"] * (terms.v - y.v_lp)
             d_energy = params["omega_c"] * (v_hf2 / (1.0 + v_hf2) - y.hf_energy)
@@ -259,8 +261,6 @@ class ClosedLoop(eqx.Module):
             dzeta = observer_rhs(y.zeta, 0.0, c_eff * terms.v, 0.0, params["l"], exists, last)
         else:
             dxi, dzeta = zeros(y.xi), zeros(y.zeta)
-        mu, _ = performance_mu(t, params["mu0"], params["mu_inf"], params["a"])
-        e = terms.e
         dcost = jnp.stack([e**2, jnp.abs(e), (e / mu) ** 2, terms.v**2], axis=1)
         return State(
             x=self.pad(dxs),

@@ -36,6 +36,12 @@ c_hat laws (E4):
                  above omega_c exceeds kappa_c, i.e. while the last step's loop gain c/c_hat makes the loop
                  chatter; a dead zone as in lambda-tracking. It identifies nothing (docs/c_hat.md: c is not
                  identifiable from x_tilde_1 in this observer structure).
+  funnel-balance: the hf-energy term plus a two-sided term on the funnel use F = e/mu(t):
+                 dc_hat/dt = Proj_[c_hat_min, c_hat_max]( c_hat [ gamma_c max(E - kappa_c, 0)
+                                                            + gamma_e (eps_e^2 - F^2)/(eps_e^2 + F^2) ] ):
+                 c_hat (the inverse of the last step's gain) rises while the error uses less than eps_e of
+                 the funnel and falls while it uses more, at most at the relative rate gamma_e; in
+                 equilibrium |F| sits around eps_e. Same filters as hf-energy (docs/c_hat.md section 3).
   fixed:         dc_hat/dt = 0
 v always divides by max(c_hat, c_hat_min).
 """
@@ -164,9 +170,10 @@ def observer_nn_terms(y, params, orders):
     return jnp.where(exists, y.W @ S, 0.0)
 
 
-def c_hat_rate(y, params, terms: ControlTerms, orders, options):
+def c_hat_rate(y, params, terms: ControlTerms, orders, options, funnel_use=None):
     """(d c_hat/dt, d d_hat/dt, d P/dt) under the chosen law (E4); d_hat and the covariance P belong
-    to the least-squares law and stay constant under the others (docs/c_hat.md)."""
+    to the least-squares law and stay constant under the others (docs/c_hat.md). ``funnel_use`` is
+    F = e/mu(t), (N,), read by the funnel-balance law only."""
     c_hat, v = y.c_hat, terms.v
     lo, hi = params["c_hat_min"], params["c_hat_max"]
     zero = jnp.zeros_like(c_hat)
@@ -179,9 +186,16 @@ def c_hat_rate(y, params, terms: ControlTerms, orders, options):
         )
         raw = -params["eps"] * params["q"] * c_hat * P_norm2 * v**2 - params["a_c"] * c_hat
         return jnp.where((c_hat <= lo) & (raw < 0), 0.0, raw), zero, no_P
-    if options.c_hat_law == "hf-energy":  # c_hat grows while v's normalised high-frequency energy exceeds kappa_c
-        raw = params["gamma_c"] * c_hat * jnp.maximum(y.hf_energy - params["kappa_c"], 0.0)
-        return jnp.where((c_hat >= hi) & (raw > 0), 0.0, raw), zero, no_P
+    if options.c_hat_law in ("hf-energy", "funnel-balance"):
+        # c_hat grows while v's normalised high-frequency energy exceeds kappa_c ...
+        rel = params["gamma_c"] * jnp.maximum(y.hf_energy - params["kappa_c"], 0.0)
+        if options.c_hat_law == "funnel-balance":  # ... and, while v is smooth, balances F around eps_e
+            eps2, F2 = params["eps_e"] ** 2, funnel_use**2
+            smooth = jnp.maximum(1.0 - y.hf_energy / params["kappa_c"], 0.0)
+            rel = rel + params["gamma_e"] * smooth * (eps2 - F2) / (eps2 + F2)
+        raw = c_hat * rel
+        blocked = ((c_hat <= lo) & (raw < 0)) | ((c_hat >= hi) & (raw > 0))
+        return jnp.where(blocked, 0.0, raw), zero, no_P
     x_tilde_1 = y.x[:, 0] - y.x_hat[:, 0]
     leak = params["sigma_c"] * (c_hat - params["c_hat0"])
     dd, dP = zero, no_P

@@ -75,6 +75,8 @@ CONTROLLER_PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("gamma_d", "subsystem", "initial covariance of the offset d_hat (least-squares c_hat law)", "positive", "c_hat"),
     ParamSpec("omega_c", "subsystem", "corner (rad/s) above which v's energy drives the hf-energy c_hat law", "positive", "c_hat"),
     ParamSpec("kappa_c", "subsystem", "dead zone of the hf-energy c_hat law (normalised energy of v above omega_c, in [0, 1))", "positive", "c_hat"),
+    ParamSpec("gamma_e", "subsystem", "largest relative rate (1/s) of the funnel-use term of the funnel-balance c_hat law", "positive", "c_hat"),
+    ParamSpec("eps_e", "subsystem", "target funnel use |e|/mu of the funnel-balance c_hat law, in (0, 1)", "positive", "c_hat"),
     ParamSpec("sigma_c", "subsystem", "leakage of the swapping / output-error laws towards c_hat0", "nonnegative", "c_hat"),
     # hysteresis (2)
     ParamSpec("rho", "subsystem", "hysteresis rate rho_m (2)", "positive", "hysteresis"),
@@ -91,7 +93,7 @@ CONTROLLER_PARAM_SPECS: tuple[ParamSpec, ...] = (
 )
 
 CONTROLLERS = ("paper", "lf-ppc", "lf-dsc")
-C_HAT_LAWS = ("fixed", "hf-energy", "least-squares", "swapping", "output-error", "printed")
+C_HAT_LAWS = ("fixed", "funnel-balance", "hf-energy", "least-squares", "swapping", "output-error", "printed")
 READINGS = ("consistent", "printed")
 HYSTERESIS_FORMS = ("closed-form", "rate")
 SOLVERS = ("tsit5", "dopri5", "dopri8", "kvaerno5", "kvaerno4", "bosh3")

@@ -5,7 +5,7 @@ disturbance amplitudes d_amp[m,2] in [-0.5, 0.5]. D is relative to c, which a sw
 express, so the design is drawn here (a Latin hypercube in the 8 box coordinates, fixed seed) and
 written as list axes, which ``ctrljax sweep`` zips run by run.
 
-    python sweeps/make_robustness_unknown_hysteresis.py [--samples 16] [--seed 11]
+    python sweeps/make_robustness_unknown_hysteresis.py [--samples 32] [--seed 11]
     python sweeps/make_robustness_unknown_hysteresis.py --collect out/robustness-unknown-hysteresis
 
 ``--collect DIR`` reads a finished sweep of this config and writes
@@ -95,7 +95,7 @@ def collect(directory: Path) -> None:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--samples", type=int, default=16)
+    ap.add_argument("--samples", type=int, default=32)
     ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--collect", type=Path, help="a finished sweep's --out DIR: write the results JSON instead")
     args = ap.parse_args(argv)

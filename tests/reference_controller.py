@@ -155,8 +155,9 @@ def reference_vector_field(loop, t, y, params):
         c_eff = jnp.maximum(yy.c_hat, params["c_hat_min"])
         dx_hat = pad([_observer_rhs(yy.x_hat[m, :n], yy.x[m, 0], c_eff[m] * terms.v[m], nn[m], params["l"][m, :n])
                       for m, n in enumerate(orders)])
-        dc_hat, dd_hat, dP = c_hat_rate(yy, params, terms, orders, options)
-        if options.c_hat_law == "hf-energy":
+        mu, _ = performance_mu(t, params["mu0"], params["mu_inf"], params["a"])
+        dc_hat, dd_hat, dP = c_hat_rate(yy, params, terms, orders, options, funnel_use=terms.e / mu)
+        if options.c_hat_law in ("hf-energy", "funnel-balance"):
             v_hf2 = (terms.v - yy.v_lp) ** 2
             dv_lp = params["omega_c"] * (terms.v - yy.v_lp)
             d_energy = params["omega_c"] * (v_hf2 / (1.0 + v_hf2) - yy.hf_energy)
@@ -166,7 +167,6 @@ def reference_vector_field(loop, t, y, params):
         dxi = pad([_observer_rhs(yy.xi[m, :n], 0.0, terms.v[m], 0.0, params["l"][m, :n]) * swap for m, n in enumerate(orders)])
         dzeta = pad([_observer_rhs(yy.zeta[m, :n], 0.0, c_eff[m] * terms.v[m], 0.0, params["l"][m, :n]) * swap
                      for m, n in enumerate(orders)])
-        mu, _ = performance_mu(t, params["mu0"], params["mu_inf"], params["a"])
         e = terms.e
         dcost = jnp.stack([e**2, jnp.abs(e), (e / mu) ** 2, terms.v**2], axis=1)
         return type(yy)(x=pad(dxs), z=dz, x_hat=dx_hat, W=terms.W_dot, c_filter=terms.c_filter_dot, c_hat=dc_hat,

@@ -122,3 +122,38 @@ def test_hf_energy_law_invariants():
     assert np.all(rate[E <= kappa] == 0) and np.all(rate[(E > kappa) & (c_hat < hi)] > 0)
     assert np.all(rate <= gamma * (1 - kappa) * c_hat * (1 + 1e-15))
     assert np.all(rate[c_hat >= hi] == 0)
+
+
+def test_funnel_balance_law_invariants():
+    """The funnel-balance law (docs/c_hat.md section 3): while v chatters (E >= kappa_c) only the
+    hf-energy term acts, so c_hat does not fall; while v is smooth (E = 0) c_hat rises exactly when the
+    funnel use |F| = |e|/mu is below eps_e and falls when it is above, at relative rates within
+    [-gamma_e, gamma_e]; the projection keeps c_hat in [c_hat_min, c_hat_max]."""
+    rng = np.random.default_rng(2)
+    n = 4000
+    gamma_c, kappa, gamma_e, eps, lo, hi = 100.0, 0.3, 1.0, 0.005, 0.01, 20.0
+    params = dict(gamma_c=gamma_c * jnp.ones(n), kappa_c=kappa * jnp.ones(n), gamma_e=gamma_e * jnp.ones(n),
+                  eps_e=eps * jnp.ones(n), c_hat_min=lo * jnp.ones(n), c_hat_max=hi * jnp.ones(n))
+    E = np.where(rng.random(n) < 0.5, 0.0, rng.uniform(0.0, 1.0, n))
+    F = eps * 10.0 ** rng.uniform(-2, 2, n) * rng.choice([-1.0, 1.0], n)
+    F[:10] = eps                                             # on the target: no drift
+    c_hat = np.where(rng.random(n) < 0.1, rng.choice([lo, hi], n), rng.uniform(lo, hi, n))
+    zeros = jnp.zeros(n)
+    y = State(x=jnp.zeros((n, 1)), z=jnp.zeros((0,)), x_hat=jnp.zeros((n, 1)), W=jnp.zeros((n, 1, 1)),
+              c_filter=jnp.zeros((n, 1)), c_hat=jnp.asarray(c_hat), xi=jnp.zeros((n, 1)), zeta=jnp.zeros((n, 1)),
+              d_hat=zeros, c_hat_P=jnp.zeros((n, 2, 2)), v_lp=zeros, hf_energy=jnp.asarray(E), u=zeros, v_mem=zeros,
+              cost=jnp.zeros((n, 4)))
+    terms = ControlTerms(v=zeros, e=None, F=None, s=None, alpha=None, c_filter_dot=None, W_dot=None, bracket=None)
+    rate = np.asarray(c_hat_rate(y, params, terms, (1,) * n, Options(c_hat_law="funnel-balance"),
+                                 funnel_use=jnp.asarray(F))[0])
+    inside = (c_hat > lo) & (c_hat < hi)
+    smooth = (E == 0) & inside
+    chatter = E >= kappa
+    assert np.all(rate[chatter] >= 0) and np.all(rate[chatter & (c_hat < hi)] > 0)
+    np.testing.assert_array_equal(rate[:10][smooth[:10]], 0.0)
+    assert np.all(rate[smooth & (np.abs(F) < eps)] > 0) and np.all(rate[smooth & (np.abs(F) > eps)] < 0)
+    np.testing.assert_allclose(rate[smooth] / c_hat[smooth],
+                               gamma_e * (eps**2 - F[smooth] ** 2) / (eps**2 + F[smooth] ** 2), rtol=1e-14, atol=1e-14)
+    rel = rate / c_hat
+    assert np.all(rel >= -gamma_e * (1 + 1e-15)) and np.all(rel <= (gamma_c * (1 - kappa) + gamma_e) * (1 + 1e-15))
+    assert np.all(rate[c_hat >= hi] <= 0) and np.all(rate[c_hat <= lo] >= 0)

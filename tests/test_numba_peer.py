@@ -57,13 +57,16 @@ def _check_rhs(w, peer, solve_times):
 def test_rhs_matches_ctrljax_ex1(ex1):
     w, peer = ex1
     report = _check_rhs(w, peer, solve_times=(0.05, 0.3))
-    # away from the run's cancellations 1e-12 holds outright: every perturbed state, and y0 but its
-    # c_filter rate (alpha - c_j)/varpi with c_j = alpha at t = 0 (see the docstring)
+    # away from the run's cancellations 1e-12 holds outright: on every perturbed state and on y0, for
+    # every leaf whose own one-ulp spread in ctrljax is below 1e-12 (not y0's c_filter rate
+    # (alpha - c_j)/varpi with c_j = alpha at t = 0, see the docstring; not du/dt of the rate form
+    # where dv/dt carries c_hat's rate, gamma_c c_hat E / c_hat^2 with gamma_c = 300, and ctrljax's
+    # own spread is ~1e-11)
     for label, leaves in report.items():
         if label.startswith("ctrljax solve"):
             continue
         for name, (rel, ulp) in leaves.items():
-            if label == "y0" and name == "c_filter":
+            if (label == "y0" and name == "c_filter") or ulp > TOL:
                 continue
             assert rel <= TOL, (label, name, rel, ulp)
     print("\nmax relative difference per leaf (rel, ctrljax's one-ulp spread):")
@@ -122,6 +125,11 @@ def test_tableaus_from_diffrax():
         A, B, C = tab["A"], tab["B"], tab["C"]
         np.testing.assert_allclose(A.sum(axis=1), C, atol=1e-14)  # row sums = nodes
         assert abs(B.sum() - 1.0) < 1e-14 and abs(tab["BE"].sum()) < 1e-14
+
+
+def test_rhs_matches_ctrljax_hf_energy_law():
+    w = make_workload("ex1-feasible", HORIZON, c_hat_law="hf-energy")
+    _check_rhs(w, NP.NumbaPeer(w), solve_times=None)
 
 
 def test_rhs_matches_ctrljax_fixed_law():

@@ -88,7 +88,8 @@ def test_vector_field_equals_per_step_formulation(example, hysteresis, controlle
 
 
 @pytest.mark.parametrize("law, step1, last", list(itertools.product(
-    ["fixed", "printed", "output-error", "swapping", "least-squares", "hf-energy"], ["consistent"], ["consistent"]))
+    ["fixed", "printed", "output-error", "swapping", "least-squares", "hf-energy", "funnel-balance"], ["consistent"],
+    ["consistent"]))
     + [("fixed", "printed", "consistent"), ("fixed", "consistent", "printed"), ("hf-energy", "printed", "printed")])
 def test_every_law_and_printed_reading(law, step1, last):
     _check(*_loop("ex1-feasible", c_hat_law=law, step1_term=step1, last_step=last, hysteresis="rate"), seed=1)
