@@ -121,12 +121,19 @@ def robustness_table(doc) -> str:
     runs = doc["runs"]
     ok = sum(r["status"] == "ok" for r in runs)
     lines = [f"{ok} of {len(runs)} runs ok ({100 * ok / len(runs):.0f} %), each 20 s at the defaults (`{doc['config']}`).", "",
-             "| c | ρ | D/c | d_amp[m,2] | status | t reached | steps |", "|---|---|---|---|---|---|---|"]
-    for r in sorted(runs, key=lambda r: (r["status"] == "ok", r["t_end"])):
+             "| c | ρ | D/c | d_amp[m,2] | status | t reached | steps | TV/s of v | max \\|e\\|/bound |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in sorted(runs, key=lambda r: (r["status"] == "ok", r["t_end"], -r["num_steps"])):
         x = r["inputs"]
         c = [x["c[1]"], x["c[2]"]]
+        extra = (f" | {_pair(r['v_variation_rate'], 2)} | {_pair(r['max_funnel_ratio'], 2)}" if "v_variation_rate" in r
+                 else " | – | –")
         lines.append(f"| {_pair(c)} | {_pair([x['rho[1]'], x['rho[2]']])} | {_pair([x['D[1]'] / c[0], x['D[2]'] / c[1]], 2)} | "
-                     f"{_pair([x['d_amp[1,2]'], x['d_amp[2,2]']], 2)} | {r['status']} | {r['t_end']:.3g} s | {r['num_steps']:,} |")
+                     f"{_pair([x['d_amp[1,2]'], x['d_amp[2,2]']], 2)} | {r['status']} | {r['t_end']:.3g} s | {r['num_steps']:,}{extra} |")
+    steps = sorted(r["num_steps"] for r in runs)
+    tv = [v for r in runs if r["status"] == "ok" for v in r.get("v_variation_rate", [])]
+    lines += ["", f"Steps per run: median {steps[len(steps) // 2]:,}, largest {steps[-1]:,} (cap {doc['max_steps']:,})"
+              + (f"; largest TV/s of v over the ok runs {max(tv):.3g} (10 ms save grid)." if tv else ".")]
     return "\n".join(lines)
 
 

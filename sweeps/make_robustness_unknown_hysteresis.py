@@ -10,7 +10,7 @@ written as list axes, which ``ctrljax sweep`` zips run by run.
 
 ``--collect DIR`` reads a finished sweep of this config and writes
 ``benchmarks/results/robustness-unknown-hysteresis.json`` (per run: inputs, status, time reached,
-steps), from which ``scripts/readme_tables.py`` writes the README's table.
+steps, TV/s of v and max |e|/bound per output), from which ``scripts/readme_tables.py`` writes the README's table.
 """
 
 from __future__ import annotations
@@ -86,9 +86,15 @@ def collect(directory: Path) -> None:
             "status": str(row["status_name"].values),
             "t_end": float(row["t_end"].values),
             "num_steps": int(row["num_steps"].values),
+            # per output, on the sweep's save grid (n_save = 2001, 10 ms); NaN where the run stopped early
+            "v_variation_rate": [float(x) for x in np.atleast_1d(row["v_variation_rate"].values)],
+            "max_funnel_ratio": [float(x) for x in np.atleast_1d(row["max_funnel_ratio"].values)],
         })
-    doc = {"config": "sweeps/robustness_unknown_hysteresis.toml", "max_steps": int(ds.attrs.get("max_steps", 0)) or None,
-           "runs": runs}
+    import tomllib
+
+    with open(directory / "sweep.toml", "rb") as f:  # the config the sweep ran, kept in its folder
+        max_steps = int(tomllib.load(f)["set"]["max_steps"])
+    doc = {"config": "sweeps/robustness_unknown_hysteresis.toml", "max_steps": max_steps, "runs": runs}
     atomic_write_text(COLLECTED, json.dumps(doc, indent=1))
     print(f"wrote {COLLECTED}")
 
