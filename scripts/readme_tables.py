@@ -7,7 +7,8 @@ README.md is replaced by the table NAME built from:
 - ``convergence``: benchmarks/results/convergence.json (``python -m benchmarks.convergence``);
 - ``smoothness``: benchmarks/results/smoothness-map.json (``python -m benchmarks.smoothness_map``);
 - ``stiffness``: benchmarks/results/stiffness-bound.json (``python -m benchmarks.stiffness_bound``);
-- ``robustness-unknown-hysteresis``: benchmarks/results/robustness-unknown-hysteresis.json
+- ``robustness-unknown-hysteresis``, ``robustness-previous-default``: benchmarks/results/robustness-unknown-hysteresis.json
+  and robustness-unknown-hysteresis-hf-energy.json
   (``python sweeps/make_robustness_unknown_hysteresis.py --collect DIR`` after the sweep);
 - ``ci-timing``: benchmarks/results/ci-timing.json (``python scripts/ci_timing.py``);
 - ``dask-scale``: benchmarks/results/dask-scale.json (``python -m benchmarks.dask_scale``);
@@ -137,6 +138,21 @@ def robustness_table(doc) -> str:
     return "\n".join(lines)
 
 
+def robustness_summary_line(doc) -> str:
+    runs = doc["runs"]
+    ok = sum(r["status"] == "ok" for r in runs)
+    fails = [r for r in runs if r["status"] != "ok"]
+    kinds = sorted({r["status"] for r in fails})
+    line = f"{doc['c_hat_law']}: {ok} of {len(runs)} runs ok ({100 * ok / len(runs):.0f} %)"
+    if fails:
+        line += (f"; the failures are {', '.join(kinds)}, reached at t = {min(r['t_end'] for r in fails):.3g}"
+                 f"–{max(r['t_end'] for r in fails):.3g} s")
+    steps = sorted(r["num_steps"] for r in runs if r["status"] == "ok")
+    if steps:
+        line += f"; the ok runs took {steps[0]:,}–{steps[-1]:,} steps"
+    return line + f" (cap {doc['max_steps']:,})."
+
+
 def _minutes(seconds: float) -> str:
     m, s = divmod(int(round(seconds)), 60)
     return f"{m} min {s} s" if m else f"{s} s"
@@ -260,6 +276,7 @@ BUILDERS = {
     "smoothness": ("smoothness-map.json", smoothness_table),
     "stiffness": ("stiffness-bound.json", stiffness_table),
     "robustness-unknown-hysteresis": ("robustness-unknown-hysteresis.json", robustness_table),
+    "robustness-previous-default": ("robustness-unknown-hysteresis-hf-energy.json", robustness_summary_line),
     "bench-targets": (BENCH_QUICK, bench_targets_table),
     "op-counts": ("op-counts.json", op_counts_table),
     "step-overhead": ("step-overhead.json", step_overhead_table),

@@ -8,6 +8,12 @@ written as list axes, which ``ctrljax sweep`` zips run by run.
     python sweeps/make_robustness_unknown_hysteresis.py [--samples 32] [--seed 11]
     python sweeps/make_robustness_unknown_hysteresis.py --collect out/robustness-unknown-hysteresis
 
+The previous default on the first (16-run) design, for comparison: write that design with
+``--samples 16 --out-config FILE``, add ``c_hat_law = "hf-energy"`` and ``gamma_c = 30.0`` to its
+``[set]``, sweep it, and ``--collect DIR --collected benchmarks/results/robustness-unknown-hysteresis-hf-energy.json``.
+(The committed file comes from that design swept at the defaults of commit 20e0d90, which were exactly
+those: ``--label``.)
+
 ``--collect DIR`` reads a finished sweep of this config and writes
 ``benchmarks/results/robustness-unknown-hysteresis.json`` (per run: inputs, status, time reached,
 steps, TV/s of v and max |e|/bound per output), from which ``scripts/readme_tables.py`` writes the README's table.
@@ -69,7 +75,7 @@ def design(samples: int, seed: int) -> dict[str, np.ndarray]:
     return out
 
 
-def collect(directory: Path) -> None:
+def collect(directory: Path, out: Path = COLLECTED, label: str | None = None) -> None:
     """Per-run inputs and outcomes of a finished sweep of this config, as JSON for the README."""
     import json
 
@@ -94,26 +100,32 @@ def collect(directory: Path) -> None:
 
     with open(directory / "sweep.toml", "rb") as f:  # the config the sweep ran, kept in its folder
         max_steps = int(tomllib.load(f)["set"]["max_steps"])
-    doc = {"config": "sweeps/robustness_unknown_hysteresis.toml", "max_steps": max_steps, "runs": runs}
-    atomic_write_text(COLLECTED, json.dumps(doc, indent=1))
-    print(f"wrote {COLLECTED}")
+    with open(directory / "sweep.toml", "rb") as f:
+        law = tomllib.load(f)["set"].get("c_hat_law", "the default")
+    doc = {"config": "sweeps/robustness_unknown_hysteresis.toml", "c_hat_law": label or law, "max_steps": max_steps,
+           "runs": runs}
+    atomic_write_text(out, json.dumps(doc, indent=1))
+    print(f"wrote {out}")
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=32)
     ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--out-config", type=Path, default=OUT, help="where the config is written (default: %(default)s)")
     ap.add_argument("--collect", type=Path, help="a finished sweep's --out DIR: write the results JSON instead")
+    ap.add_argument("--label", help="with --collect: the c_hat law the sweep ran, if not set in its [set]")
+    ap.add_argument("--collected", type=Path, default=COLLECTED, help="where --collect writes (default: %(default)s)")
     args = ap.parse_args(argv)
     if args.collect:
-        return collect(args.collect)
+        return collect(args.collect, args.collected, args.label)
     text = HEADER.format(samples=args.samples, seed=args.seed)
     for name, values in design(args.samples, args.seed).items():
         text += f'\n[axes."{name}"]\nkind = "list"\nvalues = [{", ".join(f"{v:.6g}" for v in values)}]\n'
     from ctrljax.io import atomic_write_text
 
-    atomic_write_text(OUT, text)
-    print(f"wrote {OUT}")
+    atomic_write_text(args.out_config, text)
+    print(f"wrote {args.out_config}")
 
 
 if __name__ == "__main__":
