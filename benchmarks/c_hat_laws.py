@@ -5,8 +5,8 @@ Dopri8 at 1e-9; c_hat from the printed c_hat(0) = 0.05 / 0.1 under the funnel-ba
 c_hat settings of the row, capped at ``--max-steps`` steps (a chattering loop needs millions; the
 cap turns it into status ``max_steps`` at the time it was reached):
 
-- the default (funnel-balance) and its neighbours (eps_e halved, doubled and quadrupled, gamma_e one
-  step either side, gamma_c and kappa_c one step down), and the hf-energy law alone (the previous default, gamma_c = 30, and at 300);
+- the default (funnel-balance) and its neighbours (eps_e halved and doubled, gamma_e one step either
+  side, gamma_c and kappa_c one step down), and the hf-energy law alone (the previous default, gamma_c = 30, and at 300);
 - ``fixed c_hat0=c``: the oracle, told the true slope c = 5 (the previous default);
 - ``fixed c_hat0=<printed>``: the paper's initial value held fixed (0.05 / 0.1);
 - ``fixed c_hat0=0.5 | 1 | 20``: how far from c a fixed design still works;
@@ -40,9 +40,8 @@ PRINTED_C_HAT0 = {"ex1-feasible": 0.05, "ex2": 0.1}
 def rows(example: str) -> list[tuple[str, list[str]]]:
     c0 = PRINTED_C_HAT0[example]
     return [
-        ("default: funnel-balance, gamma_c = 300, eps_e = 0.0025, gamma_e = 1", []),
-        ("funnel-balance, eps_e = 0.00125", ["eps_e=0.00125"]),
-        ("funnel-balance, eps_e = 0.005 (= m_bar)", ["eps_e=0.005"]),
+        ("default: funnel-balance, gamma_c = 300, eps_e = 0.005, gamma_e = 1", []),
+        ("funnel-balance, eps_e = 0.0025", ["eps_e=0.0025"]),
         ("funnel-balance, eps_e = 0.01", ["eps_e=0.01"]),
         ("funnel-balance, gamma_e = 0.3", ["gamma_e=0.3"]),
         ("funnel-balance, gamma_e = 3", ["gamma_e=3"]),

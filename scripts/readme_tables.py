@@ -7,8 +7,8 @@ README.md is replaced by the table NAME built from:
 - ``convergence``: benchmarks/results/convergence.json (``python -m benchmarks.convergence``);
 - ``smoothness``: benchmarks/results/smoothness-map.json (``python -m benchmarks.smoothness_map``);
 - ``stiffness``: benchmarks/results/stiffness-bound.json (``python -m benchmarks.stiffness_bound``);
-- ``robustness-unknown-hysteresis``, ``robustness-previous-default``: benchmarks/results/robustness-unknown-hysteresis.json
-  and robustness-unknown-hysteresis-hf-energy.json
+- ``robustness-unknown-hysteresis``, ``robustness-previous-default``, ``robustness-eps-half``:
+  benchmarks/results/robustness-unknown-hysteresis.json, -hf-energy.json and -eps-half.json
   (``python sweeps/make_robustness_unknown_hysteresis.py --collect DIR`` after the sweep);
 - ``ci-timing``: benchmarks/results/ci-timing.json (``python scripts/ci_timing.py``);
 - ``dask-scale``: benchmarks/results/dask-scale.json (``python -m benchmarks.dask_scale``);
@@ -145,8 +145,9 @@ def robustness_summary_line(doc) -> str:
     kinds = sorted({r["status"] for r in fails})
     line = f"{doc['c_hat_law']}: {ok} of {len(runs)} runs ok ({100 * ok / len(runs):.0f} %)"
     if fails:
-        line += (f"; the failures are {', '.join(kinds)}, reached at t = {min(r['t_end'] for r in fails):.3g}"
-                 f"–{max(r['t_end'] for r in fails):.3g} s")
+        lo, hi = min(r["t_end"] for r in fails), max(r["t_end"] for r in fails)
+        when = f"{lo:.3g} s" if lo == hi else f"{lo:.3g}–{hi:.3g} s"
+        line += f"; the {'failure is' if len(fails) == 1 else 'failures are'} {', '.join(kinds)}, reached at t = {when}"
     steps = sorted(r["num_steps"] for r in runs if r["status"] == "ok")
     if steps:
         line += f"; the ok runs took {steps[0]:,}–{steps[-1]:,} steps"
@@ -277,6 +278,7 @@ BUILDERS = {
     "stiffness": ("stiffness-bound.json", stiffness_table),
     "robustness-unknown-hysteresis": ("robustness-unknown-hysteresis.json", robustness_table),
     "robustness-previous-default": ("robustness-unknown-hysteresis-hf-energy.json", robustness_summary_line),
+    "robustness-eps-half": ("robustness-unknown-hysteresis-eps-half.json", robustness_summary_line),
     "bench-targets": (BENCH_QUICK, bench_targets_table),
     "op-counts": ("op-counts.json", op_counts_table),
     "step-overhead": ("step-overhead.json", step_overhead_table),
