@@ -10,7 +10,8 @@ Errors on a 1 ms grid, per signal (y, e, v, u, x_hat): ``max_t |a - b| / max_t |
 output and step (the issue's criterion), and the same in RMS over time; per cost integral:
 ``|a/b - 1|``. The agreement of the two references with each other bounds how well a reference
 itself is known. Then the solver study: every candidate (solver x rtol x formulation, and the
-previous default: varpi = 0.01, mu_inf = 0.015, Tsit5 at 1e-6, rate form) with steps, wall time
+constants before issue 10: varpi = 0.01, mu_inf = 0.015, Tsit5 at 1e-6, rate form, with the current
+c_hat law) with steps, wall time
 and the same errors against ``ref-closed-form``.
 
     python -m benchmarks.convergence [--horizon 20] [--examples ex1-feasible ex2] [--quick]
@@ -48,7 +49,7 @@ CANDIDATES = {
     "tsit5 1e-6": ["solver=tsit5", "rtol=1e-6", "atol=1e-8"],
     "tsit5 1e-8": ["solver=tsit5", "rtol=1e-8", "atol=1e-10"],
     "rate form, tsit5 1e-6": ["hysteresis=rate", "solver=tsit5", "rtol=1e-6", "atol=1e-8"],
-    "previous default (varpi 0.01, mu_inf 0.015, rate, tsit5 1e-6)": [
+    "pre-issue-10 constants (varpi 0.01, mu_inf 0.015, rate, tsit5 1e-6), c_hat adaptive": [
         "varpi=0.01", "mu_inf=0.015", "hysteresis=rate", "solver=tsit5", "rtol=1e-6", "atol=1e-8"],
 }
 QUICK_CANDIDATES = ("default", "tsit5 1e-6")
