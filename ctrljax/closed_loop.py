@@ -61,7 +61,7 @@ class State(eqx.Module):
     xi: jax.Array        # swapping filter of v (c_hat "swapping" law), (N, n_max)
     zeta: jax.Array      # swapping filter of c_hat v, (N, n_max)
     d_hat: jax.Array     # offset estimate of the least-squares c_hat law, (N,)
-    v_lp: jax.Array      # low-passed v of the "hf-energy" c_hat law, (N,): v - v_lp is v's high-frequency part
+    v_lp: jax.Array      # low-passed v of the "hf-energy" and "funnel-balance" c_hat laws, (N,): v - v_lp is v's high-frequency part
     hf_energy: jax.Array # normalised high-frequency energy of v, in [0, 1), (N,) ("hf-energy", "funnel-balance" laws)
     c_hat_P: jax.Array   # covariance of the least-squares law for (c_hat, d_hat), (N, 2, 2)
     u: jax.Array         # hysteresis outputs u_m, (N,): the ODE state of (2) ("rate"), or u at the
@@ -243,7 +243,8 @@ class ClosedLoop(eqx.Module):
         dx_hat = observer_rhs(y.x_hat, y.x[:, 0], c_eff * terms.v, nn, params["l"], exists, last)  # (7)
         mu, _ = performance_mu(t, params["mu0"], params["mu_inf"], params["a"])
         e = terms.e
-        dc_hat, dd_hat, dP = c_hat_rate(y, params, terms, self.orders, self.options, funnel_use=e / mu)
+        F = e / mu  # the funnel use: read by the funnel-balance law and integrated as (e/mu)^2
+        dc_hat, dd_hat, dP = c_hat_rate(y, params, terms, self.orders, self.options, funnel_use=F)
         law = self.options.c_hat_law
         zeros = jnp.zeros_like
         # hf-energy and funnel-balance laws: v_lp low-passes v at omega_c; hf_energy averages
@@ -261,7 +262,7 @@ class ClosedLoop(eqx.Module):
             dzeta = observer_rhs(y.zeta, 0.0, c_eff * terms.v, 0.0, params["l"], exists, last)
         else:
             dxi, dzeta = zeros(y.xi), zeros(y.zeta)
-        dcost = jnp.stack([e**2, jnp.abs(e), (e / mu) ** 2, terms.v**2], axis=1)
+        dcost = jnp.stack([e**2, jnp.abs(e), F**2, terms.v**2], axis=1)
         return State(
             x=self.pad(dxs),
             z=dz,

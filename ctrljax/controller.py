@@ -36,12 +36,13 @@ c_hat laws (E4):
                  above omega_c exceeds kappa_c, i.e. while the last step's loop gain c/c_hat makes the loop
                  chatter; a dead zone as in lambda-tracking. It identifies nothing (docs/c_hat.md: c is not
                  identifiable from x_tilde_1 in this observer structure).
-  funnel-balance: the hf-energy term plus a two-sided term on the funnel use F = e/mu(t):
+  funnel-balance: the hf-energy term plus, while v is smooth, a two-sided term on the funnel use F = e/mu(t):
                  dc_hat/dt = Proj_[c_hat_min, c_hat_max]( c_hat [ gamma_c max(E - kappa_c, 0)
-                                                            + gamma_e (eps_e^2 - F^2)/(eps_e^2 + F^2) ] ):
+                             + gamma_e max(1 - E/kappa_c, 0) (eps_e^2 - F^2)/(eps_e^2 + F^2) ] ):
                  c_hat (the inverse of the last step's gain) rises while the error uses less than eps_e of
-                 the funnel and falls while it uses more, at most at the relative rate gamma_e; in
-                 equilibrium |F| sits around eps_e. Same filters as hf-energy (docs/c_hat.md section 3).
+                 the funnel and falls while it uses more, at most at the relative rate gamma_e, and the
+                 term is gated off while v chatters; in equilibrium |F| sits around eps_e. Same filters
+                 as hf-energy (docs/c_hat.md section 3).
   fixed:         dc_hat/dt = 0
 v always divides by max(c_hat, c_hat_min).
 """

@@ -118,21 +118,24 @@ def stiffness_table(doc) -> str:
     return "\n".join(lines)
 
 
+def _ok_share(runs) -> str:
+    ok = sum(r["status"] == "ok" for r in runs)
+    return f"{ok} of {len(runs)} runs ok ({100 * ok / len(runs):.0f} %)"
+
+
 def robustness_table(doc) -> str:
     runs = doc["runs"]
-    ok = sum(r["status"] == "ok" for r in runs)
-    lines = [f"{ok} of {len(runs)} runs ok ({100 * ok / len(runs):.0f} %), each 20 s at the defaults (`{doc['config']}`).", "",
+    lines = [f"{_ok_share(runs)}, each 20 s at the defaults (`{doc['config']}`).", "",
              "| c | ρ | D/c | d_amp[m,2] | status | t reached | steps | TV/s of v | max \\|e\\|/bound |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(runs, key=lambda r: (r["status"] == "ok", r["t_end"], -r["num_steps"])):
         x = r["inputs"]
         c = [x["c[1]"], x["c[2]"]]
-        extra = (f" | {_pair(r['v_variation_rate'], 2)} | {_pair(r['max_funnel_ratio'], 2)}" if "v_variation_rate" in r
-                 else " | – | –")
+        extra = f" | {_pair(r['v_variation_rate'], 2)} | {_pair(r['max_funnel_ratio'], 2)}"
         lines.append(f"| {_pair(c)} | {_pair([x['rho[1]'], x['rho[2]']])} | {_pair([x['D[1]'] / c[0], x['D[2]'] / c[1]], 2)} | "
                      f"{_pair([x['d_amp[1,2]'], x['d_amp[2,2]']], 2)} | {r['status']} | {r['t_end']:.3g} s | {r['num_steps']:,}{extra} |")
     steps = sorted(r["num_steps"] for r in runs)
-    tv = [v for r in runs if r["status"] == "ok" for v in r.get("v_variation_rate", [])]
+    tv = [v for r in runs if r["status"] == "ok" for v in r["v_variation_rate"]]
     lines += ["", f"Steps per run: median {steps[len(steps) // 2]:,}, largest {steps[-1]:,} (cap {doc['max_steps']:,})"
               + (f"; largest TV/s of v over the ok runs {max(tv):.3g} (10 ms save grid)." if tv else ".")]
     return "\n".join(lines)
@@ -140,10 +143,9 @@ def robustness_table(doc) -> str:
 
 def robustness_summary_line(doc) -> str:
     runs = doc["runs"]
-    ok = sum(r["status"] == "ok" for r in runs)
     fails = [r for r in runs if r["status"] != "ok"]
     kinds = sorted({r["status"] for r in fails})
-    line = f"{doc['c_hat_law']}: {ok} of {len(runs)} runs ok ({100 * ok / len(runs):.0f} %)"
+    line = f"{doc['c_hat_law']}: {_ok_share(runs)}"
     if fails:
         lo, hi = min(r["t_end"] for r in fails), max(r["t_end"] for r in fails)
         when = f"{lo:.3g} s" if lo == hi else f"{lo:.3g}–{hi:.3g} s"

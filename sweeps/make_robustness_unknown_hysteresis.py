@@ -79,6 +79,7 @@ def collect(directory: Path, out: Path = COLLECTED, label: str | None = None) ->
     """Per-run inputs and outcomes of a finished sweep of this config, as JSON for the README."""
     import json
 
+    from ctrljax.config import read_toml
     from ctrljax.io import atomic_write_text
     from ctrljax.sweep import input_names, load_results
 
@@ -96,14 +97,9 @@ def collect(directory: Path, out: Path = COLLECTED, label: str | None = None) ->
             "v_variation_rate": [float(x) for x in np.atleast_1d(row["v_variation_rate"].values)],
             "max_funnel_ratio": [float(x) for x in np.atleast_1d(row["max_funnel_ratio"].values)],
         })
-    import tomllib
-
-    with open(directory / "sweep.toml", "rb") as f:  # the config the sweep ran, kept in its folder
-        max_steps = int(tomllib.load(f)["set"]["max_steps"])
-    with open(directory / "sweep.toml", "rb") as f:
-        law = tomllib.load(f)["set"].get("c_hat_law", "the default")
-    doc = {"config": "sweeps/robustness_unknown_hysteresis.toml", "c_hat_law": label or law, "max_steps": max_steps,
-           "runs": runs}
+    ran = read_toml(directory / "sweep.toml", "sweep config")["set"]  # the config the sweep ran, kept in its folder
+    doc = {"config": "sweeps/robustness_unknown_hysteresis.toml", "c_hat_law": label or ran.get("c_hat_law", "the default"),
+           "max_steps": int(ran["max_steps"]), "runs": runs}
     atomic_write_text(out, json.dumps(doc, indent=1))
     print(f"wrote {out}")
 
