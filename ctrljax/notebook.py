@@ -189,8 +189,10 @@ class LiveObjective:
         g = self.records["gradient"]
         c = self.records["cma"]
         if g:
-            ax.plot([r["train_sims"] for r in g], [r["objective"] for r in g], "-o", ms=3, label="gradient: train")
-            gv = [(r["train_sims"], r["val_objective"]) for r in g if "val_objective" in r]
+            from .tuning.report import gradient_curves
+
+            gt, gv = gradient_curves(g)
+            ax.plot(*zip(*gt), "-o", ms=3, label="gradient: train")
             if gv:
                 ax.plot(*zip(*gv), "s--", label="gradient: validation")
         if c:

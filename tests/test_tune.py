@@ -89,6 +89,9 @@ def test_config_trainables_and_layout():
         (dict(scenarios__n_val=0), ["zero scenarios", "n_val"]),
         (dict(tune__learning_rate=0), ["learning_rate"]),
         (dict(tune__adjoint="magic"), ["adjoint", "forward"]),
+        (dict(tune__start="random"), ["start", "'random'", "multistart"]),
+        (dict(tune__starts=0), ["starts", "0"]),
+        (dict(tune__start_radius=-1.0), ["start_radius", "> 0"]),
         (dict(tune__example=None), ["example"]),
         (dict(scenarios__ranges={"gamma": [1.0, 2.0]}), ["gamma", "trainable"]),
     ],
@@ -202,6 +205,42 @@ def test_steps_decrease_objective_and_outputs(tmp_path):
     after, before = res.metrics["validation"]["after"]["objective"], res.metrics["validation"]["before"]["objective"]
     assert after == pytest.approx(val[best], rel=1e-12) and before == pytest.approx(val[0], rel=1e-12)
     assert after < before
+
+
+def test_sobol_points_include_the_start_and_fill_the_cube():
+    z0 = np.array([0.3, -1.0, 2.0])
+    a = T.sobol_points(z0, 17, 1.5, seed=0)
+    assert a.shape == (17, 3)
+    np.testing.assert_array_equal(a[0], z0)                    # the initial point is one of the starts
+    assert np.all(np.abs(a[1:] - z0) <= 1.5)
+    np.testing.assert_array_equal(T.sobol_points(z0, 17, 1.5, seed=0), a)   # seeded
+    assert not np.allclose(T.sobol_points(z0, 17, 1.5, seed=1)[1:], a[1:])
+    # 16 scrambled Sobol points are balanced: each quarter of every coordinate's range holds 4
+    quarter = np.floor((a[1:] - z0 + 1.5) / 0.75)
+    for d in range(3):
+        np.testing.assert_array_equal(np.bincount(quarter[:, d].astype(int), minlength=4), [4, 4, 4, 4])
+
+
+@pytest.mark.parametrize("start", ["multistart", "cma"])
+def test_exploring_start_hands_its_best_point_to_the_gradient(tmp_path, start):
+    doc = cfg(tune__start=start, tune__starts=4, tune__explore_evaluations=4, tune__cma_popsize=2, tune__iterations=2)
+    res = T.tune(doc, tmp_path, progress=False, figures=False)
+    explore, first = res.history[0], res.history[1]
+    assert explore["phase"] == "explore" and explore["start"] == start
+    assert explore["search_sims"] == 4                           # 4 candidates x 1 training scenario
+    if start == "multistart":
+        assert len(explore["start_objectives"]) == 4 and explore["explore_objective"] == min(explore["start_objectives"])
+        # row 0 is the initial point: the chosen start is no worse than it on the training objective
+        assert explore["explore_objective"] <= explore["start_objectives"][0]
+        setup = T.build_setup(doc)
+        z = T.sobol_points(setup.reparam.init_z(), 4, 1.5, seed=0)[explore["chosen_start"]]
+        np.testing.assert_allclose(explore["start_params"]["gamma"], setup.reparam.values_np(z), rtol=1e-15)
+    # the gradient phase starts at the exploration's best point
+    assert first["iteration"] == 0 and first["params"] == explore["start_params"]
+    assert [h["search_sims"] for h in res.history[1:] if "objective" in h] == [4, 5]
+    # a resume after the run does not explore again
+    again = T.tune(doc, tmp_path, resume=True, progress=False, figures=False)
+    assert sum(h.get("phase") == "explore" for h in again.history) == 1
 
 
 def test_resume_continues_same_trajectory(tmp_path):

@@ -16,7 +16,8 @@ per-term values, each divided by its value at the initial parameters on the trai
 The pieces: ``spec`` (the config schema and its checks, trainables, scenario batches),
 ``reparam`` (z <-> bounded values, once), ``objective`` (scenario batch -> scalar, its gradient,
 the :class:`Problem`), ``step`` (the optimiser and one jitted step), ``baseline`` (CMA-ES, each
-generation one vmapped batch), ``report`` (history, tuned.toml, validation report, figures) and
+generation one vmapped batch), ``start`` (where the gradient phase starts: the initial parameters,
+a Sobol multi-start or a short CMA-ES exploration), ``report`` (history, tuned.toml, validation report, figures) and
 ``run`` (:func:`tune`: the loop, checkpoints, resume).
 """
 
@@ -29,6 +30,7 @@ from .reparam import Reparam as Reparam
 from .report import write_tuned_toml as write_tuned_toml
 from .run import TuneResult as TuneResult
 from .run import tune as tune
+from .spec import START_METHODS as START_METHODS
 from .spec import TERMS as TERMS
 from .spec import TRAINABLE as TRAINABLE
 from .spec import Trainable as Trainable
@@ -36,5 +38,7 @@ from .spec import TuneSettings as TuneSettings
 from .spec import TuneSetup as TuneSetup
 from .spec import build_setup as build_setup
 from .spec import parse_tune_config as parse_tune_config
+from .start import explore as explore
+from .start import sobol_points as sobol_points
 from .step import make_optimizer as make_optimizer
 from .step import train_step as train_step

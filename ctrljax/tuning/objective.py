@@ -26,6 +26,7 @@ class _Static:
     loop: Any
     layout: tuple
     adjoint: str
+    checkpoints: int
     max_u_p: float
     margin_target: float
     failure_penalty: float
@@ -42,15 +43,19 @@ def resolve_adjoint(kind: str, n_trainable: int) -> str:
     return kind
 
 
-def _adjoint(kind: str):
-    return diffrax.ForwardMode() if kind == "forward" else diffrax.RecursiveCheckpointAdjoint()
+def _adjoint(kind: str, checkpoints: int = 0):
+    """diffrax's adjoint for ``kind``; reverse mode stores ``checkpoints`` solver states (0: diffrax's
+    default, about log2(max_steps) with recomputation)."""
+    if kind == "forward":
+        return diffrax.ForwardMode()
+    return diffrax.RecursiveCheckpointAdjoint(checkpoints=checkpoints or None)
 
 
 def _scenario(z, lower, upper_safe, box, params, ts, static: _Static):
     """Objective terms of one scenario, whether it ended ok, and its end time."""
     loop = static.loop
     params = insert(params, bounded(z, lower, upper_safe, box), static.layout)
-    raw = solve_closed_loop(loop, params, ts, adjoint=_adjoint(static.adjoint))
+    raw = solve_closed_loop(loop, params, ts, adjoint=_adjoint(static.adjoint, static.checkpoints))
     ok = raw.result == RunStatus.ok
     fin = lambda a: jnp.where(jnp.isfinite(a), a, 0.0)
     ys = jax.tree_util.tree_map(fin, raw.ys)
@@ -122,7 +127,7 @@ class Problem:
         self.box = jnp.asarray(self.reparam.box)
         self.adjoint = resolve_adjoint(setup.settings.adjoint, self.reparam.size)
         self.static = _Static(
-            self.loop, self.reparam.layout(), self.adjoint,
+            self.loop, self.reparam.layout(), self.adjoint, setup.settings.checkpoints,
             setup.objective["max_u_p"], setup.objective["margin_target"], setup.objective["failure_penalty"],
         )
         self.batches = {k: {n: jnp.asarray(v) for n, v in b.items()} for k, b in (("train", setup.train), ("val", setup.val))}

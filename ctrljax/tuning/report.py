@@ -19,7 +19,7 @@ from ..config import load_config
 from ..io import atomic_write_text
 from ..metrics import run_metrics, signals
 from ..simulate import solve_closed_loop
-from ..status import STATUS_NAMES
+from ..status import STATUS_NAMES, is_ok
 from .objective import Problem
 from .spec import TERMS, TuneSetup
 
@@ -47,7 +47,7 @@ def _jsonable(x):
 
 def _write_history(out: Path, history: list):
     atomic_write_text(out / "history.json", json.dumps(_jsonable(history), indent=1) + "\n")
-    cols = ["iteration", "objective", "val_objective", "grad_norm", "n_ok", "n_sims", "wall_s"] + [f"term_{k}" for k in TERMS]
+    cols = ["iteration", "objective", "val_objective", "grad_norm", "n_ok", "n_sims", "search_sims", "wall_s"] + [f"term_{k}" for k in TERMS]
     buf = _io.StringIO()
     w = csv.writer(buf)
     w.writerow(cols)
@@ -133,6 +133,10 @@ def _before_after(prob: Problem, z0, z1, dense: bool = True) -> dict:
             max_abs_u=float(np.max(max_u)),
             max_abs_u_per_scenario=max_u.tolist(),
             min_funnel_margin=float(np.nanmin(margin)),
+            max_funnel_ratio=float(np.nanmax(m["max_funnel_ratio"])),
+            # smoothness: total variation of v per second over the last 3/4 of the horizon (ctrljax.metrics)
+            max_v_variation_rate=float(np.nanmax(m["v_variation_rate"])),
+            all_ok=bool(np.all(is_ok(raw.status))),
             metrics_grid=grid,
             status=[STATUS_NAMES[int(s)] for s in raw.status],
             params={k: v.tolist() for k, v in prob.reparam.split(prob.reparam.values_np(z)).items()},
@@ -149,17 +153,16 @@ def _before_after(prob: Problem, z0, z1, dense: bool = True) -> dict:
 
 
 def _compare(history: list, cma_res: dict) -> dict:
-    """Training simulations the gradient tuner needs to reach CMA-ES's validation objectives.
+    """Search simulations the gradient tuner needs to reach CMA-ES's validation objectives.
 
     For CMA-ES's final validation objective and for each of its intermediate validation points:
-    the simulations CMA-ES spent, and the simulations the gradient tuner had spent on gradients
-    when its validation objective first got at or below that value (None: never reached)."""
-    b = _train_batch(history)
+    the simulations CMA-ES spent, and the search simulations (exploration + gradients) behind the
+    first validated gradient iterate at or below that value (None: never reached)."""
 
     def reach(target):
         for rec in history:
             if "val_objective" in rec and rec["val_objective"] <= target:
-                return rec["iteration"] * b   # gradients taken before this iterate
+                return rec["search_sims"]
         return None
 
     target = cma_res["final_val_objective"]
@@ -179,24 +182,25 @@ def _compare(history: list, cma_res: dict) -> dict:
         gradient_sims_to_reach_cma=r,
         sims_ratio=(cma_res["n_sims"] / r) if r else (float("inf") if r == 0 else None),
         milestones=milestones,
-        note="simulations = scenario solves on the training batch; one gradient (all parameters) counts as one solve per scenario",
+        note="simulations = scenario solves on the training batch; one gradient (all parameters) counts as one solve "
+             "per scenario; the gradient tuner's count includes its exploration (start = multistart / cma)",
     )
 
 
-def _train_batch(history):
-    """Training-batch size: n_sims counts validation solves too, so take the smallest increment."""
-    recs = [r for r in history if "objective" in r]
-    incs = [b["n_sims"] - a["n_sims"] for a, b in zip(recs, recs[1:])]
-    return min(incs) if incs else (recs[0]["n_sims"] if recs else 1)
-
-
 # ----------------------------------------------------------------------------- figures
+def gradient_curves(history) -> tuple[list, list]:
+    """(train, validation) points (search simulations, objective) of a gradient tuner's history:
+    the validated iterate costs its ``search_sims``; the train objective at iteration ``it`` is known
+    once its own gradient (one training batch more) is spent."""
+    g = [(r["search_sims"] + r["train_sims"] // (r["iteration"] + 1), r["objective"]) for r in history if "objective" in r]
+    gv = [(r["search_sims"], r["val_objective"]) for r in history if "val_objective" in r]
+    return g, gv
+
+
 def _plot_comparison(out: Path, history, cma_res):
     from ..plots import new_figure, save_figure
 
-    b = _train_batch(history)
-    g = [(r["iteration"] * b + b, r["objective"]) for r in history if "objective" in r]
-    gv = [(r["iteration"] * b, r["val_objective"]) for r in history if "val_objective" in r]
+    g, gv = gradient_curves(history)
     c = [(r["n_sims"], r["best_objective"]) for r in cma_res["history"]]
     cv = [(r["n_sims"], r["val_objective"]) for r in cma_res["history"] if "val_objective" in r]
     fig, ax = new_figure(figsize=(7, 4), layout="tight")

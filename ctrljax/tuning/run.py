@@ -20,6 +20,7 @@ from .baseline import cma_baseline
 from .objective import Problem
 from .report import _before_after, _compare, _jsonable, _plot_before_after, _plot_comparison, _progress, _write_history, write_tuned_toml
 from .spec import TERMS, _err, _hurwitz_problem, build_setup
+from .start import explore
 from .step import make_optimizer, train_step
 
 __all__ = ["tune", "TuneResult"]
@@ -116,11 +117,18 @@ def tune(
     else:
         if resume:
             print(f"ctrljax tune: no checkpoint in {out}; starting from the initial parameters")
-        norm = prob.initial_norm(z0)
+        norm = prob.initial_norm(z0)    # at the initial parameters, whatever the start
         prob.set_norm(norm)
         prob.n_sims = 0
-        state = dict(z=z0, best_z=z0, norm=norm, iteration=0, best_val=None, best_iteration=0, bad_validations=0,
-                     history=[], stop_reason=None, n_sims=0, wall_s=0.0)
+        t0 = time.perf_counter()
+        z_start, rec = explore(prob, z0, s, progress)
+        history = [] if rec is None else [dict(rec, wall_s=time.perf_counter() - t0)]
+        explore_sims = 0 if rec is None else rec["search_sims"]
+        opt_state = opt.init(jnp.asarray(z_start))
+        state = dict(z=z_start, best_z=z_start, norm=norm, iteration=0, best_val=None, best_iteration=0, bad_validations=0,
+                     history=history, stop_reason=None, n_sims=prob.n_sims, wall_s=0.0, explore_sims=explore_sims)
+        if rec is not None:   # a resume after this point does not explore again
+            _save_checkpoint(ckpt, state, opt_state)
     history = state["history"]
     z = np.asarray(state["z"])
     base = setup.cfg.params
@@ -136,6 +144,8 @@ def tune(
         rec = dict(
             iteration=it, objective=float(aux["J"]), grad_norm=float(np.linalg.norm(g)),
             n_ok=int(np.sum(aux["ok"])), n_sims=prob.n_sims, train_sims=(it + 1) * prob.batch_size("train"),
+            # the search cost of the iterate this record validates: exploration + the `it` gradients before it
+            search_sims=state.get("explore_sims", 0) + it * prob.batch_size("train"),
             **{f"term_{k}": float(v) for k, v in zip(TERMS, aux["terms"])},
             params={k: v.tolist() for k, v in reparam.split(reparam.values_np(z)).items()},
         )
@@ -187,7 +197,8 @@ def tune(
         val = float(vaux["J"])
         if state["best_val"] is None or val < state["best_val"] * (1 - s.min_delta):
             state["best_val"], state["best_z"], state["best_iteration"] = val, z.copy(), int(state["iteration"])
-        history.append(dict(iteration=int(state["iteration"]), val_objective=val, n_sims=prob.n_sims, final=True))
+        history.append(dict(iteration=int(state["iteration"]), val_objective=val, n_sims=prob.n_sims, final=True,
+                            search_sims=state.get("explore_sims", 0) + int(state["iteration"]) * prob.batch_size("train")))
     state.update(stop_reason=stop_reason, history=history, n_sims=prob.n_sims)
     _save_checkpoint(ckpt, state, opt_state)
     _write_history(out, history)

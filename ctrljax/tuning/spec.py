@@ -24,7 +24,7 @@ from ..simulate import make_loop
 from .reparam import Reparam
 
 __all__ = [
-    "TERMS", "TRAINABLE", "TUNE_KEYS", "SOLVER_KEYS", "WEIGHT_DEFAULTS", "OBJECTIVE_DEFAULTS", "SCENARIO_KEYS",
+    "TERMS", "TRAINABLE", "START_METHODS", "TUNE_KEYS", "SOLVER_KEYS", "WEIGHT_DEFAULTS", "OBJECTIVE_DEFAULTS", "SCENARIO_KEYS",
     "TuneSettings", "Trainable", "TuneSetup", "parse_tune_config", "build_setup",
 ]
 
@@ -40,6 +40,10 @@ TRAINABLE = (
 )
 
 # ----------------------------------------------------------------------------- configuration
+#: ``[tune] start`` (ctrljax.tuning.start): Adam from the initial parameters, from the best of a
+#: Sobol multi-start, or from the best point of a short CMA-ES exploration
+START_METHODS = ("init", "multistart", "cma")
+
 @dataclass
 class TuneSettings:
     iterations: int = 30
@@ -55,6 +59,12 @@ class TuneSettings:
     cma_evaluations: int = 0        # candidate evaluations for the CMA-ES baseline (0: no baseline)
     cma_sigma0: float = 0.5
     cma_popsize: int = 6
+    # where the gradient phase starts (ctrljax.tuning.start): init | multistart | cma
+    start: str = "init"
+    starts: int = 16                # multistart: Sobol points in z0 +- start_radius (z0 included)
+    start_radius: float = 1.5       # multistart: half-width of the Sobol cube in z (sigmoid/softplus units)
+    explore_evaluations: int = 32   # cma: CMA-ES candidates before the gradient phase
+    checkpoints: int = 0            # reverse mode: RecursiveCheckpointAdjoint(checkpoints=...); 0 = diffrax's choice
 
 
 #: [tune] keys passed on to the base config as `--set` (solver and horizon), and the defaults that
@@ -274,9 +284,11 @@ def build_setup(source) -> TuneSetup:
 def _check_settings(s: TuneSettings):
     for n in ("iterations", "validate_every", "patience", "cma_popsize"):
         _number(getattr(s, n), f"[tune] {n}", 1, integer=True, example=f"{n} = 10")
-    for n in ("cma_evaluations", "seed"):
+    for n in ("starts", "explore_evaluations"):
+        _number(getattr(s, n), f"[tune] {n}", 1, integer=True, example=f"{n} = 16")
+    for n in ("cma_evaluations", "seed", "checkpoints"):
         _number(getattr(s, n), f"[tune] {n}", 0, integer=True, example=f"{n} = 0")
-    for n in ("learning_rate", "clip_norm", "cma_sigma0"):
+    for n in ("learning_rate", "clip_norm", "cma_sigma0", "start_radius"):
         _number(getattr(s, n), f"[tune] {n}", example=f"{n} = 0.5", positive=True)
     if not (isinstance(s.min_delta, (int, float)) and s.min_delta >= 0):
         _err(f"[tune] min_delta={s.min_delta!r}: must be >= 0")
@@ -284,6 +296,9 @@ def _check_settings(s: TuneSettings):
         _err(f"[tune] lr_final_fraction={s.lr_final_fraction!r}: must lie in (0, 1]")
     if s.lr_schedule not in ("constant", "cosine"):
         _err(f"[tune] lr_schedule={s.lr_schedule!r}: choose constant or cosine")
+    if s.start not in START_METHODS:
+        _err(f"[tune] start={s.start!r}: choose init (Adam from the initial parameters), multistart (best of `starts` "
+             f"Sobol points) or cma (best of `explore_evaluations` CMA-ES candidates)")
     if s.adjoint not in ("forward", "reverse", "auto"):
         _err(f"[tune] adjoint={s.adjoint!r}: choose forward (diffrax.ForwardMode), reverse (RecursiveCheckpointAdjoint) or auto")
 

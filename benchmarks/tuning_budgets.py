@@ -1,0 +1,185 @@
+"""Gradient tuner vs CMA-ES at equal simulation budgets, over seeds (issue 16).
+
+    python -m benchmarks.tuning_budgets --config sweeps/tune_ex2.toml --seeds 0 1 2 \\
+        --budget 1000 --gradient-budget 200 --starts init multistart cma
+
+For each seed it runs CMA-ES (the baseline of ``ctrljax tune``) up to ``--budget`` simulations and
+the gradient tuner (``ctrljax.tune``, Adam) with each ``[tune] start`` of ``--starts`` up to
+``--gradient-budget`` search simulations (exploration included), all on the config's objective,
+parametrisation, training and validation batches; the seed sets the tuners' randomness (Sobol
+scramble, CMA-ES sampling), not the scenarios, so every run optimises the same function. A
+"simulation" is one training-scenario solve; a gradient over B scenarios counts B (its wall time is
+reported next to it). Each run's anytime curve is the best validation objective among its validated
+iterates that cost at most s simulations; the summary gives, per budget, the median and the range
+across seeds, the per-seed verdict of the issue's target (gradient at <= 200 simulations vs CMA-ES at
+1000), and the validation metrics (ISE_normalised, max |u|) of each run's final parameters against
+the config's initial (paper) gains. Writes ``--out`` (JSON) and the figure next to it (PNG).
+``--t1`` overrides the config's horizon (for a quick look; the ready configs hold the measured one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+import ctrljax  # noqa: E402
+from ctrljax import tuning as T  # noqa: E402
+from ctrljax.io import atomic_write_text  # noqa: E402
+from ctrljax.tuning.report import _before_after, _jsonable, gradient_curves  # noqa: E402
+
+from benchmarks.common import machine_info  # noqa: E402
+
+
+def anytime(points, budget):
+    """Best objective among ``points`` (sims, objective) that cost at most ``budget`` (None: none)."""
+    vals = [f for s, f in points if s <= budget and f is not None and math.isfinite(f)]
+    return min(vals) if vals else None
+
+
+def _validation(metrics: dict) -> dict:
+    """ISE_normalised and max |u| of the validation report, before/after and the change in %."""
+    out = {}
+    for key in ("ISE_normalised", "max_abs_u"):
+        b, a = metrics["before"].get(key), metrics["after"].get(key)
+        out[key] = dict(before=b, after=a, change_pct=None if not b else 100.0 * (a / b - 1.0))
+    out["after_all_ok"] = metrics["after"].get("all_ok")
+    return out
+
+
+def run_cma(doc: dict, seed: int, budget: int) -> dict:
+    d = copy.deepcopy(doc)
+    d["tune"]["seed"] = seed
+    setup = T.build_setup(d)
+    prob = T.Problem(setup)
+    z0 = setup.reparam.init_z()
+    prob.set_norm(prob.initial_norm(z0))
+    prob.n_sims = 0
+    b = prob.batch_size("train")
+    settings = setup.settings
+    t0 = time.perf_counter()
+    res = T.cma_baseline(prob, z0, settings, evaluations=int(budget // b))
+    wall = time.perf_counter() - t0
+    val = _before_after(prob, z0, np.asarray(res["best_z"]), dense=False)
+    curve = [(r["n_sims"], r["val_objective"]) for r in res["history"] if "val_objective" in r]
+    return dict(method="cma-es", seed=seed, curve=curve, wall_s=wall, sims=res["n_sims"], params=res["params"],
+                validation=_validation(val["validation"]))
+
+
+def run_gradient(doc: dict, seed: int, start: str, budget: int) -> dict:
+    d = copy.deepcopy(doc)
+    t = d["tune"]
+    t.update(seed=seed, start=start, cma_evaluations=0)
+    setup = T.build_setup(d)
+    b = len(setup.train_labels)
+    s = setup.settings
+    explore = {"init": 0, "multistart": s.starts * b, "cma": s.explore_evaluations * b}[start]
+    if explore >= budget:
+        raise SystemExit(f"--gradient-budget {budget}: the {start} exploration alone costs {explore} simulations; "
+                         f"raise the budget or lower starts / explore_evaluations in the config")
+    t["iterations"] = int((budget - explore) // b)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        res = ctrljax.tune(d, Path(tmp) / "run", progress=False, figures=False, baseline=False)
+    wall = time.perf_counter() - t0
+    _, val_curve = gradient_curves(res.history)
+    return dict(method=f"gradient ({start})", seed=seed, curve=val_curve, wall_s=wall, stop_reason=res.stop_reason,
+                sims=max(s for s, _ in val_curve), params={k: np.asarray(v).tolist() for k, v in res.params.items()},
+                validation=_validation(res.metrics["validation"]), iterations=t["iterations"])
+
+
+def summarise(runs: list, budgets: list, gradient_budget: int, budget: int) -> dict:
+    methods = sorted({r["method"] for r in runs})
+    table = {}
+    for m in methods:
+        rs = [r for r in runs if r["method"] == m]
+        rows = {}
+        for bud in budgets:
+            v = [anytime(r["curve"], bud) for r in rs]
+            v = [x for x in v if x is not None]
+            rows[str(bud)] = dict(median=float(np.median(v)) if v else None, min=min(v) if v else None,
+                                  max=max(v) if v else None, n=len(v))
+        table[m] = rows
+    cma = {r["seed"]: anytime(r["curve"], budget) for r in runs if r["method"] == "cma-es"}
+    verdicts = {}
+    for m in methods:
+        if m == "cma-es":
+            continue
+        per_seed = {r["seed"]: anytime(r["curve"], gradient_budget) for r in runs if r["method"] == m}
+        beats = {s: (g is not None and cma.get(s) is not None and g <= cma[s]) for s, g in per_seed.items()}
+        verdicts[m] = dict(per_seed=per_seed, cma_at_budget=cma, beats_cma_per_seed=beats, all_seeds=all(beats.values()))
+    return dict(table=table, target=verdicts)
+
+
+def plot(runs: list, path: Path, title: str) -> None:
+    from ctrljax.plots import new_figure, save_figure
+
+    fig, ax = new_figure(figsize=(7.5, 4.5), layout="tight")
+    for m in sorted({r["method"] for r in runs}):
+        rs = [r for r in runs if r["method"] == m]
+        grid = np.unique(np.concatenate([[s for s, _ in r["curve"]] for r in rs]))
+        vals = np.array([[anytime(r["curve"], s) if anytime(r["curve"], s) is not None else np.nan for s in grid] for r in rs])
+        med = np.nanmedian(vals, axis=0)
+        line, = ax.step(grid, med, where="post", label=f"{m}: median of {len(rs)} seeds")
+        ax.fill_between(grid, np.nanmin(vals, axis=0), np.nanmax(vals, axis=0), step="post", alpha=0.2, color=line.get_color())
+    ax.set_xscale("log")
+    ax.set_xlabel("simulations spent on the search (training-scenario solves)")
+    ax.set_ylabel("best validation objective so far")
+    ax.set_title(title, fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    save_figure(fig, path)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--config", required=True)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--budget", type=int, default=1000, help="CMA-ES simulations")
+    ap.add_argument("--gradient-budget", type=int, default=200, help="gradient tuner search simulations")
+    ap.add_argument("--budgets", type=int, nargs="+", default=[100, 200, 500, 1000], help="rows of the summary")
+    ap.add_argument("--starts", nargs="+", default=["init", "multistart", "cma"], choices=T.START_METHODS)
+    ap.add_argument("--t1", type=float, default=None)
+    ap.add_argument("--out", required=True)
+    a = ap.parse_args(argv)
+    doc = T.parse_tune_config(a.config)
+    if a.t1 is not None:
+        doc["tune"]["t1"] = a.t1
+    out = Path(a.out)
+    runs, t0 = [], time.perf_counter()
+
+    def save():
+        res = dict(config=a.config, t1=doc["tune"].get("t1"), seeds=a.seeds, budget=a.budget,
+                   gradient_budget=a.gradient_budget, machine=machine_info(), wall_s=time.perf_counter() - t0,
+                   runs=runs, summary=summarise(runs, a.budgets, a.gradient_budget, a.budget))
+        atomic_write_text(out, json.dumps(_jsonable(res), indent=1) + "\n")
+        return res
+
+    for seed in a.seeds:
+        for start in a.starts:
+            runs.append(run_gradient(doc, seed, start, a.gradient_budget))
+            r = runs[-1]
+            print(f"seed {seed} {r['method']}: best val {anytime(r['curve'], a.gradient_budget):.5g} "
+                  f"({r['wall_s']:.0f} s)", flush=True)
+            save()
+        runs.append(run_cma(doc, seed, a.budget))
+        r = runs[-1]
+        print(f"seed {seed} cma-es: best val {anytime(r['curve'], a.budget):.5g} ({r['wall_s']:.0f} s)", flush=True)
+        save()
+    res = save()
+    plot(runs, out.with_suffix(".png"), f"{Path(a.config).name}, t1 = {res['t1']} s, seeds {a.seeds}")
+    print(json.dumps(res["summary"]["target"], indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
