@@ -121,8 +121,9 @@ def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTe
 
     s = jnp.where(exists, jnp.where(first, s1[:, None], x_hat - c_f), 0.0)   # s_1 (22); s_j = x_hat_j - c_j
     # C_f at every step; C_h+ only at steps j >= 2, where X_j needs it (columns 1: below)
-    Cf1 = gain_C_f(s[:, 0], o, m_bar, kind)
-    Cf_hi, Ch_hi = gain_C_f_h(s[:, 1:], o, m_bar, kind)
+    width = params["joint_width"]
+    Cf1 = gain_C_f(s[:, 0], o, m_bar, kind, width)
+    Cf_hi, Ch_hi = gain_C_f_h(s[:, 1:], o, m_bar, kind, width)
     Cf = jnp.concatenate([Cf1[:, None], Cf_hi], axis=1)
     S = _cumulative_rbf(x_hat, exists, params["rbf_centres"], params["rbf_width"])
     nn = jnp.einsum("mjp,mjp->mj", W, S)                                    # W_j^T S(x_hat_bar_j)

@@ -12,6 +12,20 @@ arguments that are finite in both branches, so forward- and reverse-mode derivat
 are finite at i = 0 and at |i| = m_bar.
 
 The linear variant (C(i) = i, so C_f = 2 i, C_h+ = 2) is the LF-PPC / LF-DSC baseline.
+
+C_d of (20) is continuous at |i| = m_bar but its slope jumps there (0 inside, -ln(o) outside), so
+C_f, the control law and dv/dt have a kink / a jump on that surface. The solution of the closed
+loop then has a sensitivity that an AD derivative of the discretised solve does not see (the rate
+form (2) reads dv/dt, whose jump moves with the parameters: ``benchmarks/gradient_validity.py``).
+The ``smooth`` kind (option ``gain_joint = "smooth"``, a deviation from (19)-(20), not the default)
+replaces the excess x = |i| - m_bar in C_d by a Huber ramp of width w (``joint_width``),
+
+    r(x) = x^2 / (2 w)  (0 <= x <= w),   x - w/2  (x > w);     C_d = 1 / (1 + ln(o) r(x)),
+
+so C_d is C^1, and C(i) = sign(i) (m_bar + int_0^x C_d) in closed form (arctan on the ramp, log
+beyond it): C' = C_d exactly and Properties 1-3 hold. As w -> 0 it is (19)-(20), first order in w; at
+o = 10, m_bar = w = 0.005 it differs from (19) by less than 0.5% of C(i) (2.3e-4 for |i| <= 10 m_bar,
+tending to a constant 2.1e-3 for large |i|; tests/test_gain.py).
 """
 
 from __future__ import annotations
@@ -20,7 +34,7 @@ import jax.numpy as jnp
 
 __all__ = ["gain_C", "gain_C_d", "gain_C_f", "gain_C_h_plus", "gain_C_f_h", "GAIN_KINDS"]
 
-GAIN_KINDS = ("nonlinear", "linear")
+GAIN_KINDS = ("nonlinear", "smooth", "linear")
 
 
 def _outer_excess(i, o, m_bar):
@@ -33,39 +47,54 @@ def _outer_excess(i, o, m_bar):
     return jnp.log(o) * (a_safe - m_bar)
 
 
-def gain_C(i, o, m_bar, kind: str = "nonlinear"):
-    """C(i), eq. (19)."""
+def _ramp(i, m_bar, w):
+    """(x, r(x)): the excess x = |i| - m_bar (0 inside) and its Huber ramp of width w (smooth kind)."""
+    x = jnp.where(jnp.abs(i) > m_bar, jnp.abs(i) - m_bar, 0.0)
+    return x, jnp.where(x <= w, x**2 / (2.0 * w), x - w / 2.0)
+
+
+def gain_C(i, o, m_bar, kind: str = "nonlinear", width=None):
+    """C(i), eq. (19); ``kind="smooth"``: the C^1-C_d joint of width ``width`` (module docstring)."""
     if kind == "linear":
         return i
+    if kind == "smooth":
+        a, w = jnp.log(o), width
+        x, _ = _ramp(i, m_bar, w)
+        k = jnp.sqrt(a / (2.0 * w))
+        on_ramp = jnp.arctan(jnp.where(x <= w, x, w) * k) / k                  # int_0^min(x,w) ds / (1 + a s^2/(2w))
+        beyond = jnp.log1p(a * (jnp.where(x > w, x, w) - w) / (1.0 + a * w / 2.0)) / a
+        return jnp.where(jnp.abs(i) <= m_bar, i, jnp.sign(i) * (m_bar + on_ramp + jnp.where(x > w, beyond, 0.0)))
     outer = jnp.sign(i) * (jnp.log1p(_outer_excess(i, o, m_bar)) / jnp.log(o) + m_bar)
     return jnp.where(jnp.abs(i) <= m_bar, i, outer)
 
 
-def gain_C_d(i, o, m_bar, kind: str = "nonlinear"):
+def gain_C_d(i, o, m_bar, kind: str = "nonlinear", width=None):
     """C_d(i) = dC/di, eq. (20) with the branch condition corrected (E3)."""
     if kind == "linear":
         return jnp.ones_like(i)
+    if kind == "smooth":
+        return 1.0 / (1.0 + jnp.log(o) * _ramp(i, m_bar, width)[1])
     return jnp.where(jnp.abs(i) <= m_bar, 1.0, 1.0 / (1.0 + _outer_excess(i, o, m_bar)))
 
 
-def gain_C_f(i, o, m_bar, kind: str = "nonlinear"):
+def gain_C_f(i, o, m_bar, kind: str = "nonlinear", width=None):
     """C_f(i) = C_d(i) i + C(i) (Property 2)."""
-    return gain_C_d(i, o, m_bar, kind) * i + gain_C(i, o, m_bar, kind)
+    return gain_C_d(i, o, m_bar, kind, width) * i + gain_C(i, o, m_bar, kind, width)
 
 
-def gain_C_h_plus(i, o, m_bar, kind: str = "nonlinear"):
+def gain_C_h_plus(i, o, m_bar, kind: str = "nonlinear", width=None):
     """C_h+(i) = C_f(i)/i for i != 0 and 2 at i = 0, eq. (21) (Property 3).
 
     Inside |i| <= m_bar, C_f(i) = 2 i exactly, so C_h+ = 2 there; outside, i != 0.
     """
-    return gain_C_f_h(i, o, m_bar, kind)[1]
+    return gain_C_f_h(i, o, m_bar, kind, width)[1]
 
 
-def gain_C_f_h(i, o, m_bar, kind: str = "nonlinear"):
+def gain_C_f_h(i, o, m_bar, kind: str = "nonlinear", width=None):
     """(C_f(i), C_h+(i)) sharing one evaluation of C_f, (19)-(21). C_h+ divides by i only outside
     |i| <= m_bar (inside it is 2), so the unused branch of the ``where`` never divides by zero."""
     if kind == "linear":
         return 2.0 * i, 2.0 * jnp.ones_like(i)
     inside = jnp.abs(i) <= m_bar
-    Cf = gain_C_f(i, o, m_bar, kind)
+    Cf = gain_C_f(i, o, m_bar, kind, width)
     return Cf, jnp.where(inside, 2.0, Cf / jnp.where(inside, 1.0, i))

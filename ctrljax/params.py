@@ -51,6 +51,7 @@ CONTROLLER_PARAM_SPECS: tuple[ParamSpec, ...] = (
     # nonlinear gain function (19)
     ParamSpec("o", "scalar", "base of the logarithm in the gain function (19), o > 1", "gt1", "gain"),
     ParamSpec("m_bar", "scalar", "joint point of the gain function (19)", "positive", "gain"),
+    ParamSpec("joint_width", "scalar", "width of the C^1 joint of C_d at |i| = m_bar under gain_joint = smooth (a deviation from (20))", "positive", "gain"),
     # controller (29)-(58)
     ParamSpec("gamma", "step", "virtual-control gains gamma_{m,j} (29),(39),(57)", "positive"),
     ParamSpec("m", "step", "gains m_{m,j} in gamma (C_f(s) + s/m) (29),(39),(57)", "positive"),
@@ -96,6 +97,7 @@ CONTROLLERS = ("paper", "lf-ppc", "lf-dsc")
 C_HAT_LAWS = ("fixed", "funnel-balance", "hf-energy", "least-squares", "swapping", "output-error", "printed")
 READINGS = ("consistent", "printed")
 HYSTERESIS_FORMS = ("closed-form", "rate")
+GAIN_JOINTS = ("printed", "smooth")
 SOLVERS = ("tsit5", "dopri5", "dopri8", "kvaerno5", "kvaerno4", "bosh3")
 
 
@@ -112,6 +114,7 @@ class Options:
     step1_term: str = "consistent"     # E1: consistent C_f/g or printed C_f/g^2
     last_step: str = "consistent"      # E2: consistent signs in (57) or printed ones
     hysteresis: str = "closed-form"    # (3) from a per-step memory point, or the rate form (2)
+    gain_joint: str = "printed"        # C_d of (20) as printed (a kink at |i| = m_bar), or smooth (C^1, width joint_width)
     solver: str = "tsit5"
     rtol: float = 1e-6
     atol: float = 1e-8
@@ -128,6 +131,7 @@ class Options:
         _choice("last_step", self.last_step, READINGS)
         _choice("solver", self.solver, SOLVERS)
         _choice("hysteresis", self.hysteresis, HYSTERESIS_FORMS)
+        _choice("gain_joint", self.gain_joint, GAIN_JOINTS)
         for name, example in (("rtol", "1e-9"), ("atol", "1e-11"), ("t1", "20"), ("dt0", "1e-4"), ("e_max", "10")):
             val = getattr(self, name)
             if not (isinstance(val, (int, float)) and not isinstance(val, bool) and val > 0 and np.isfinite(val)):
@@ -140,7 +144,9 @@ class Options:
 
     @property
     def gain_kind(self) -> str:
-        return "nonlinear" if self.controller == "paper" else "linear"
+        if self.controller != "paper":
+            return "linear"
+        return "smooth" if self.gain_joint == "smooth" else "nonlinear"
 
     @property
     def ppc(self) -> bool:
@@ -157,6 +163,7 @@ OPTION_MEANINGS = {
     "step1_term": "step-1 term of (29): consistent C_f/((1-F)^2 phi) or printed C_f/((1-F)^4 phi^2) (E1)",
     "last_step": "signs inside the bracket of (57): consistent or printed (E2)",
     "hysteresis": "hysteresis formulation: closed-form (3) from a per-step memory point | rate (2) with exact dv/dt",
+    "gain_joint": "joint of the gain function at |i| = m_bar: printed (19)-(20) | smooth (C^1 C_d over joint_width; for gradients)",
     "solver": "diffrax solver: " + " | ".join(SOLVERS),
     "rtol": "solver relative tolerance",
     "atol": "solver absolute tolerance",

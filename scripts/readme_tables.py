@@ -16,9 +16,10 @@ README.md is replaced by the table NAME built from:
 - ``op-counts``: benchmarks/results/op-counts.json (``python -m benchmarks.op_counts``);
 - ``step-overhead``: benchmarks/results/step-overhead.json (``python -m benchmarks.step_overhead``);
 - ``lockstep``: benchmarks/results/lockstep.json (``python -m benchmarks.lockstep``);
-- ``cpu-threads``: benchmarks/results/cpu-threads.json (``python -m benchmarks.cpu_threads``).
+- ``cpu-threads``: benchmarks/results/cpu-threads.json (``python -m benchmarks.cpu_threads``);
+- ``gradient-validity``: benchmarks/results/gradient-validity.json (``python -m benchmarks.gradient_validity``).
 
-The blocks may sit in README.md or benchmarks/README.md (``DOCUMENTS``).
+The blocks may sit in README.md, benchmarks/README.md or docs/tuning.md (``DOCUMENTS``).
 ``--check`` exits 1 if a document is not what the result files say (nothing is written).
 """
 
@@ -33,7 +34,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 README = ROOT / "README.md"
-DOCUMENTS = (README, ROOT / "benchmarks" / "README.md")
+DOCUMENTS = (README, ROOT / "benchmarks" / "README.md", ROOT / "docs" / "tuning.md")
 #: the quick benchmark run the bench-targets block reports (rename when a newer run replaces it)
 BENCH_QUICK = "cpu-intel_r_xeon_r_processor-2c-2026-12-14.json"
 
@@ -269,7 +270,23 @@ def cpu_threads_table(doc) -> str:
     return "\n".join(lines)
 
 
+def gradient_validity_table(doc) -> str:
+    h0, h1 = doc["steps"]
+    lines = [f"`{doc['config']}`'s objective, nominal scenario, `gamma` (4 entries) trainable; relative errors "
+             f"‖a − b‖/‖b‖, FD = central differences in z at h = {h0:g} (`python -m benchmarks.gradient_validity`):", "",
+             f"| model | t1 | FD h = {h0:g} vs {h1:g} (is there a derivative at that scale?) | forward AD (ForwardMode) vs FD | "
+             "reverse AD (RecursiveCheckpointAdjoint) vs FD | objective from 3 compiled programs, spread |",
+             "|---|---|---|---|---|---|"]
+    order = {v: i for i, v in enumerate(dict.fromkeys(r["variant"] for r in doc["rows"]))}   # as measured
+    for r in sorted(doc["rows"], key=lambda r: (order[r["variant"]], r["t1"])):
+        rev = "NaN" if r["reverse_vs_fd"] != r["reverse_vs_fd"] else f"{r['reverse_vs_fd']:.1e}"
+        lines.append(f"| {r['variant']} | {r['t1']:g} s | {r['fd_self_consistency']:.1e} | {r['forward_vs_fd']:.1e} | {rev} | "
+                     f"{r['objective_spread']:.0e} |")
+    return "\n".join(lines)
+
+
 BUILDERS = {
+    "gradient-validity": ("gradient-validity.json", gradient_validity_table),
     "ci-timing": ("ci-timing.json", ci_timing_line),
     "dask-scale": ("dask-scale.json", dask_scale_table),
     "results-default": ("results-table.json", lambda d: results_table(d, "default")),

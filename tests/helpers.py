@@ -32,6 +32,7 @@ k = 1.0
 [gain]
 o = 10.0
 m_bar = 0.005
+joint_width = 0.005  # UNPRINTED: width of the smooth joint under gain_joint = "smooth" (= m_bar); unused by the printed joint
 [controller]
 gamma = 2.0
 delta = 1.0

@@ -30,8 +30,8 @@ def _subsystem(t, m, n, y, params, options, yd, yd_dot, e0_sign):
     """Steps 1..n of the design for subsystem m of order n."""
     kind = options.gain_kind
     o, m_bar, tau = params["o"], params["m_bar"], params["tau"]
-    Cf = lambda s: gain_C_f(s, o, m_bar, kind)
-    Ch = lambda s: gain_C_h_plus(s, o, m_bar, kind)
+    Cf = lambda s: gain_C_f(s, o, m_bar, kind, params["joint_width"])
+    Ch = lambda s: gain_C_h_plus(s, o, m_bar, kind, params["joint_width"])
     S = lambda Z: rbf_basis(Z, params["rbf_centres"], params["rbf_width"])
     gamma, mg, delta, r = (params[k][m] for k in ("gamma", "m", "delta", "r"))
     l, varpi = params["l"][m], params["varpi"][m]

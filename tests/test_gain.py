@@ -69,3 +69,33 @@ def test_outer_branch_formula():
     expected = np.log(1 - np.log(O) * MBAR + np.log(O) * i) / np.log(O) + MBAR
     np.testing.assert_allclose(float(gain_C(i, O, MBAR)), expected, rtol=1e-14)
     np.testing.assert_allclose(float(gain_C(-i, O, MBAR)), -expected, rtol=1e-14)
+
+
+# ----------------------------------------------------------------- the smooth joint (gain_joint = "smooth")
+W = MBAR  # the default joint_width
+
+
+def test_smooth_joint_C_d_is_the_derivative_of_C_and_C1():
+    auto = jax.vmap(jax.grad(lambda i: gain_C(i, O, MBAR, "smooth", W)))(jnp.asarray(GRID))
+    np.testing.assert_allclose(auto, gain_C_d(jnp.asarray(GRID), O, MBAR, "smooth", W), rtol=1e-12, atol=1e-12)
+    # C_d is C^1: its slope is continuous at both ends of the ramp [m_bar, m_bar + w] (the printed
+    # C_d's slope jumps from 0 to -ln(o) at m_bar)
+    slope = jax.grad(lambda i: gain_C_d(i, O, MBAR, "smooth", W))
+    h = 1e-9
+    for point in (MBAR, MBAR + W, -MBAR, -MBAR - W):
+        assert abs(float(slope(point + h) - slope(point - h))) <= 1e-6
+    printed = jax.grad(lambda i: gain_C_d(i, O, MBAR))
+    assert abs(float(printed(MBAR + h) - printed(MBAR - h))) == pytest.approx(np.log(O), rel=1e-6)
+
+
+def test_smooth_joint_keeps_properties_and_tends_to_19():
+    i = jnp.asarray(GRID)
+    C, Cf = gain_C(i, O, MBAR, "smooth", W), gain_C_f(i, O, MBAR, "smooth", W)
+    assert np.all(np.diff(np.asarray(C)) > 0) and np.all(np.diff(np.asarray(Cf)) > 0)   # Properties 1, 2
+    np.testing.assert_allclose(gain_C_h_plus(i, O, MBAR, "smooth", W)[np.abs(GRID) <= MBAR], 2.0)
+    printed = gain_C(i, O, MBAR)
+    errs = [float(jnp.max(jnp.abs(gain_C(i, O, MBAR, "smooth", w) - printed))) for w in (W, W / 10, W / 100)]
+    rel = jnp.abs(C - printed) / jnp.maximum(jnp.abs(printed), 1e-300)
+    assert float(jnp.max(rel)) < 5e-3                   # the bound the docstring states for w = m_bar
+    # first order in w: the ramp replaces |i| - m_bar by x - w/2 beyond it, an O(w) shift
+    assert errs[1] < errs[0] / 5 and errs[2] < errs[1] / 5
