@@ -17,7 +17,8 @@ README.md is replaced by the table NAME built from:
 - ``step-overhead``: benchmarks/results/step-overhead.json (``python -m benchmarks.step_overhead``);
 - ``lockstep``: benchmarks/results/lockstep.json (``python -m benchmarks.lockstep``);
 - ``cpu-threads``: benchmarks/results/cpu-threads.json (``python -m benchmarks.cpu_threads``);
-- ``gradient-validity``: benchmarks/results/gradient-validity.json (``python -m benchmarks.gradient_validity``).
+- ``gradient-validity``: benchmarks/results/gradient-validity.json (``python -m benchmarks.gradient_validity``);
+- ``tuning-budgets-ex1-5s``: benchmarks/results/tuning-budgets-ex1-5s.json (``python -m benchmarks.tuning_budgets``).
 
 The blocks may sit in README.md, benchmarks/README.md or docs/tuning.md (``DOCUMENTS``).
 ``--check`` exits 1 if a document is not what the result files say (nothing is written).
@@ -285,8 +286,38 @@ def gradient_validity_table(doc) -> str:
     return "\n".join(lines)
 
 
+def tuning_budgets_table(doc) -> str:
+    """The summary of ``benchmarks/tuning_budgets.py``: best validation objective by budget, per tuner."""
+    summ = doc["summary"]
+    budgets = list(next(iter(summ["table"].values())).keys())
+    lines = [f"`sweeps/{Path(doc['config']).name}` at t1 = {doc['t1']:g} s, seeds {', '.join(map(str, doc['seeds']))}; best validation objective "
+             f"among the iterates that cost at most that many simulations, median [min, max] over seeds "
+             f"(`python -m benchmarks.tuning_budgets`, {doc['wall_s'] / 60:.0f} min here):", "",
+             "| tuner | " + " | ".join(f"≤ {b} sims" for b in budgets) + " | validation ISE_normalised, max \\|u\\| vs the paper's gains | wall |",
+             "|---|" + "---|" * len(budgets) + "---|---|"]
+    for m, rows in summ["table"].items():
+        cells = []
+        for b in budgets:
+            r = rows[b]
+            cells.append("–" if r["median"] is None else (f"{r['median']:.4f}" if r["n"] == 1 else
+                                                          f"{r['median']:.4f} [{r['min']:.4f}, {r['max']:.4f}]"))
+        runs = [r for r in doc["runs"] if r["method"] == m]
+        val = "; ".join(f"{r['validation']['ISE_normalised']['change_pct']:+.1f} %, {r['validation']['max_abs_u']['change_pct']:+.1f} %"
+                        for r in runs)
+        wall = ", ".join(f"{r['wall_s'] / 60:.0f} min" for r in runs)
+        lines.append(f"| {m} | " + " | ".join(cells) + f" | {val} | {wall} |")
+    lines.append("")
+    for m, v in summ["target"].items():
+        seeds = ", ".join(f"seed {s}: {g:.4f} vs {v['cma_at_budget'][s]:.4f}" for s, g in v["per_seed"].items())
+        lines.append(f"Target (≤ {doc['gradient_budget']} simulations at or below CMA-ES at {doc['budget']}), {m}: "
+                     f"**{'met' if v['all_seeds'] else 'missed'}** on {sum(v['beats_cma_per_seed'].values())} of "
+                     f"{len(v['per_seed'])} seeds ({seeds}).")
+    return "\n".join(lines)
+
+
 BUILDERS = {
     "gradient-validity": ("gradient-validity.json", gradient_validity_table),
+    "tuning-budgets-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_budgets_table),
     "ci-timing": ("ci-timing.json", ci_timing_line),
     "dask-scale": ("dask-scale.json", dask_scale_table),
     "results-default": ("results-table.json", lambda d: results_table(d, "default")),

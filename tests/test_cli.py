@@ -25,6 +25,8 @@ BAD = [
     (["simulate", "--example", "ex1-feasible", "--set", "rbf_centres=[0.0, 1.0]"], "W0"),
     (["simulate", "--example", "ex1-feasible", "--set", "k=1.5"], "k="),
     (["simulate", "--example", "ex1-feasible", "--set", "c_hat_law=magic"], "c_hat_law"),
+    (["simulate", "--example", "ex1-feasible", "--set", "gain_joint=round"], "gain_joint"),
+    (["simulate", "--example", "ex1-feasible", "--set", "joint_width=0"], "joint_width"),
 ]
 
 

@@ -116,8 +116,13 @@ def test_explorer_bad_sliders(sliders, match):
 
 def test_live_objective_collects_both_stages():
     live = LiveObjective()
-    live("gradient", {"train_sims": 2, "objective": 1.0, "val_objective": 1.1})
-    live("gradient", {"train_sims": 4, "objective": 0.8})
+    # the records tune() passes: iteration it, its gradient's train_sims (it + 1) B, search_sims = it B (+ exploration)
+    live("gradient", {"iteration": 0, "train_sims": 2, "search_sims": 0, "objective": 1.0, "val_objective": 1.1})
+    live("gradient", {"iteration": 1, "train_sims": 4, "search_sims": 2, "objective": 0.8})
     live("cma", {"n_sims": 4, "best_objective": 0.9})
     assert [len(live.records[k]) for k in ("gradient", "cma")] == [2, 1]
-    assert len(live.figure().axes[0].lines) == 3
+    lines = live.figure().axes[0].lines
+    assert len(lines) == 3
+    # a train objective is plotted once its gradient is spent, a validation at its iterate's search cost
+    np.testing.assert_array_equal(lines[0].get_xdata(), [2, 4])
+    np.testing.assert_array_equal(lines[1].get_xdata(), [0])

@@ -59,7 +59,9 @@ def _write_history(out: Path, history: list):
 def write_tuned_toml(path, setup: TuneSetup, tuned: dict, info: Optional[dict] = None) -> None:
     """Tuned parameters as a TOML for ``ctrljax simulate --config`` (and sweeps): one section
     ``[tuned]`` with full arrays; the options the tuning changed (controller, c_hat_law) in
-    ``[options]``; horizon and tolerances are left to the example."""
+    ``[options]``; horizon and tolerances are left to the example, and so are ``hysteresis`` and
+    ``gain_joint``: they pick the model the gradient is taken on (docs/tuning.md, "Is the gradient
+    right?"), and the tuned gains run on the example's default model."""
     tomli_w = require("tomli_w", "tune", "writing tuned.toml")
 
     ex_default = load_config(setup.cfg.example.name)
