@@ -144,7 +144,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--config", required=True)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--budget", type=int, default=1000, help="CMA-ES simulations")
+    ap.add_argument("--budget", type=int, default=1000, help="CMA-ES simulations (0: no CMA-ES run)")
     ap.add_argument("--gradient-budget", type=int, default=200, help="gradient tuner search simulations")
     ap.add_argument("--budgets", type=int, nargs="+", default=[100, 200, 500, 1000], help="rows of the summary")
     ap.add_argument("--starts", nargs="+", default=["init", "multistart", "cma"], choices=T.START_METHODS)
@@ -171,10 +171,11 @@ def main(argv=None) -> int:
             print(f"seed {seed} {r['method']}: best val {anytime(r['curve'], a.gradient_budget):.5g} "
                   f"({r['wall_s']:.0f} s)", flush=True)
             save()
-        runs.append(run_cma(doc, seed, a.budget))
-        r = runs[-1]
-        print(f"seed {seed} cma-es: best val {anytime(r['curve'], a.budget):.5g} ({r['wall_s']:.0f} s)", flush=True)
-        save()
+        if a.budget > 0:   # --budget 0: the gradient tuners only (compare with an earlier run's CMA-ES)
+            runs.append(run_cma(doc, seed, a.budget))
+            r = runs[-1]
+            print(f"seed {seed} cma-es: best val {anytime(r['curve'], a.budget):.5g} ({r['wall_s']:.0f} s)", flush=True)
+            save()
     res = save()
     plot(runs, out.with_suffix(".png"), f"{Path(a.config).name}, t1 = {res['t1']} s, seeds {a.seeds}")
     print(json.dumps(res["summary"]["target"], indent=1))

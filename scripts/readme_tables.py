@@ -18,7 +18,8 @@ README.md is replaced by the table NAME built from:
 - ``lockstep``: benchmarks/results/lockstep.json (``python -m benchmarks.lockstep``);
 - ``cpu-threads``: benchmarks/results/cpu-threads.json (``python -m benchmarks.cpu_threads``);
 - ``gradient-validity``: benchmarks/results/gradient-validity.json (``python -m benchmarks.gradient_validity``);
-- ``tuning-budgets-ex1-5s``: benchmarks/results/tuning-budgets-ex1-5s.json (``python -m benchmarks.tuning_budgets``).
+- ``tuning-budgets-ex1-5s``, ``tuning-budgets-ex1-5s-multistart``: benchmarks/results/tuning-budgets-ex1-5s.json
+  and -multistart.json (``python -m benchmarks.tuning_budgets``).
 
 The blocks may sit in README.md, benchmarks/README.md or docs/tuning.md (``DOCUMENTS``).
 ``--check`` exits 1 if a document is not what the result files say (nothing is written).
@@ -308,6 +309,8 @@ def tuning_budgets_table(doc) -> str:
         lines.append(f"| {m} | " + " | ".join(cells) + f" | {val} | {wall} |")
     lines.append("")
     for m, v in summ["target"].items():
+        if not v["cma_at_budget"]:   # a run of the gradient tuners alone (--budget 0)
+            continue
         seeds = ", ".join(f"seed {s}: {g:.4f} vs {v['cma_at_budget'][s]:.4f}" for s, g in v["per_seed"].items())
         lines.append(f"Target (≤ {doc['gradient_budget']} simulations at or below CMA-ES at {doc['budget']}), {m}: "
                      f"**{'met' if v['all_seeds'] else 'missed'}** on {sum(v['beats_cma_per_seed'].values())} of "
@@ -318,6 +321,7 @@ def tuning_budgets_table(doc) -> str:
 BUILDERS = {
     "gradient-validity": ("gradient-validity.json", gradient_validity_table),
     "tuning-budgets-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_budgets_table),
+    "tuning-budgets-ex1-5s-multistart": ("tuning-budgets-ex1-5s-multistart.json", tuning_budgets_table),
     "ci-timing": ("ci-timing.json", ci_timing_line),
     "dask-scale": ("dask-scale.json", dask_scale_table),
     "results-default": ("results-table.json", lambda d: results_table(d, "default")),
