@@ -66,14 +66,7 @@ def measure(config: str, t1: float, sets: list) -> dict:
         prob.set_norm(prob.initial_norm(z0))
         aux, g = prob.value_and_grad(z0)
         grads[adjoint], J[adjoint] = g, float(aux["J"])
-    fd = {}
-    for h in STEPS:
-        cols = []
-        for i in range(z0.size):
-            e = np.zeros_like(z0)
-            e[i] = h
-            cols.append((prob.objective(z0 + e)["J"] - prob.objective(z0 - e)["J"]) / (2 * h))
-        fd[h] = np.array(cols)
+    fd = {h: T.central_differences(prob, z0, h) for h in STEPS}
     J_plain = float(prob.objective(z0)["J"])
     ref = fd[STEPS[0]]
     return dict(

@@ -63,7 +63,7 @@ def gain_C(i, o, m_bar, kind: str = "nonlinear", width=None):
         k = jnp.sqrt(a / (2.0 * w))
         on_ramp = jnp.arctan(jnp.where(x <= w, x, w) * k) / k                  # int_0^min(x,w) ds / (1 + a s^2/(2w))
         beyond = jnp.log1p(a * (jnp.where(x > w, x, w) - w) / (1.0 + a * w / 2.0)) / a
-        return jnp.where(jnp.abs(i) <= m_bar, i, jnp.sign(i) * (m_bar + on_ramp + jnp.where(x > w, beyond, 0.0)))
+        return jnp.where(jnp.abs(i) <= m_bar, i, jnp.sign(i) * (m_bar + on_ramp + beyond))   # beyond = 0 on the ramp
     outer = jnp.sign(i) * (jnp.log1p(_outer_excess(i, o, m_bar)) / jnp.log(o) + m_bar)
     return jnp.where(jnp.abs(i) <= m_bar, i, outer)
 

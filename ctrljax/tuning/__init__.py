@@ -24,6 +24,7 @@ a Sobol multi-start or a short CMA-ES exploration), ``report`` (history, tuned.t
 from .baseline import cma_baseline as cma_baseline
 from .objective import AUTO_FORWARD_MAX as AUTO_FORWARD_MAX
 from .objective import Problem as Problem
+from .objective import central_differences as central_differences
 from .objective import finite_difference_check as finite_difference_check
 from .objective import resolve_adjoint as resolve_adjoint
 from .reparam import Reparam as Reparam

@@ -67,7 +67,7 @@ def cma_baseline(prob: Problem, z0, settings: TuneSettings, out: Optional[Path] 
         prob.n_sims -= prob.batch_size("val")
     res = dict(history=history, best_objective=best_f, final_val_objective=history[-1].get("val_objective"),
                n_sims=prob.n_sims - start_sims, evaluations=n_eval, wall_s=time.perf_counter() - t0, best_z=np.asarray(best_z).tolist(),
-               params={k: v.tolist() for k, v in prob.reparam.split(prob.reparam.values_np(best_z)).items()})
+               params=prob.reparam.value_lists(best_z))
     if out is not None:
         atomic_write_text(Path(out) / "cma_history.json", json.dumps(_jsonable(res), indent=1) + "\n")
     return res

@@ -18,7 +18,7 @@ from ..status import RunStatus
 from .reparam import bounded, insert
 from .spec import TERMS, TuneSetup, _err, build_setup
 
-__all__ = ["AUTO_FORWARD_MAX", "resolve_adjoint", "value_and_grad", "Problem", "finite_difference_check"]
+__all__ = ["AUTO_FORWARD_MAX", "resolve_adjoint", "value_and_grad", "Problem", "central_differences", "finite_difference_check"]
 
 
 @dataclass(frozen=True)
@@ -176,6 +176,17 @@ class Problem:
         return norm
 
 
+def central_differences(prob: Problem, z, h: float, which: str = "train") -> np.ndarray:
+    """The gradient in z of ``prob``'s objective by central differences of step ``h`` (2 solves per entry)."""
+    z = np.asarray(z, dtype=np.float64)
+    fd = np.zeros_like(z)
+    for i in range(z.size):
+        e = np.zeros_like(z)
+        e[i] = h
+        fd[i] = (prob.objective(z + e, which)["J"] - prob.objective(z - e, which)["J"]) / (2 * h)
+    return fd
+
+
 @float64
 def finite_difference_check(setup_or_config, z=None, h: float = 1e-4, which: str = "train") -> dict:
     """Gradient of the training objective against central finite differences in z."""
@@ -184,10 +195,6 @@ def finite_difference_check(setup_or_config, z=None, h: float = 1e-4, which: str
     z = prob.reparam.init_z() if z is None else np.asarray(z)
     prob.set_norm(prob.initial_norm(z))
     aux, g = prob.value_and_grad(z)
-    fd = np.zeros_like(z)
-    for i in range(z.size):
-        e = np.zeros_like(z)
-        e[i] = h
-        fd[i] = (prob.objective(z + e)["J"] - prob.objective(z - e)["J"]) / (2 * h)
+    fd = central_differences(prob, z, h)
     rel = np.linalg.norm(g - fd) / max(np.linalg.norm(fd), 1e-300)
     return dict(grad=g, fd=fd, rel_error=float(rel), objective=float(aux["J"]))

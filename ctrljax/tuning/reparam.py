@@ -62,6 +62,10 @@ class Reparam:
     def values_np(self, z) -> np.ndarray:
         return np.asarray(self.values(jnp.asarray(z)))
 
+    def value_lists(self, z) -> dict:
+        """The bounded values of iterate ``z`` by name, as lists (the form history and JSON files hold)."""
+        return {k: v.tolist() for k, v in self.split(self.values_np(z)).items()}
+
     def split(self, flat) -> dict:
         out, i = {}, 0
         for t, n in zip(self.trainables, self.sizes):

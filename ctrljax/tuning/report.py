@@ -141,7 +141,7 @@ def _before_after(prob: Problem, z0, z1, dense: bool = True) -> dict:
             all_ok=bool(np.all(is_ok(raw.status))),
             metrics_grid=grid,
             status=[STATUS_NAMES[int(s)] for s in raw.status],
-            params={k: v.tolist() for k, v in prob.reparam.split(prob.reparam.values_np(z)).items()},
+            params=prob.reparam.value_lists(z),
         )
         out[label] = rec
     b, a = out["before"], out["after"]

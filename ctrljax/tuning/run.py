@@ -49,6 +49,11 @@ def _load_checkpoint(path: Path, opt_template):
     return state, jax.tree_util.tree_unflatten(treedef, leaves)
 
 
+def _search_sims(state: dict, iteration: int, batch: int) -> int:
+    """The search cost of iterate ``iteration``: the exploration plus the gradients taken before it."""
+    return state.get("explore_sims", 0) + iteration * batch
+
+
 def _prepare_out(out: Path, resume: bool) -> Path:
     """Refuse an --out that is a file, or that holds files but no run to resume; then create it."""
     if out.exists() and not out.is_dir():
@@ -144,10 +149,9 @@ def tune(
         rec = dict(
             iteration=it, objective=float(aux["J"]), grad_norm=float(np.linalg.norm(g)),
             n_ok=int(np.sum(aux["ok"])), n_sims=prob.n_sims, train_sims=(it + 1) * prob.batch_size("train"),
-            # the search cost of the iterate this record validates: exploration + the `it` gradients before it
-            search_sims=state.get("explore_sims", 0) + it * prob.batch_size("train"),
+            search_sims=_search_sims(state, it, prob.batch_size("train")),
             **{f"term_{k}": float(v) for k, v in zip(TERMS, aux["terms"])},
-            params={k: v.tolist() for k, v in reparam.split(reparam.values_np(z)).items()},
+            params=reparam.value_lists(z),
         )
         if not (np.isfinite(aux["J"]) and np.all(np.isfinite(g))):
             bad = [f"z[{i}]" for i in np.flatnonzero(~np.isfinite(g))]
@@ -198,7 +202,7 @@ def tune(
         if state["best_val"] is None or val < state["best_val"] * (1 - s.min_delta):
             state["best_val"], state["best_z"], state["best_iteration"] = val, z.copy(), int(state["iteration"])
         history.append(dict(iteration=int(state["iteration"]), val_objective=val, n_sims=prob.n_sims, final=True,
-                            search_sims=state.get("explore_sims", 0) + int(state["iteration"]) * prob.batch_size("train")))
+                            search_sims=_search_sims(state, int(state["iteration"]), prob.batch_size("train"))))
     state.update(stop_reason=stop_reason, history=history, n_sims=prob.n_sims)
     _save_checkpoint(ckpt, state, opt_state)
     _write_history(out, history)

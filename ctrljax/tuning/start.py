@@ -51,7 +51,6 @@ def explore(prob: Problem, z0: np.ndarray, settings: TuneSettings, progress: boo
                            validate=False)
         z_start, best = np.asarray(res["best_z"]), float(res["best_objective"])
         detail = dict(explore_evaluations=res["evaluations"])
-    start_params = {k: v.tolist() for k, v in prob.reparam.split(prob.reparam.values_np(z_start)).items()}
     record = dict(phase="explore", start=settings.start, search_sims=prob.n_sims - before, n_sims=prob.n_sims,
-                  explore_objective=best, start_params=start_params, **detail)
+                  explore_objective=best, start_params=prob.reparam.value_lists(z_start), **detail)
     return np.asarray(z_start, dtype=np.float64), record
