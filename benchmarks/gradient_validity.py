@@ -59,22 +59,29 @@ def _rel(a, b) -> float:
 
 
 def measure(config: str, t1: float, sets: list) -> dict:
-    grads, J = {}, {}
-    for adjoint in ("forward", "reverse"):
-        prob = T.Problem(T.build_setup(_doc(config, t1, sets, adjoint)))
+    grads, J, steps = {}, {}, None
+    # reverse-every-step: one checkpoint per step (1.25 x the steps), so the backward pass recomputes nothing
+    for label in ("forward", "reverse", "reverse-every-step"):
+        doc = _doc(config, t1, sets, label.split("-")[0])
+        if label == "reverse-every-step":
+            doc["tune"]["checkpoints"] = int(1.25 * steps) + 1
+        prob = T.Problem(T.build_setup(doc))
         z0 = prob.reparam.init_z()
+        steps = steps or prob.most_steps(z0)
         prob.set_norm(prob.initial_norm(z0))
         aux, g = prob.value_and_grad(z0)
-        grads[adjoint], J[adjoint] = g, float(aux["J"])
+        grads[label], J[label] = g, float(aux["J"])
     fd = {h: T.central_differences(prob, z0, h) for h in STEPS}
     J_plain = float(prob.objective(z0)["J"])
     ref = fd[STEPS[0]]
     return dict(
         t1=t1, sets=sets,
         grad_forward=grads["forward"].tolist(), grad_reverse=grads["reverse"].tolist(),
+        grad_reverse_every_step=grads["reverse-every-step"].tolist(), num_steps=steps,
         **{f"fd_h{h:g}": fd[h].tolist() for h in STEPS},
         fd_self_consistency=_rel(fd[STEPS[1]], ref),
         forward_vs_fd=_rel(grads["forward"], ref), reverse_vs_fd=_rel(grads["reverse"], ref),
+        reverse_every_step_vs_fd=_rel(grads["reverse-every-step"], ref),
         forward_vs_reverse=_rel(grads["forward"], grads["reverse"]),
         # the same objective value from three compiled programs (objective alone, in jacfwd, in grad)
         objective_spread=float(max(J_plain, *J.values()) / min(J_plain, *J.values()) - 1.0),
@@ -99,7 +106,8 @@ def main(argv=None) -> int:
             r = measure(a.config, t1, sets)
             r["variant"] = label
             rows = [x for x in rows if (x["variant"], x["t1"]) != (label, t1)] + [r]
-            print(f"{label}, t1 = {t1:g} s: |AD-FD|/|FD| forward {r['forward_vs_fd']:.2e} reverse {r['reverse_vs_fd']:.2e}; "
+            print(f"{label}, t1 = {t1:g} s: |AD-FD|/|FD| forward {r['forward_vs_fd']:.2e} reverse {r['reverse_vs_fd']:.2e} "
+                  f"reverse, every step checkpointed {r['reverse_every_step_vs_fd']:.2e}; "
                   f"FD h={STEPS[0]:g} vs {STEPS[1]:g} {r['fd_self_consistency']:.2e}", flush=True)
             atomic_write_text(Path(a.out), json.dumps(dict(
                 config=a.config, steps=list(STEPS), machine=machine_info(), wall_s=time.perf_counter() - t0,

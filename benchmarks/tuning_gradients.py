@@ -9,7 +9,13 @@ trace+compile time, run time (median of --repeat after a warm-up), XLA's temp-bu
 compiled program (``memory_analysis``; the working memory of the solve + derivative), and the
 ratio gradient time / forward time (forward = the objective alone, default adjoint, no derivative).
 The forward gradient is ``jax.jacfwd`` through ``diffrax.ForwardMode`` (one tangent per trainable
-entry, vmapped); the reverse one is ``jax.grad`` through ``RecursiveCheckpointAdjoint``.
+entry, vmapped); the reverse one is ``jax.grad`` through ``RecursiveCheckpointAdjoint``, twice: with
+diffrax's default number of checkpoints (the backward pass recomputes the steps between them) and
+with one checkpoint per step (``reverse-every-step``: checkpoints = 1.25 x the most steps a training
+scenario takes, so nothing is recomputed). Each gradient is compared with the forward one
+(``vs_forward``: ||g - g_forward|| / ||g_forward||): on this loop a recomputed step can be accepted
+where the original was rejected (the step sequence is sensitive to the rounding of a differently
+compiled program), and then the reverse gradient is wrong (docs/tuning.md, "Is the gradient right?").
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ import numpy as np  # noqa: E402
 
 import ctrljax  # noqa: E402,F401
 from ctrljax import tuning as T  # noqa: E402
+from ctrljax.io import atomic_write_text  # noqa: E402
 
 
 def _timed_compile(fn, *args):
@@ -56,9 +63,13 @@ def _run(compiled, args, repeat):
 def measure(doc: dict, repeat: int) -> dict:
     out = {}
     fwd_time = None
-    for adjoint in ("forward", "reverse"):   # results under "forward" / "reverse"; the plain objective under "objective"
+    # results under "forward" / "reverse" / "reverse-every-step"; the plain objective under "objective"
+    for label in ("forward", "reverse", "reverse-every-step"):
+        adjoint = label.split("-")[0]
         d = copy.deepcopy(doc)
         d["tune"]["adjoint"] = adjoint
+        if label == "reverse-every-step":
+            d["tune"]["checkpoints"] = int(1.25 * max(out["objective"]["num_steps"])) + 1
         setup = T.build_setup(d)
         prob = T.Problem(setup)
         z = jnp.asarray(prob.reparam.init_z())
@@ -84,8 +95,11 @@ def measure(doc: dict, repeat: int) -> dict:
         c, tr, co, mem = _timed_compile(grad, z, *common)
         med, times = _run(c, (z, *common), repeat)
         g = np.asarray(c(z, *common))
-        out[adjoint] = dict(trace_s=tr, compile_s=co, run_s=med, runs_s=times, temp_bytes=mem,
-                            grad_over_forward=med / fwd_time, grad_norm=float(np.linalg.norm(g)), grad=g.tolist())
+        out[label] = dict(trace_s=tr, compile_s=co, run_s=med, runs_s=times, temp_bytes=mem,
+                          grad_over_forward=med / fwd_time, grad_norm=float(np.linalg.norm(g)), grad=g.tolist(),
+                          checkpoints=d["tune"].get("checkpoints", 0) if adjoint == "reverse" else None)
+        g_fwd = np.asarray(out["forward"]["grad"])
+        out[label]["vs_forward"] = float(np.linalg.norm(g - g_fwd) / np.linalg.norm(g_fwd))
     out["n_trainable"] = int(prob.reparam.size)
     out["batch"] = int(prob.batch_size("train"))
     out["t1"] = float(setup.cfg.options.t1)
@@ -117,7 +131,7 @@ def main(argv=None):
         pass
     print(json.dumps({k: v for k, v in res.items()}, indent=1, default=float))
     if args.out:
-        Path(args.out).write_text(json.dumps(res, indent=1, default=float) + "\n")
+        atomic_write_text(Path(args.out), json.dumps(res, indent=1, default=float) + "\n")
 
 
 if __name__ == "__main__":

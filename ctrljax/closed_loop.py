@@ -44,6 +44,11 @@ __all__ = ["State", "StateLayout", "ClosedLoop", "MemoryRefresh", "BLOWUP_THRESH
 
 #: States beyond this magnitude are treated as non-finite (the run has diverged).
 BLOWUP_THRESHOLD = 1e8
+#: A Runge-Kutta stage state beyond this magnitude makes its step fail (``ClosedLoop.flat_vector_field``):
+#: the square of the blow-up threshold, so it never cuts short an accepted step that ends beyond
+#: BLOWUP_THRESHOLD (the run stops there with status "blowup"), and the law's products of a few
+#: states stay far from float64's overflow.
+STAGE_LIMIT = BLOWUP_THRESHOLD**2
 
 # cost accumulators, per subsystem: int e^2, int |e|, int (e/mu)^2, int v^2
 COST_NAMES = ("ISE", "IAE", "ISE_normalised", "control_energy")
@@ -218,9 +223,21 @@ class ClosedLoop(eqx.Module):
         return jax.tree_util.tree_map(lambda a: jnp.where(frozen, 0.0, a), self._rates(t, y, params))
 
     def flat_vector_field(self, t, z, args):
-        """The vector field on the solver's flat state: ``args = (prepare(params), y0, layout)``."""
+        """The vector field on the solver's flat state: ``args = (prepare(params), y0, layout)``.
+
+        A trial step far too long for this stiff loop (the first one from ``dt0``, or one after a
+        large step-size increase) can carry a stage state to inf or nan. The step is rejected, but
+        reverse-mode AD still differentiates the vector field at that stage: its cotangent is zero,
+        and zero times the inf partials of the law there is nan, which then reaches every gradient
+        (measured: ``jax.grad`` through ``RecursiveCheckpointAdjoint`` was nan on the rate form (2)
+        at any horizon). So a stage state that no accepted step can continue from (beyond
+        ``STAGE_LIMIT`` or non-finite; the cost integrals, which the law never reads, excepted) is
+        replaced by y0 before the law is evaluated, and its derivative is set to inf, which the
+        step-size controller treats as a failed step (it shrinks the step by its ``factormin``)."""
         params, template, layout = args
-        dz = layout.pack(self._rates(t, layout.unpack(z, template), params))
+        usable = jnp.all(jnp.abs(z[: layout.span("cost").start]) < STAGE_LIMIT)  # False for nan / inf
+        y = layout.unpack(jnp.where(usable, z, layout.pack(template)), template)
+        dz = jnp.where(usable, layout.pack(self._rates(t, y, params)), jnp.inf)
         return jnp.where(self.infeasible_start(params), 0.0, dz)
 
     def _rates(self, t, y: State, params) -> State:

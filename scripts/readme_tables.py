@@ -276,14 +276,20 @@ def gradient_validity_table(doc) -> str:
     h0, h1 = doc["steps"]
     lines = [f"`{doc['config']}`'s objective, nominal scenario, `gamma` (4 entries) trainable; relative errors "
              f"‖a − b‖/‖b‖, FD = central differences in z at h = {h0:g} (`python -m benchmarks.gradient_validity`):", "",
-             f"| model | t1 | FD h = {h0:g} vs {h1:g} (is there a derivative at that scale?) | forward AD (ForwardMode) vs FD | "
-             "reverse AD (RecursiveCheckpointAdjoint) vs FD | objective from 3 compiled programs, spread |",
-             "|---|---|---|---|---|---|"]
+             f"| model | t1 | steps | FD h = {h0:g} vs {h1:g} (is there a derivative at that scale?) | forward AD (ForwardMode) vs FD | "
+             "reverse AD (RecursiveCheckpointAdjoint, default checkpoints) vs FD | reverse AD, every step checkpointed, vs FD | "
+             "objective from 3 compiled programs, spread |",
+             "|---|---|---|---|---|---|---|---|"]
     order = {v: i for i, v in enumerate(dict.fromkeys(r["variant"] for r in doc["rows"]))}   # as measured
+    # rows without the every-step column were measured before the stage guard (ClosedLoop.flat_vector_field),
+    # when reverse mode through the rate form was nan
     for r in sorted(doc["rows"], key=lambda r: (order[r["variant"]], r["t1"])):
-        rev = "NaN" if r["reverse_vs_fd"] != r["reverse_vs_fd"] else f"{r['reverse_vs_fd']:.1e}"
-        lines.append(f"| {r['variant']} | {r['t1']:g} s | {r['fd_self_consistency']:.1e} | {r['forward_vs_fd']:.1e} | {rev} | "
-                     f"{r['objective_spread']:.0e} |")
+        new = "reverse_every_step_vs_fd" in r
+        rev = ("NaN" if new else "NaN (before the stage guard)") if r["reverse_vs_fd"] != r["reverse_vs_fd"] else f"{r['reverse_vs_fd']:.1e}"
+        every = f"{r['reverse_every_step_vs_fd']:.1e}" if new else "–"
+        lines.append(f"| {r['variant']} | {r['t1']:g} s | {r['num_steps']:,} | " if new else f"| {r['variant']} | {r['t1']:g} s | – | ")
+        lines[-1] += (f"{r['fd_self_consistency']:.1e} | {r['forward_vs_fd']:.1e} | {rev} | {every} | "
+                      f"{r['objective_spread']:.0e} |")
     return "\n".join(lines)
 
 

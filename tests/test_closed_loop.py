@@ -34,6 +34,35 @@ def test_dv_dt_matches_finite_difference_along_trajectory():
         np.testing.assert_allclose(np.asarray(v_dot), np.asarray(fd), rtol=1e-3, atol=1e-3 * float(jnp.max(jnp.abs(v_dot))))
 
 
+
+@pytest.mark.parametrize("hysteresis", ["closed-form", "rate"])
+def test_a_stage_state_no_step_can_use_fails_the_step_with_finite_partials(hysteresis):
+    """A Runge-Kutta stage at inf / nan / beyond STAGE_LIMIT (a trial step far too long) gets an inf
+    derivative, which the step-size controller rejects, and its VJP is exactly zero, not nan: a
+    rejected stage's cotangent is zero, and 0 * inf partials would otherwise make every reverse-mode
+    gradient nan (measured on the rate form before this guard). A usable state is untouched."""
+    from ctrljax.closed_loop import STAGE_LIMIT
+    cfg = load_config("ex1-feasible", overrides=[f"hysteresis={hysteresis}"])
+    loop = make_loop(cfg)
+    params = loop.prepare(_params(cfg))
+    y0 = loop.initial_state(params)
+    layout = loop.layout(y0)
+    z0 = layout.pack(y0)
+    field = lambda z, gamma: loop.flat_vector_field(0.0, z, (dict(params, gamma=gamma), y0, layout))
+    reference = field(z0, params["gamma"])
+    assert np.all(np.isfinite(np.asarray(reference)))
+    i = layout.span("x").start
+    for bad in (np.inf, np.nan, 2.0 * STAGE_LIMIT):
+        z = z0.at[i].set(bad)
+        out, pull = jax.vjp(field, z, params["gamma"])
+        assert np.all(np.isinf(np.asarray(out))), bad
+        for cot in pull(jnp.ones_like(out)):
+            np.testing.assert_array_equal(np.asarray(cot), 0.0)
+    # the cost integrals are never read by the law: a huge one is no reason to fail a step
+    z = z0.at[layout.span("cost").start].set(2.0 * STAGE_LIMIT)
+    np.testing.assert_array_equal(np.asarray(field(z, params["gamma"])), np.asarray(reference))
+
+
 register_third_order_example()
 
 

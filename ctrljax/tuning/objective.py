@@ -10,6 +10,8 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import warnings
+
 import numpy as np
 
 from .._float64 import float64
@@ -52,7 +54,7 @@ def _adjoint(kind: str, checkpoints: int = 0):
 
 
 def _scenario(z, lower, upper_safe, box, params, ts, static: _Static):
-    """Objective terms of one scenario, whether it ended ok, and its end time."""
+    """Objective terms of one scenario, whether it ended ok, its end time and its solver steps."""
     loop = static.loop
     params = insert(params, bounded(z, lower, upper_safe, box), static.layout)
     raw = solve_closed_loop(loop, params, ts, adjoint=_adjoint(static.adjoint, static.checkpoints))
@@ -75,11 +77,11 @@ def _scenario(z, lower, upper_safe, box, params, ts, static: _Static):
     barrier = jnp.sum(tw * (jax.nn.softplus(k * (tgt - margin)) / k / tgt) ** 2)
     obs = jnp.sum(tw * jnp.sum(((ys.x - ys.x_hat) * mask) ** 2, axis=(1, 2)))
     terms = jnp.stack([jnp.sum(cost[:, 2]), jnp.sum(cost[:, 1]), jnp.sum(cost[:, 3]), max_u_smooth, barrier, obs])
-    return terms, ok, jax.lax.stop_gradient(raw.t_end)
+    return terms, ok, jax.lax.stop_gradient(raw.t_end), raw.num_steps
 
 
 def _batch_objective(z, lower, upper_safe, box, batch, ts, weights, norm, static: _Static):
-    terms, ok, t_end = jax.vmap(_scenario, in_axes=(None, None, None, None, 0, None, None))(
+    terms, ok, t_end, steps = jax.vmap(_scenario, in_axes=(None, None, None, None, 0, None, None))(
         z, lower, upper_safe, box, batch, ts, static
     )
     per = jnp.sum(weights * terms / norm, axis=1)
@@ -89,7 +91,7 @@ def _batch_objective(z, lower, upper_safe, box, batch, ts, weights, norm, static
     J = jnp.mean(per)
     okf = ok.astype(float)
     mean_terms = jnp.sum(terms * okf[:, None], axis=0) / jnp.maximum(jnp.sum(okf), 1.0)
-    return J, dict(J=J, terms=mean_terms, per_scenario=per, ok=ok)
+    return J, dict(J=J, terms=mean_terms, per_scenario=per, ok=ok, num_steps=steps)
 
 
 def value_and_grad(z, lower, upper_safe, box, batch, ts, weights, norm, static):
@@ -160,7 +162,31 @@ class Problem:
     def value_and_grad(self, z):
         aux, g = _value_and_grad_jit(jnp.asarray(z), *self.args("train"))
         self.n_sims += self.batch_size("train")
-        return jax.tree_util.tree_map(np.asarray, aux), np.asarray(g)
+        aux = jax.tree_util.tree_map(np.asarray, aux)
+        self._check_recomputation(int(np.max(aux["num_steps"])))
+        return aux, np.asarray(g)
+
+    def most_steps(self, z, which: str = "train") -> int:
+        """The most solver steps a scenario of the ``which`` batch takes at ``z`` (one objective
+        evaluation): the number of checkpoints at which reverse mode recomputes nothing."""
+        return int(np.max(self.objective(z, which)["num_steps"]))
+
+    def _check_recomputation(self, steps: int) -> None:
+        """Warn (once) when reverse mode recomputes steps between checkpoints: on this closed loop a
+        recomputed step can be accepted where the original one was rejected (the step sequence is
+        sensitive to the rounding of a differently compiled program), and the gradient is then wrong
+        (measured; docs/tuning.md, "Is the gradient right?")."""
+        ck = self.static.checkpoints
+        if self.adjoint != "reverse" or (ck and steps <= ck) or getattr(self, "_warned", False):
+            return
+        self._warned = True
+        have = f"checkpoints = {ck}" if ck else "checkpoints = 0 (diffrax's default, far fewer than the steps)"
+        warnings.warn(
+            f"[tune] adjoint = 'reverse' with {have}, but a training scenario took {steps} solver steps: the "
+            "backward pass recomputes steps between checkpoints, and on this loop a recomputed step can be "
+            "accepted where the original was rejected, which makes the gradient wrong (docs/tuning.md, 'Is the "
+            f"gradient right?'). Fix: set [tune] checkpoints >= {int(1.25 * steps) + 1} (memory grows with it), "
+            "or adjoint = 'forward'.", stacklevel=2)
 
     def initial_norm(self, z0) -> np.ndarray:
         """Per-term normalisers: the initial parameters' mean terms on the training batch."""
