@@ -6,7 +6,9 @@ by horizon and by model variant (issue 16).
 The tuning objective of ``sweeps/tune_ex1_feasible.toml`` (its weights), one nominal training
 scenario, the four step gains ``gamma`` trainable, the example's solver at its tolerances. Per
 variant and horizon: the gradient in z by ``jax.jacfwd`` through ``diffrax.ForwardMode`` and by
-``jax.grad`` through ``RecursiveCheckpointAdjoint``, and central differences of the same compiled
+``jax.grad`` through ``RecursiveCheckpointAdjoint`` (with diffrax's default checkpoints, whose backward
+pass recomputes the steps between them, and with one checkpoint per step, the tuner's default), and
+central differences of the same compiled
 objective at two steps h (1e-3, 1e-4 in z). FD at the two steps agreeing says the objective is smooth
 at that scale and FD is the reference; AD disagreeing with it then says the discretised derivative
 misses something the objective's true derivative has. The variants isolate the causes: the rate form
@@ -59,16 +61,15 @@ def _rel(a, b) -> float:
 
 
 def measure(config: str, t1: float, sets: list) -> dict:
-    grads, J, steps = {}, {}, None
-    # reverse-every-step: one checkpoint per step (1.25 x the steps), so the backward pass recomputes nothing
+    grads, J = {}, {}
+    # "reverse": diffrax's default checkpoints (the backward pass recomputes steps between them; the tuner
+    # before it sized them); "reverse-every-step": the tuner's reverse mode, one checkpoint per step
     for label in ("forward", "reverse", "reverse-every-step"):
-        doc = _doc(config, t1, sets, label.split("-")[0])
-        if label == "reverse-every-step":
-            doc["tune"]["checkpoints"] = int(1.25 * steps) + 1
-        prob = T.Problem(T.build_setup(doc))
+        prob = T.Problem(T.build_setup(_doc(config, t1, sets, label.split("-")[0])))
+        prob.auto_checkpoints = label != "reverse"
         z0 = prob.reparam.init_z()
-        steps = steps or prob.most_steps(z0)
         prob.set_norm(prob.initial_norm(z0))
+        steps = prob.steps_seen
         aux, g = prob.value_and_grad(z0)
         grads[label], J[label] = g, float(aux["J"])
     fd = {h: T.central_differences(prob, z0, h) for h in STEPS}

@@ -11,8 +11,8 @@ ratio gradient time / forward time (forward = the objective alone, default adjoi
 The forward gradient is ``jax.jacfwd`` through ``diffrax.ForwardMode`` (one tangent per trainable
 entry, vmapped); the reverse one is ``jax.grad`` through ``RecursiveCheckpointAdjoint``, twice: with
 diffrax's default number of checkpoints (the backward pass recomputes the steps between them) and
-with one checkpoint per step (``reverse-every-step``: checkpoints = 1.25 x the most steps a training
-scenario takes, so nothing is recomputed). Each gradient is compared with the forward one
+with one checkpoint per step (``reverse-every-step``, the tuner's reverse mode: checkpoints = 1.25 x the
+most steps a training scenario takes, so nothing is recomputed). Each gradient is compared with the forward one
 (``vs_forward``: ||g - g_forward|| / ||g_forward||): on this loop a recomputed step can be accepted
 where the original was rejected (the step sequence is sensitive to the rounding of a differently
 compiled program), and then the reverse gradient is wrong (docs/tuning.md, "Is the gradient right?").
@@ -68,10 +68,12 @@ def measure(doc: dict, repeat: int) -> dict:
         adjoint = label.split("-")[0]
         d = copy.deepcopy(doc)
         d["tune"]["adjoint"] = adjoint
-        if label == "reverse-every-step":
-            d["tune"]["checkpoints"] = int(1.25 * max(out["objective"]["num_steps"])) + 1
         setup = T.build_setup(d)
         prob = T.Problem(setup)
+        if adjoint == "reverse":   # "reverse": diffrax's default checkpoints; "reverse-every-step": the tuner's
+            prob.auto_checkpoints = False
+            if label == "reverse-every-step":
+                prob._size_checkpoints(max(out["objective"]["num_steps"]))
         z = jnp.asarray(prob.reparam.init_z())
         batch = prob.batches["train"]
         st = prob.static
@@ -97,7 +99,7 @@ def measure(doc: dict, repeat: int) -> dict:
         g = np.asarray(c(z, *common))
         out[label] = dict(trace_s=tr, compile_s=co, run_s=med, runs_s=times, temp_bytes=mem,
                           grad_over_forward=med / fwd_time, grad_norm=float(np.linalg.norm(g)), grad=g.tolist(),
-                          checkpoints=d["tune"].get("checkpoints", 0) if adjoint == "reverse" else None)
+                          checkpoints=prob.static.checkpoints if adjoint == "reverse" else None)
         g_fwd = np.asarray(out["forward"]["grad"])
         out[label]["vs_forward"] = float(np.linalg.norm(g - g_fwd) / np.linalg.norm(g_fwd))
     out["n_trainable"] = int(prob.reparam.size)

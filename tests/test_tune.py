@@ -183,14 +183,14 @@ def test_gradient_agrees_across_hysteresis_formulations():
 
 def test_reverse_mode_equals_forward_mode_when_nothing_is_recomputed():
     """Reverse mode differentiates the same discretised solve as forward mode; with one checkpoint
-    per step (``checkpoints`` above the steps taken) the backward pass recomputes nothing and the two
-    gradients agree. They are two compiled programs, whose step sequences differ by rounding: each
-    gradient is that of a solve to rtol 1e-9, so they differ at ~1e-5 relative (measured 1.3e-5 at
-    0.3 s on the smooth rate model); 1e-3 allows that, while a recomputed step that flips accept /
-    reject makes the error O(1) (measured 23x at 0.3 s). Rate form (2) with the smooth joint, the
-    model whose forward gradient matches central differences (docs/tuning.md); before the stage
-    guard of ``ClosedLoop.flat_vector_field`` its reverse gradient was nan. With recomputation the
-    tuner warns."""
+    per step (the tuner's reverse mode: ``checkpoints = 0`` sizes them from the steps taken) the
+    backward pass recomputes nothing and the two gradients agree. They are two compiled programs,
+    whose step sequences differ by rounding: each gradient is that of a solve to rtol 1e-9, so they
+    differ at ~1e-5 relative (measured 7.8e-6 at 1 s, 15 entries, benchmarks/tuning_gradients.py);
+    1e-3 allows that, while recomputation makes the error O(1) at 0.3 s (docs/tuning.md). Rate form
+    (2) with the smooth joint, the model whose forward gradient matches central differences; before
+    the stage guard of ``ClosedLoop.flat_vector_field`` its reverse gradient was nan. With explicit
+    checkpoints below the steps the tuner warns."""
     doc = cfg()
     doc["tune"]["set"] = ["hysteresis=rate", "gain_joint=smooth"]
     g = {}
@@ -198,17 +198,15 @@ def test_reverse_mode_equals_forward_mode_when_nothing_is_recomputed():
         doc["tune"]["adjoint"] = adjoint
         prob = T.Problem(T.build_setup(doc))
         z = prob.reparam.init_z()
-        if adjoint == "reverse":
-            steps = prob.most_steps(z)
-            doc["tune"]["checkpoints"] = int(1.25 * steps) + 1
-            prob = T.Problem(T.build_setup(doc))
         aux, g[adjoint] = prob.value_and_grad(z)
         assert np.all(np.isfinite(g[adjoint]))
+    steps = int(np.max(aux["num_steps"]))
+    assert prob.static.checkpoints > steps > 100
     rel = np.linalg.norm(g["reverse"] - g["forward"]) / np.linalg.norm(g["forward"])
     assert rel < 1e-3, (rel, g)
+    prob.auto_checkpoints = False   # as with an explicit [tune] checkpoints
     with pytest.warns(UserWarning, match="recomputes steps between checkpoints"):
-        prob._check_recomputation(2 * steps)   # what value_and_grad does with the steps it took
-
+        prob._check_recomputation(2 * prob.static.checkpoints)   # what value_and_grad does with the steps it took
 
 def test_steps_decrease_objective_and_outputs(tmp_path):
     doc = cfg(tune__cma_evaluations=4, tune__cma_popsize=2)

@@ -3,6 +3,7 @@ that evaluates both on the training and validation batches (built on ctrljax.sim
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -46,8 +47,8 @@ def resolve_adjoint(kind: str, n_trainable: int) -> str:
 
 
 def _adjoint(kind: str, checkpoints: int = 0):
-    """diffrax's adjoint for ``kind``; reverse mode stores ``checkpoints`` solver states (0: diffrax's
-    default, about log2(max_steps) with recomputation)."""
+    """diffrax's adjoint for ``kind``; reverse mode stores ``checkpoints`` solver states (0 here:
+    diffrax's default, far fewer than the steps, with recomputation; ``Problem`` sizes them instead)."""
     if kind == "forward":
         return diffrax.ForwardMode()
     return diffrax.RecursiveCheckpointAdjoint(checkpoints=checkpoints or None)
@@ -128,6 +129,11 @@ class Problem:
         self.lower, self.upper_safe = self.reparam.bounds()
         self.box = jnp.asarray(self.reparam.box)
         self.adjoint = resolve_adjoint(setup.settings.adjoint, self.reparam.size)
+        # reverse mode with checkpoints = 0: one checkpoint per step, sized from the steps the
+        # scenarios take (``_size_checkpoints``), so the backward pass recomputes nothing
+        self.auto_checkpoints = self.adjoint == "reverse" and setup.settings.checkpoints == 0
+        self.steps_seen = 0
+        self._warned = False
         self.static = _Static(
             self.loop, self.reparam.layout(), self.adjoint, setup.settings.checkpoints,
             setup.objective["max_u_p"], setup.objective["margin_target"], setup.objective["failure_penalty"],
@@ -150,7 +156,9 @@ class Problem:
     def objective(self, z, which="train") -> dict:
         aux = _objective_jit(jnp.asarray(z), *self.args(which))[1]
         self.n_sims += self.batch_size(which)
-        return jax.tree_util.tree_map(np.asarray, aux)
+        aux = jax.tree_util.tree_map(np.asarray, aux)
+        self.steps_seen = max(self.steps_seen, int(np.max(aux["num_steps"])))
+        return aux
 
     def population_objective(self, zs, which="train") -> np.ndarray:
         """Objective of each row of ``zs``, all candidates solved in one vmapped batch."""
@@ -160,11 +168,22 @@ class Problem:
         return out
 
     def value_and_grad(self, z):
+        if self.auto_checkpoints and self.static.checkpoints <= self.steps_seen:
+            self._size_checkpoints(self.steps_seen or self.most_steps(z))
         aux, g = _value_and_grad_jit(jnp.asarray(z), *self.args("train"))
         self.n_sims += self.batch_size("train")
         aux = jax.tree_util.tree_map(np.asarray, aux)
-        self._check_recomputation(int(np.max(aux["num_steps"])))
+        steps = int(np.max(aux["num_steps"]))
+        self.steps_seen = max(self.steps_seen, steps)
+        if self.auto_checkpoints and steps > self.static.checkpoints:   # the solve grew: redo it without recomputation
+            self._size_checkpoints(steps)
+            return self.value_and_grad(z)
+        self._check_recomputation(steps)
         return aux, np.asarray(g)
+
+    def _size_checkpoints(self, steps: int) -> None:
+        """One reverse-mode checkpoint per step, with 25 % headroom (a new compile of the gradient)."""
+        self.static = dataclasses.replace(self.static, checkpoints=int(1.25 * steps) + 1)
 
     def most_steps(self, z, which: str = "train") -> int:
         """The most solver steps a scenario of the ``which`` batch takes at ``z`` (one objective
@@ -172,21 +191,19 @@ class Problem:
         return int(np.max(self.objective(z, which)["num_steps"]))
 
     def _check_recomputation(self, steps: int) -> None:
-        """Warn (once) when reverse mode recomputes steps between checkpoints: on this closed loop a
-        recomputed step can be accepted where the original one was rejected (the step sequence is
-        sensitive to the rounding of a differently compiled program), and the gradient is then wrong
-        (measured; docs/tuning.md, "Is the gradient right?")."""
+        """Warn (once) when reverse mode recomputes steps between checkpoints: the recomputation is a
+        differently compiled program, this loop's step sequence is sensitive to rounding, and the
+        gradient is then wrong (measured; docs/tuning.md, "Is the gradient right?")."""
         ck = self.static.checkpoints
-        if self.adjoint != "reverse" or (ck and steps <= ck) or getattr(self, "_warned", False):
+        if self.adjoint != "reverse" or steps <= ck or self._warned:
             return
         self._warned = True
-        have = f"checkpoints = {ck}" if ck else "checkpoints = 0 (diffrax's default, far fewer than the steps)"
         warnings.warn(
-            f"[tune] adjoint = 'reverse' with {have}, but a training scenario took {steps} solver steps: the "
-            "backward pass recomputes steps between checkpoints, and on this loop a recomputed step can be "
-            "accepted where the original was rejected, which makes the gradient wrong (docs/tuning.md, 'Is the "
+            f"[tune] adjoint = 'reverse' with checkpoints = {ck}, but a training scenario took {steps} solver steps: the "
+            "backward pass recomputes steps between checkpoints, which on this loop makes the gradient wrong "
+            "(the recomputed steps differ by rounding from the original ones; docs/tuning.md, 'Is the "
             f"gradient right?'). Fix: set [tune] checkpoints >= {int(1.25 * steps) + 1} (memory grows with it), "
-            "or adjoint = 'forward'.", stacklevel=2)
+            "or 0 (one per step, sized automatically), or adjoint = 'forward'.", stacklevel=2)
 
     def initial_norm(self, z0) -> np.ndarray:
         """Per-term normalisers: the initial parameters' mean terms on the training batch."""

@@ -64,7 +64,7 @@ class TuneSettings:
     starts: int = 16                # multistart: Sobol points in z0 +- start_radius (z0 included)
     start_radius: float = 1.5       # multistart: half-width of the Sobol cube in z (sigmoid/softplus units)
     explore_evaluations: int = 32   # cma: CMA-ES candidates before the gradient phase
-    checkpoints: int = 0            # reverse mode: RecursiveCheckpointAdjoint(checkpoints=...); 0 = diffrax's choice
+    checkpoints: int = 0            # reverse mode: RecursiveCheckpointAdjoint(checkpoints=...); 0 = one per step (sized from the runs)
 
 
 #: [tune] keys passed on to the base config as `--set` (solver and horizon), and the defaults that
