@@ -232,12 +232,15 @@ class ClosedLoop(eqx.Module):
         (measured: ``jax.grad`` through ``RecursiveCheckpointAdjoint`` was nan on the rate form (2)
         at any horizon). So a stage state that no accepted step can continue from (beyond
         ``STAGE_LIMIT`` or non-finite; the cost integrals, which the law never reads, excepted) is
-        replaced by y0 before the law is evaluated, and its derivative is set to inf, which the
-        step-size controller treats as a failed step (it shrinks the step by its ``factormin``)."""
+        replaced by y0 before the law is evaluated, and its derivative is set to nan: diffrax's
+        step-size controller reads a nan step as one into a region where the vector field is not
+        defined (error inf, scale from y0) and shrinks the step by its ``factormin``. (An inf
+        derivative is not that: an inf candidate makes the error scale inf/inf = nan, and the next
+        step size nan, which stalled a Tsit5 run at max_steps, measured.)"""
         params, template, layout = args
         usable = jnp.all(jnp.abs(z[: layout.span("cost").start]) < STAGE_LIMIT)  # False for nan / inf
         y = layout.unpack(jnp.where(usable, z, layout.pack(template)), template)
-        dz = jnp.where(usable, layout.pack(self._rates(t, y, params)), jnp.inf)
+        dz = jnp.where(usable, layout.pack(self._rates(t, y, params)), jnp.nan)
         return jnp.where(self.infeasible_start(params), 0.0, dz)
 
     def _rates(self, t, y: State, params) -> State:

@@ -293,6 +293,31 @@ def gradient_validity_table(doc) -> str:
     return "\n".join(lines)
 
 
+def tuning_gradients_table(doc) -> str:
+    """One run of ``benchmarks/tuning_gradients.py``: the gradient's cost and error per adjoint."""
+    label = {"objective": "objective alone (no derivative)",
+             "forward": "`jax.jacfwd` + `diffrax.ForwardMode()`",
+             "reverse": "`jax.grad` + `RecursiveCheckpointAdjoint()`, diffrax's default checkpoints (recomputes)",
+             "reverse-every-step": "`jax.grad` + `RecursiveCheckpointAdjoint(checkpoints=...)`, one per step (the tuner's reverse mode)"}
+    steps = doc["objective"]["num_steps"]
+    lines = [f"`{doc['config']}`'s objective at t1 = {doc['t1']:g} s, {doc['n_trainable']} trainable entries, batch of "
+             f"{doc['batch']} scenarios ({', '.join(f'{n:,}' for n in steps)} Dopri8 steps, rtol {doc['rtol']:g}), "
+             f"{doc['cpu_count']} cores, load average {doc.get('loadavg_1min', float('nan')):.1f} "
+             f"(`python benchmarks/tuning_gradients.py --t1 {doc['t1']:g} --batch {doc['batch']}`):", "",
+             "| | run time (median) | / objective | trace + compile | XLA temp buffers | checkpoints | gradient vs forward mode |",
+             "|---|---|---|---|---|---|---|"]
+    for k in ("objective", "forward", "reverse", "reverse-every-step"):
+        if k not in doc:
+            continue
+        r = doc[k]
+        ck = r.get("checkpoints")
+        ck = "–" if ck is None else ("default" if ck == 0 else f"{ck:,}")
+        err = "–" if "vs_forward" not in r else ("(reference)" if k == "forward" else f"{r['vs_forward']:.1e}")
+        lines.append(f"| {label[k]} | {r['run_s']:.2f} s | {r.get('grad_over_forward', 1.0):.1f}x | "
+                     f"{r['trace_s']:.0f} s + {r['compile_s']:.0f} s | {r['temp_bytes'] / 1e6:.1f} MB | {ck} | {err} |")
+    return "\n".join(lines)
+
+
 def tuning_budgets_table(doc) -> str:
     """The summary of ``benchmarks/tuning_budgets.py``: best validation objective by budget, per tuner."""
     summ = doc["summary"]
@@ -327,6 +352,8 @@ def tuning_budgets_table(doc) -> str:
 BUILDERS = {
     "gradient-validity": ("gradient-validity.json", gradient_validity_table),
     "tuning-budgets-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_budgets_table),
+    "tuning-gradients-ex1-1s": ("tuning-gradients-ex1-1s.json", tuning_gradients_table),
+    "tuning-gradients-ex1-5s": ("tuning-gradients-ex1-5s.json", tuning_gradients_table),
     "tuning-budgets-ex1-5s-multistart": ("tuning-budgets-ex1-5s-multistart.json", tuning_budgets_table),
     "ci-timing": ("ci-timing.json", ci_timing_line),
     "dask-scale": ("dask-scale.json", dask_scale_table),

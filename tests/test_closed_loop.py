@@ -37,7 +37,7 @@ def test_dv_dt_matches_finite_difference_along_trajectory():
 
 @pytest.mark.parametrize("hysteresis", ["closed-form", "rate"])
 def test_a_stage_state_no_step_can_use_fails_the_step_with_finite_partials(hysteresis):
-    """A Runge-Kutta stage at inf / nan / beyond STAGE_LIMIT (a trial step far too long) gets an inf
+    """A Runge-Kutta stage at inf / nan / beyond STAGE_LIMIT (a trial step far too long) gets a nan
     derivative, which the step-size controller rejects, and its VJP is exactly zero, not nan: a
     rejected stage's cotangent is zero, and 0 * inf partials would otherwise make every reverse-mode
     gradient nan (measured on the rate form before this guard). A usable state is untouched."""
@@ -55,7 +55,7 @@ def test_a_stage_state_no_step_can_use_fails_the_step_with_finite_partials(hyste
     for bad in (np.inf, np.nan, 2.0 * STAGE_LIMIT):
         z = z0.at[i].set(bad)
         out, pull = jax.vjp(field, z, params["gamma"])
-        assert np.all(np.isinf(np.asarray(out))), bad
+        assert np.all(np.isnan(np.asarray(out))), bad
         for cot in pull(jnp.ones_like(out)):
             np.testing.assert_array_equal(np.asarray(cot), 0.0)
     # the cost integrals are never read by the law: a huge one is no reason to fail a step
