@@ -360,6 +360,7 @@ BUILDERS = {
     "results-default": ("results-table.json", lambda d: results_table(d, "default")),
     "results-choices": ("results-table.json", lambda d: results_table(d, "choices")),
     "results-errata": ("results-table.json", lambda d: results_table(d, "errata")),
+    "results-tuning": ("results-table.json", lambda d: results_table(d, "tuning")),
     "convergence": ("convergence.json", convergence_table),
     "smoothness": ("smoothness-map.json", smoothness_table),
     "stiffness": ("stiffness-bound.json", stiffness_table),

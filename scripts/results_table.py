@@ -26,6 +26,9 @@ PREVIOUS = ["varpi=0.01", "mu_inf=0.015", "hysteresis=rate", "solver=tsit5", "rt
 #: the oracle baseline of issue 11: c_hat fixed at the true slope c = 5 (the default before issue 11)
 ORACLE = ["c_hat_law=fixed", "c_hat0=5"]
 
+#: the model the ready tuning configs differentiate (docs/tuning.md, "Is the gradient right?")
+TUNING_MODEL = ["hysteresis=rate", "gain_joint=smooth"]
+
 #: (group, label, example, controller, overrides)
 CASES = [
     ("default", "ex1-feasible / paper (NG + PPC)", "ex1-feasible", "paper", []),
@@ -46,6 +49,8 @@ CASES = [
     ("errata", "ex1-feasible, printed step-1 term (E1)", "ex1-feasible", "paper", ["step1_term=printed"]),
     ("errata", "ex1-feasible, printed signs in (57) (E2)", "ex1-feasible", "paper", ["last_step=printed"]),
     ("errata", "ex2, c_hat law printed (59), c_hat0 = 0.1", "ex2", "paper", ["c_hat_law=printed"]),
+    ("tuning", "ex1-feasible, the tuning model: rate form (2), smooth gain joint", "ex1-feasible", "paper", TUNING_MODEL),
+    ("tuning", "ex2, the tuning model: rate form (2), smooth gain joint", "ex2", "paper", TUNING_MODEL),
 ]
 
 
@@ -67,7 +72,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--max-steps", type=int, default=200_000, help="bound per run, so stalling cases end in minutes")
-    ap.add_argument("--only", choices=["default", "choices", "errata"], help="run one group, keep the others' rows")
+    ap.add_argument("--only", choices=["default", "choices", "errata", "tuning"], help="run one group, keep the others' rows")
     args = ap.parse_args(argv)
     rows = json.loads(args.out.read_text())["rows"] if args.only and args.out.exists() else []
     rows = [r for r in rows if r["group"] != args.only]

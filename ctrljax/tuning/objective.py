@@ -184,6 +184,9 @@ class Problem:
     def _size_checkpoints(self, steps: int) -> None:
         """One reverse-mode checkpoint per step, with 25 % headroom (a new compile of the gradient)."""
         self.static = dataclasses.replace(self.static, checkpoints=int(1.25 * steps) + 1)
+        print(f"ctrljax tune: reverse mode keeps {self.static.checkpoints:,} checkpoints per scenario (one per "
+              f"solver step, {steps:,} steps seen), so its backward pass recomputes nothing; memory grows with "
+              "them (docs/tuning.md, 'Which adjoint')", flush=True)
 
     def most_steps(self, z, which: str = "train") -> int:
         """The most solver steps a scenario of the ``which`` batch takes at ``z`` (one objective
