@@ -201,8 +201,9 @@ class Problem:
         if self.adjoint != "reverse" or steps <= ck or self._warned:
             return
         self._warned = True
+        have = f"checkpoints = {ck}" if ck else "diffrax's default checkpoints"
         warnings.warn(
-            f"[tune] adjoint = 'reverse' with checkpoints = {ck}, but a training scenario took {steps} solver steps: the "
+            f"[tune] adjoint = 'reverse' with {have}, but a training scenario took {steps} solver steps: the "
             "backward pass recomputes steps between checkpoints, which on this loop makes the gradient wrong "
             "(the recomputed steps differ by rounding from the original ones; docs/tuning.md, 'Is the "
             f"gradient right?'). Fix: set [tune] checkpoints >= {int(1.25 * steps) + 1} (memory grows with it), "
