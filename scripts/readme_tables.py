@@ -293,6 +293,16 @@ def gradient_validity_table(doc) -> str:
     return "\n".join(lines)
 
 
+def peak_u_line(doc) -> str:
+    """max |u| of the default runs on the convergence study's fine grid, against the results table's."""
+    parts = []
+    for ex, d in doc["examples"].items():
+        c, r = d["candidates"]["default"], d["references"]["ref-rate"]
+        parts.append(f"{ex} {_pair(c['max_abs_u'])} (the rate-form reference: {_pair(r['max_abs_u'])})")
+    return (f"On the convergence study's {doc['save_dt_s'] * 1e3:g} ms grid the default runs reach max |u| = "
+            + "; ".join(parts) + " (`benchmarks/results/convergence.json`).")
+
+
 def tuning_gradients_table(doc) -> str:
     """One run of ``benchmarks/tuning_gradients.py``: the gradient's cost and error per adjoint."""
     label = {"objective": "objective alone (no derivative)",
@@ -362,6 +372,7 @@ BUILDERS = {
     "results-errata": ("results-table.json", lambda d: results_table(d, "errata")),
     "results-tuning": ("results-table.json", lambda d: results_table(d, "tuning")),
     "convergence": ("convergence.json", convergence_table),
+    "peak-u": ("convergence.json", peak_u_line),
     "smoothness": ("smoothness-map.json", smoothness_table),
     "stiffness": ("stiffness-bound.json", stiffness_table),
     "robustness-unknown-hysteresis": ("robustness-unknown-hysteresis.json", robustness_table),
