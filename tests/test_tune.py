@@ -92,6 +92,8 @@ def test_config_trainables_and_layout():
         (dict(tune__start="random"), ["start", "'random'", "multistart"]),
         (dict(tune__starts=0), ["starts", "0"]),
         (dict(tune__start_radius=-1.0), ["start_radius", "> 0"]),
+        (dict(tune__check_t1=-1.0), ["check_t1", "-1.0", ">= 0"]),
+        (dict(tune__check_set="hysteresis=rate"), ["check_set", "list"]),
         (dict(tune__example=None), ["example"]),
         (dict(scenarios__ranges={"gamma": [1.0, 2.0]}), ["gamma", "trainable"]),
     ],
@@ -209,7 +211,8 @@ def test_reverse_mode_equals_forward_mode_when_nothing_is_recomputed():
         prob._check_recomputation(2 * prob.static.checkpoints)   # what value_and_grad does with the steps it took
 
 def test_steps_decrease_objective_and_outputs(tmp_path):
-    doc = cfg(tune__cma_evaluations=4, tune__cma_popsize=2)
+    # check_t1 = t1 on the same model: the final check must reproduce the validation report exactly
+    doc = cfg(tune__cma_evaluations=4, tune__cma_popsize=2, tune__check_t1=BASE["tune"]["t1"])
     calls = []
     res = T.tune(doc, tmp_path, progress=False, figures=False, callback=lambda stage, rec: calls.append((stage, rec)))
     objs = [h["objective"] for h in res.history if "objective" in h]
@@ -233,6 +236,12 @@ def test_steps_decrease_objective_and_outputs(tmp_path):
     after, before = res.metrics["validation"]["after"]["objective"], res.metrics["validation"]["before"]["objective"]
     assert after == pytest.approx(val[best], rel=1e-12) and before == pytest.approx(val[0], rel=1e-12)
     assert after < before
+    check, validation = res.metrics["check"], res.metrics["validation"]
+    assert check["t1"] == BASE["tune"]["t1"] and check["set"] == []
+    for side in ("before", "after"):
+        assert check[side]["params"] == validation[side]["params"]
+        for key in ("objective", "ISE_normalised", "control_energy", "max_abs_u", "min_funnel_margin"):
+            assert check[side][key] == pytest.approx(validation[side][key], rel=1e-12), (side, key)
 
 
 def test_sobol_points_include_the_start_and_fill_the_cube():

@@ -21,7 +21,7 @@ from ..metrics import run_metrics, signals
 from ..simulate import solve_closed_loop
 from ..status import STATUS_NAMES, is_ok
 from .objective import Problem
-from .spec import TERMS, TuneSetup
+from .spec import TERMS, TuneSetup, build_setup
 
 def _progress(iterable, total, enabled, desc):
     if not enabled:
@@ -152,6 +152,24 @@ def _before_after(prob: Problem, z0, z1, dense: bool = True) -> dict:
     )
     out["note"] = "means over the held-out validation scenarios; max_abs_u is the max over scenarios, time and outputs"
     return {"validation": out}
+
+
+def long_check(setup: TuneSetup, z0, z1, norm, dense: bool = True) -> dict:
+    """The validation report of ``_before_after`` again at ``[tune] check_t1`` on the model of
+    ``check_set`` (the example's defaults when empty): the same validation scenarios and the same
+    reparametrisation, so z0 and z1 are the paper's and the tuned gains there too. The dense grid
+    keeps the training report's spacing; the objective uses the training normalisers ``norm``."""
+    s = setup.settings
+    doc = json.loads(json.dumps(setup.raw))
+    doc["tune"].update(t1=float(s.check_t1), set=list(s.check_set), cma_evaluations=0, check_t1=0.0)
+    t1 = setup.cfg.options.t1
+    n_dense = setup.objective["metrics_n_save"]
+    doc.setdefault("objective", {})["metrics_n_save"] = int(round((n_dense - 1) * s.check_t1 / t1)) + 1
+    prob = Problem(build_setup(doc))
+    prob.set_norm(norm)
+    out = _before_after(prob, z0, z1, dense)["validation"]
+    out.update(t1=float(s.check_t1), set=list(s.check_set), n_sims=prob.n_sims)
+    return out
 
 
 def _compare(history: list, cma_res: dict) -> dict:

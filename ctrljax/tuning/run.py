@@ -18,7 +18,7 @@ from .._optional import require
 from ..io import atomic_write_bytes, atomic_write_text
 from .baseline import cma_baseline
 from .objective import Problem
-from .report import _before_after, _compare, _jsonable, _plot_before_after, _plot_comparison, _progress, _write_history, write_tuned_toml
+from .report import _before_after, _compare, _jsonable, long_check, _plot_before_after, _plot_comparison, _progress, _write_history, write_tuned_toml
 from .spec import TERMS, _err, _hurwitz_problem, build_setup
 from .start import explore
 from .step import make_optimizer, train_step
@@ -210,6 +210,8 @@ def tune(
     tuned = reparam.as_arrays(best_z, base)
     write_tuned_toml(out / "tuned.toml", setup, tuned, info=dict(best_iteration=state["best_iteration"], best_val_objective=state["best_val"]))
     metrics = _before_after(prob, z0, best_z, dense=figures)
+    if s.check_t1 > 0:   # the validation again on the check's horizon and model (e.g. 20 s, default model)
+        metrics["check"] = long_check(setup, z0, best_z, prob.norm, dense=figures)
     metrics.update(stop_reason=stop_reason, best_iteration=state["best_iteration"], best_val_objective=state["best_val"],
                    n_sims_gradient=prob.n_sims, wall_s_gradient=state.get("wall_s", 0.0), adjoint=prob.adjoint)
     result = TuneResult(params=tuned, z=best_z, history=history, stop_reason=stop_reason, out_dir=out, metrics=metrics)

@@ -65,6 +65,10 @@ class TuneSettings:
     start_radius: float = 1.5       # multistart: half-width of the Sobol cube in z (sigmoid/softplus units)
     explore_evaluations: int = 32   # cma: CMA-ES candidates before the gradient phase
     checkpoints: int = 0            # reverse mode: RecursiveCheckpointAdjoint(checkpoints=...); 0 = one per step (sized from the runs)
+    # the final check (report.long_check): the validation before/after again on a longer horizon and
+    # another model, e.g. the paper's 20 s on the default model; 0 = no check
+    check_t1: float = 0.0
+    check_set: list = dataclasses.field(default_factory=list)   # --set strings of the check's model (replaces `set`)
 
 
 #: [tune] keys passed on to the base config as `--set` (solver and horizon), and the defaults that
@@ -299,6 +303,10 @@ def _check_settings(s: TuneSettings):
     if s.start not in START_METHODS:
         _err(f"[tune] start={s.start!r}: choose init (Adam from the initial parameters), multistart (best of `starts` "
              f"Sobol points) or cma (best of `explore_evaluations` CMA-ES candidates)")
+    if not (isinstance(s.check_t1, (int, float)) and not isinstance(s.check_t1, bool) and s.check_t1 >= 0):
+        _err(f"[tune] check_t1={s.check_t1!r}: give a horizon in seconds >= 0 (0: no check), e.g. check_t1 = 20.0")
+    if not (isinstance(s.check_set, list) and all(isinstance(x, str) for x in s.check_set)):
+        _err(f"[tune] check_set={s.check_set!r}: give a list of name=value strings (the check's model), e.g. check_set = []")
     if s.adjoint not in ("forward", "reverse", "auto"):
         _err(f"[tune] adjoint={s.adjoint!r}: choose forward (diffrax.ForwardMode), reverse (RecursiveCheckpointAdjoint) or auto")
 
