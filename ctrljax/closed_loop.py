@@ -46,7 +46,7 @@ __all__ = ["State", "StateLayout", "ClosedLoop", "MemoryRefresh", "BLOWUP_THRESH
 BLOWUP_THRESHOLD = 1e8
 #: A Runge-Kutta stage state beyond this magnitude makes its step fail (``ClosedLoop.flat_vector_field``):
 #: the square of the blow-up threshold, so it never cuts short an accepted step that ends beyond
-#: BLOWUP_THRESHOLD (the run stops there with status "blowup"), and the law's products of a few
+#: BLOWUP_THRESHOLD (the run stops there with status "non_finite"), and the law's products of a few
 #: states stay far from float64's overflow.
 STAGE_LIMIT = BLOWUP_THRESHOLD**2
 

@@ -4,6 +4,7 @@ that evaluates both on the training and validation batches (built on ctrljax.sim
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -11,8 +12,6 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import warnings
-
 import numpy as np
 
 from .._float64 import float64
