@@ -328,6 +328,29 @@ def tuning_gradients_table(doc) -> str:
     return "\n".join(lines)
 
 
+def tune_run_table(doc) -> str:
+    """One ``ctrljax tune`` run's metrics.json: validation before/after at the training horizon and
+    the final check (``check``) on its horizon and model."""
+    lines = [f"Stopped: {doc['stop_reason']}; best iteration {doc['best_iteration']}, {doc['n_sims_gradient']} simulations, "
+             f"{doc['wall_s_gradient'] / 60:.0f} min here, adjoint {doc['adjoint']}.", "",
+             "| | objective | ISE_normalised | control energy | max \\|u\\| (grid) | max \\|e\\|/bound | max TV/s of v | all ok |",
+             "|---|---|---|---|---|---|---|---|"]
+    blocks = [("validation, training horizon and model", doc["validation"])]
+    if "check" in doc:
+        c = doc["check"]
+        blocks.append((f"check, {c['t1']:g} s, {'default model' if not c['set'] else ', '.join(c['set'])}", c))
+    for name, v in blocks:
+        for side in ("before", "after"):
+            r = v[side]
+            lines.append(f"| {name}, {'paper gains' if side == 'before' else 'tuned gains'} | {r['objective']:.4g} | "
+                         f"{r['ISE_normalised']:.4g} | {r['control_energy']:.4g} | {r['max_abs_u']:.4g} | {r['max_funnel_ratio']:.3g} | "
+                         f"{r['max_v_variation_rate']:.3g} | {r['all_ok']} |")
+        ch = v["change"]
+        lines.append(f"| {name}, change | | {ch['ISE_normalised_pct']:+.1f} % | {ch['control_energy_pct']:+.1f} % | "
+                     f"{ch['max_abs_u_pct']:+.1f} % | | | |")
+    return "\n".join(lines)
+
+
 def tuning_budgets_table(doc) -> str:
     """The summary of ``benchmarks/tuning_budgets.py``: best validation objective by budget, per tuner."""
     summ = doc["summary"]
@@ -363,6 +386,7 @@ BUILDERS = {
     "gradient-validity": ("gradient-validity.json", gradient_validity_table),
     "tuning-budgets-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_budgets_table),
     "tuning-gradients-ex1-1s": ("tuning-gradients-ex1-1s.json", tuning_gradients_table),
+    "tune-ex1-5s": ("tune-ex1-5s/metrics.json", tune_run_table),
     "tuning-gradients-ex1-5s": ("tuning-gradients-ex1-5s.json", tuning_gradients_table),
     "tuning-budgets-ex1-5s-multistart": ("tuning-budgets-ex1-5s-multistart.json", tuning_budgets_table),
     "ci-timing": ("ci-timing.json", ci_timing_line),
