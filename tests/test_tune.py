@@ -349,3 +349,15 @@ def test_sigterm_mid_tuning_then_resume(tmp_path):
     assert [h["iteration"] for h in res.history if "params" in h] == list(range(n_it))   # none lost or repeated
     assert res.stop_reason == f"completed {n_it} iterations"
     assert json.loads((out / "metrics.json").read_text())["stop_reason"] == res.stop_reason
+
+
+def test_tune_check_script_refuses_a_folder_without_a_run(tmp_path):
+    """scripts/tune_check.py needs the --out folder of a finished run; anything else is a clear error."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, str(root / "scripts" / "tune_check.py"), str(root / "sweeps" / "tune_ex1_5s.toml"),
+                          str(tmp_path)], capture_output=True, text=True, cwd=root)
+    assert out.returncode != 0
+    assert "checkpoint.npz does not exist" in out.stderr and "ctrljax tune" in out.stderr, out.stderr[-500:]
