@@ -47,6 +47,9 @@ def main(argv=None) -> int:
         test["passed"] = int(found[-1]) if found else None
         failed = re.findall(r"(\d+) failed", test["tail"])
         test["failed"] = int(failed[-1]) if failed else 0
+        test["failures"] = re.findall(r"^(?:FAILED|ERROR) .*$", test["tail"], flags=re.M)
+        for line in test["failures"]:
+            print(line, file=sys.stderr)
         demo = None if args.no_demo else _timed(["make", "demo"], clone, Path(tmp) / "demo.log")
     doc = {
         "commit": commit,
