@@ -45,6 +45,8 @@ VARIANTS = (
     ("closed form (3), smooth joint", ["gain_joint=smooth"]),
     ("rate form (2), smooth joint", ["hysteresis=rate", "gain_joint=smooth"]),
 )
+#: rows are kept in the order of VARIANTS, then by horizon
+RANK = {label: k for k, (label, _) in enumerate(VARIANTS)}
 STEPS = (1e-3, 1e-4)
 
 
@@ -107,8 +109,7 @@ def main(argv=None) -> int:
             r = measure(a.config, t1, sets)
             r["variant"] = label
             rows = [x for x in rows if (x["variant"], x["t1"]) != (label, t1)] + [r]
-            rank = {v[0]: k for k, v in enumerate(VARIANTS)}   # rows in the order of VARIANTS, then by horizon
-            rows.sort(key=lambda x: (rank.get(x["variant"], len(rank)), x["t1"]))
+            rows.sort(key=lambda x: (RANK.get(x["variant"], len(RANK)), x["t1"]))
             print(f"{label}, t1 = {t1:g} s: |AD-FD|/|FD| forward {r['forward_vs_fd']:.2e} reverse {r['reverse_vs_fd']:.2e} "
                   f"reverse, every step checkpointed {r['reverse_every_step_vs_fd']:.2e}; "
                   f"FD h={STEPS[0]:g} vs {STEPS[1]:g} {r['fd_self_consistency']:.2e}", flush=True)

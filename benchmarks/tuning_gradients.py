@@ -13,9 +13,9 @@ entry, vmapped); the reverse one is ``jax.grad`` through ``RecursiveCheckpointAd
 diffrax's default number of checkpoints (the backward pass recomputes the steps between them) and
 with one checkpoint per step (``reverse-every-step``, the tuner's reverse mode: checkpoints = 1.25 x the
 most steps a training scenario takes, so nothing is recomputed). Each gradient is compared with the forward one
-(``vs_forward``: ||g - g_forward|| / ||g_forward||): on this loop a recomputed step can be accepted
-where the original was rejected (the step sequence is sensitive to the rounding of a differently
-compiled program), and then the reverse gradient is wrong (docs/tuning.md, "Is the gradient right?").
+(``vs_forward``: ||g - g_forward|| / ||g_forward||): on this loop the recomputed steps differ by
+rounding from the original ones (a differently compiled program, a rounding-sensitive step sequence),
+and then the reverse gradient is wrong (docs/tuning.md, "Is the gradient right?").
 """
 
 from __future__ import annotations

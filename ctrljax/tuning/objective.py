@@ -45,6 +45,12 @@ def resolve_adjoint(kind: str, n_trainable: int) -> str:
     return kind
 
 
+def checkpoints_for(steps: int) -> int:
+    """Reverse-mode checkpoints for a solve of ``steps`` steps: one per step with 25 % headroom, so
+    the backward pass recomputes nothing."""
+    return int(1.25 * steps) + 1
+
+
 def _adjoint(kind: str, checkpoints: int = 0):
     """diffrax's adjoint for ``kind``; reverse mode stores ``checkpoints`` solver states (0 here:
     diffrax's default, far fewer than the steps, with recomputation; ``Problem`` sizes them instead)."""
@@ -181,8 +187,8 @@ class Problem:
         return aux, np.asarray(g)
 
     def _size_checkpoints(self, steps: int) -> None:
-        """One reverse-mode checkpoint per step, with 25 % headroom (a new compile of the gradient)."""
-        self.static = dataclasses.replace(self.static, checkpoints=int(1.25 * steps) + 1)
+        """One reverse-mode checkpoint per step (``checkpoints_for``; a new compile of the gradient)."""
+        self.static = dataclasses.replace(self.static, checkpoints=checkpoints_for(steps))
         print(f"ctrljax tune: reverse mode keeps {self.static.checkpoints:,} checkpoints per scenario (one per "
               f"solver step, {steps:,} steps seen), so its backward pass recomputes nothing; memory grows with "
               "them (docs/tuning.md, 'Which adjoint')", flush=True)
@@ -205,7 +211,7 @@ class Problem:
             f"[tune] adjoint = 'reverse' with {have}, but a training scenario took {steps} solver steps: the "
             "backward pass recomputes steps between checkpoints, which on this loop makes the gradient wrong "
             "(the recomputed steps differ by rounding from the original ones; docs/tuning.md, 'Is the "
-            f"gradient right?'). Fix: set [tune] checkpoints >= {int(1.25 * steps) + 1} (memory grows with it), "
+            f"gradient right?'). Fix: set [tune] checkpoints >= {checkpoints_for(steps)} (memory grows with it), "
             "or 0 (one per step, sized automatically), or adjoint = 'forward'.", stacklevel=2)
 
     def initial_norm(self, z0) -> np.ndarray:
