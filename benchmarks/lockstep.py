@@ -1,23 +1,28 @@
-"""Lock-step waste of vmapped adaptive solves (issue 12, item 4): ``python -m benchmarks.lockstep``.
+"""Lock-step waste of vmapped adaptive solves, and what re-batching saves (issue 12, item 4):
+``python -m benchmarks.lockstep``.
 
 A chunk of a sweep is one vmapped ``diffeqsolve``: its while loop runs until the slowest lane has
 finished, and every lane pays for every iteration (finished lanes are masked, not skipped). The
 useful work of a chunk is the sum of its lanes' own accepted-plus-rejected step counts; what it
 costs is ``chunk x`` its largest count. The waste is 1 - useful / cost.
 
-Runs a cut of the ready Monte Carlo sweep ``sweeps/mc_ex1_feasible_ic.toml`` (its axes and seed,
-the first ``--samples`` draws, horizon ``--t1``), and from the per-run step counts (a lane's count
-does not depend on which lanes share its chunk) evaluates the waste of
+Runs a cut of the ready Monte Carlo sweep ``sweeps/mc_ex1_feasible_ic.toml`` (its axes, seed,
+max_steps and chunk; the first ``--samples`` draws, horizon ``--t1``) twice in this process:
+
+- in one pass (``first_pass_steps = 0``: every lane up to max_steps in its own chunk, as before);
+- re-batched (``ctrljax.sweep``'s default: a first pass of max_steps // 4 steps per run, the
+  unfinished runs continued from where they stopped, pooled into full chunks),
+
+and records the wall time of each, whether their results agree, and from the one-pass step counts
+(a lane's count does not depend on which lanes share its chunk) the waste in lane-steps of
 
 - the sweep's own order (chunks of consecutive runs, as run);
-- chunks formed after sorting by a cheap predictor of the cost known before the solve: the
-  initial funnel ratio max_m |e_m(0)| / mu0 (a run that starts near the funnel edge is stiff);
-- chunks formed after sorting by the measured counts (the best any ordering can do),
+- chunks formed after sorting by a cheap predictor known before the solve: the initial funnel
+  ratio max_m |e_m(0)| / mu0 (a run that starts near the funnel edge is stiff);
+- chunks formed after sorting by the measured counts (the best any ordering can do);
+- re-batching as implemented (:func:`rebatched`),
 
-- re-batching (estimated, not implemented): a first pass with max_steps = 2x the median count,
-  the runs that need more restarted together in a second pass (:func:`two_pass`),
-
-each for chunks of 8, 16, 32 (the ready config's) and ``--chunk`` runs.
+for chunks of 8, 16, 32 and ``--chunk`` runs.
 
 Writes ``benchmarks/results/lockstep.json``.
 """
@@ -54,46 +59,66 @@ def waste(steps: np.ndarray, chunk: int, order=None) -> dict:
     return {"waste": 1.0 - useful / cost, "per_chunk": per, "speedup_if_no_waste": cost / useful}
 
 
-def two_pass(steps: np.ndarray, chunk: int, budget: float) -> dict:
-    """Cost of re-batching (not implemented in ``ctrljax.sweep``; estimated from the measured counts):
-    every chunk runs with max_steps = ``budget``; the runs that need more start again from t = 0 in a
-    second pass, batched together in chunks of ``chunk``. Cost in lane-steps, against the as-run cost."""
+def rebatched(steps: np.ndarray, chunk: int, budget: float) -> dict:
+    """Lane-steps of ``ctrljax.sweep``'s re-batching for runs that take ``steps`` in one pass: every
+    chunk's first pass runs min(its slowest lane, ``budget``) steps; the runs over the budget continue
+    in run order, ``chunk`` at a time, each batch as long as its slowest remainder. (The continued
+    runs restart their step size, so their own counts differ a little from one pass; this models
+    the one-pass counts.)"""
     s = np.asarray(steps, dtype=float)
-    cost1 = sum(chunk * min(s[k:k + chunk].max(), budget) for k in range(0, len(s), chunk))
-    late = np.sort(s[s > budget])
-    cost2 = sum(chunk * late[k:k + chunk].max() for k in range(0, len(late), chunk))
+    first = sum(chunk * min(s[k:k + chunk].max(), budget) for k in range(0, len(s), chunk))
+    rest = s[s > budget] - budget
+    second = sum(chunk * rest[k:k + chunk].max() for k in range(0, len(rest), chunk))
     as_run = sum(chunk * s[k:k + chunk].max() for k in range(0, len(s), chunk))
-    return {"budget_steps": float(budget), "runs_in_second_pass": int(late.size), "cost_lane_steps": float(cost1 + cost2),
-            "as_run_lane_steps": float(as_run), "speedup_vs_as_run": float(as_run / (cost1 + cost2)),
-            "waste": float(1.0 - s.sum() / (cost1 + cost2))}
+    return {"budget_steps": float(budget), "runs_continued": int(rest.size), "cost_lane_steps": float(first + second),
+            "as_run_lane_steps": float(as_run), "speedup_vs_as_run": float(as_run / (first + second)),
+            "waste": float(1.0 - s.sum() / (first + second))}
+
+
+def _agreement(one, two, ok) -> dict:
+    """Largest relative difference of each metric between the two sweeps, over the runs ok in both."""
+    out = {}
+    for v in ("ISE", "IAE", "ISE_normalised", "control_energy", "max_abs_u", "max_abs_v", "final_abs_e", "max_funnel_ratio"):
+        a, b = one[v].values[ok], two[v].values[ok]
+        out[v] = float(np.nanmax(np.abs(a - b) / np.maximum(np.abs(a), 1e-300))) if ok.any() else None
+    return out
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.lockstep", description=__doc__)
-    ap.add_argument("--samples", type=int, default=128)
-    ap.add_argument("--t1", type=float, default=5.0)
-    ap.add_argument("--chunk", type=int, default=32)
+    ap.add_argument("--samples", type=int, default=64)
+    ap.add_argument("--t1", type=float, default=20.0)
+    ap.add_argument("--chunk", type=int, default=None, help="runs per chunk (default: the ready config's)")
     ap.add_argument("--out", type=Path, default=OUT)
-    ap.add_argument("--keep", type=Path, default=None, help="keep the sweep's output folder here (default: a temporary one)")
-    ap.add_argument("--from-sweep", type=Path, default=None, help="analyse a finished sweep folder instead of running one")
+    ap.add_argument("--keep", type=Path, default=None, help="keep the sweeps' output folders under here (default: temporary)")
+    ap.add_argument("--from-sweep", type=Path, default=None, help="analyse a finished one-pass sweep folder instead of running")
     a = ap.parse_args(argv)
 
     import ctrljax
     from ctrljax.io import atomic_write_text
-    from ctrljax.sweep import run_sweep
+    from ctrljax.sweep import first_pass_budget, load_results, load_sweep, run_sweep
 
     doc = tomllib.loads((ROOT / "sweeps" / "mc_ex1_feasible_ic.toml").read_text())
-    doc["sweep"].update(samples=a.samples, chunk=a.chunk, trajectories=False)
+    doc["sweep"].update(samples=a.samples, trajectories=False)
+    if a.chunk is not None:
+        doc["sweep"]["chunk"] = a.chunk
     doc["set"].update(t1=a.t1, n_save=int(a.t1 * 10) + 1)
-    from ctrljax.sweep import load_results
-
-    start = time.perf_counter()
-    if a.from_sweep is not None:
-        ds = load_results(a.from_sweep).load()
-    else:
-        with tempfile.TemporaryDirectory() as tmp:
-            ds = run_sweep(doc, a.keep or Path(tmp) / "sweep", progress=True, plots=False, _print=False).load()
-    wall = time.perf_counter() - start
+    chunk = int(doc["sweep"]["chunk"])
+    budget = first_pass_budget(load_sweep(doc))
+    walls, rebatch = {}, None
+    with tempfile.TemporaryDirectory() as tmp:
+        root = a.keep or Path(tmp)
+        if a.from_sweep is not None:
+            ds = load_results(a.from_sweep).load()
+        else:
+            for name, fp in (("one_pass", 0), ("rebatched", None)):
+                d = json.loads(json.dumps(doc))
+                if fp is not None:
+                    d["sweep"]["first_pass_steps"] = fp
+                start = time.perf_counter()
+                got = run_sweep(d, root / name, progress=True, plots=False, _print=False).load()
+                walls[name] = time.perf_counter() - start
+                ds, rebatch = (got, rebatch) if name == "one_pass" else (ds, got)
     steps = ds["num_steps"].values.astype(float)
     status = [ctrljax.STATUS_NAMES[int(c)] for c in ds["status"].values]
     # predictor: initial funnel ratio, from the sampled x0[m,1] and y_d(0) of the example
@@ -110,9 +135,20 @@ def main(argv=None) -> int:
     from ctrljax.sweep import input_names
 
     per_input = {v: rank_corr(ds[v].values) for v in input_names(ds)}
+    measured = None
+    if rebatch is not None:
+        same = [ctrljax.STATUS_NAMES[int(c)] for c in rebatch["status"].values] == status
+        ok = (ds["status_name"].values == "ok") & (rebatch["status_name"].values == "ok")
+        measured = {
+            "first_pass_steps": budget, "wall_s": walls, "speedup": walls["one_pass"] / walls["rebatched"],
+            "same_statuses": same, "steps_rebatched": rebatch["num_steps"].values.astype(float).tolist(),
+            "max_relative_difference_ok_runs": _agreement(ds, rebatch, ok),
+            "note": "both include their compilation (the re-batched sweep compiles its continuation too); a "
+                    "continued run restarts its step size, so it is another solution at the same tolerances",
+        }
     res = {
-        "config": "sweeps/mc_ex1_feasible_ic.toml", "samples": a.samples, "t1_s": a.t1, "chunk": a.chunk,
-        "wall_s": wall if a.from_sweep is None else None, "steps": steps.tolist(), "status": status, "initial_funnel_ratio": e0.tolist(),
+        "config": "sweeps/mc_ex1_feasible_ic.toml", "samples": a.samples, "t1_s": a.t1, "chunk": chunk,
+        "measured": measured, "steps": steps.tolist(), "status": status, "initial_funnel_ratio": e0.tolist(),
         "steps_quantiles": {q: float(np.quantile(steps, q)) for q in (0.0, 0.25, 0.5, 0.75, 0.9, 1.0)},
         "spearman_steps_vs_initial_funnel_ratio": spearman,
         "spearman_steps_vs_inputs": per_input,
@@ -121,19 +157,23 @@ def main(argv=None) -> int:
                 "as_run": waste(steps, k),
                 "sorted_by_initial_funnel_ratio": waste(steps, k, np.argsort(e0)),
                 "sorted_by_measured_steps": waste(steps, k, np.argsort(steps)),
-                "two_pass_budget_2x_median": two_pass(steps, k, 2.0 * float(np.median(steps))),
+                "rebatched": rebatched(steps, k, budget) if budget else None,
             }
-            for k in sorted({8, 16, 32, a.chunk})
+            for k in sorted({8, 16, 32, chunk})
             if k <= len(steps)
         },
     }
     a.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(a.out, json.dumps(res, indent=1))
-    for chunk, rows in res["by_chunk"].items():
+    for c, rows in res["by_chunk"].items():
         for k, r in rows.items():
-            extra = f", x{r['speedup_vs_as_run']:.2f} vs as run" if "speedup_vs_as_run" in r else f" (x{r['speedup_if_no_waste']:.2f} if none)"
-            print(f"chunk {chunk}, {k}: waste {r['waste']:.1%}{extra}")
-    print(f"steps {res['steps_quantiles']}, Spearman(steps, |e(0)|/mu0) = {spearman:.2f}; wrote {a.out} ({wall:.0f} s)")
+            if r is not None:
+                extra = f", x{r['speedup_vs_as_run']:.2f} vs as run" if "speedup_vs_as_run" in r else f" (x{r['speedup_if_no_waste']:.2f} if none)"
+                print(f"chunk {c}, {k}: waste {r['waste']:.1%}{extra}")
+    if measured:
+        print(f"measured: one pass {walls['one_pass']:.0f} s, re-batched {walls['rebatched']:.0f} s (x{measured['speedup']:.2f}); "
+              f"same statuses: {measured['same_statuses']}")
+    print(f"steps {res['steps_quantiles']}, Spearman(steps, |e(0)|/mu0) = {spearman:.2f}; wrote {a.out}")
     return 0
 
 

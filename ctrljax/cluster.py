@@ -67,7 +67,8 @@ def solve_chunk_task(spec, rows, ts_np, n_devices: int):
     @float64
     def solve():
         start = time.perf_counter()
-        res = sweep._run_chunk(sweep._canonical_loop(spec.base), spec, rows, ts_np, devs)
+        # one pass per task: a task's chunk cannot share a continuation batch with another task's
+        res, _ = sweep._run_chunk(sweep._canonical_loop(spec.base), spec, rows, ts_np, devs)
         return res, time.perf_counter() - start
 
     return solve()

@@ -69,14 +69,27 @@ def make_loop(cfg: Config) -> ClosedLoop:
     return ClosedLoop(plant=cfg.example.plant, options=cfg.options.replace(t1=canonical.t1, n_save=canonical.n_save))
 
 
-def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=None) -> RawSolution:
+def solve_closed_loop(
+    loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=None, *, max_steps: Optional[int] = None,
+    resume: Optional[RawSolution] = None,
+) -> RawSolution:
     """Integrate the closed loop over [0, ts[-1]] and classify the outcome. Pure and jittable;
-    needs JAX's x64 mode (on by default, README "Float64")."""
+    needs JAX's x64 mode (on by default, README "Float64").
+
+    ``max_steps`` (static) overrides ``loop.options.max_steps``. ``resume``, the RawSolution of an
+    earlier solve of the same run on the same ``ts`` that stopped at its step budget, continues it
+    from ``(resume.t_end, resume.y_end)``: the save points it reached are kept, the steps add up, and
+    the step size starts again from ``options.dt0`` (so the continued run is another solution of the
+    ODE at the same tolerances, not a bit-for-bit replay). ``ctrljax.sweep`` uses it to re-batch the
+    runs that need many more steps than the rest (docs/sweeps.md, "Re-batching")."""
     require_float64("solve_closed_loop")
     opt = loop.options
     params = loop.prepare(params)
     y0 = loop.initial_state(params)
     layout = loop.layout(y0)
+    t0, z0 = (0.0, layout.pack(y0)) if resume is None else (resume.t_end, layout.pack(resume.y_end))
+    # saving needs t0 <= ts: the points before t0 are saved at t0 and replaced by resume's below
+    save_ts = ts if resume is None else jnp.maximum(ts, t0)
     unpack = lambda z, args: layout.unpack(z, args[1])
     event = diffrax.Event(
         (
@@ -97,25 +110,31 @@ def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=Non
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(loop.flat_vector_field),
         solver,
-        t0=0.0,
+        t0=t0,
         t1=ts[-1],
         dt0=opt.dt0,
-        y0=layout.pack(y0),
+        y0=z0,
         args=(params, y0, layout),
-        saveat=diffrax.SaveAt(ts=ts, t1=True, fn=lambda t, z, args: unpack(z, args)),
+        saveat=diffrax.SaveAt(ts=save_ts, t1=True, fn=lambda t, z, args: unpack(z, args)),
         stepsize_controller=diffrax.PIDController(rtol=opt.rtol, atol=opt.atol),
-        max_steps=opt.max_steps,
+        max_steps=opt.max_steps if max_steps is None else max_steps,
         event=event,
         throw=False,
         adjoint=adjoint if adjoint is not None else diffrax.RecursiveCheckpointAdjoint(),
     )
+    # SaveAt(t1=True) writes the final state into the first unused slot: slot T after a complete
+    # solve, slot k < T after a stop at max_steps or an event, with its own time sol.ts[k] < ts[k].
+    # So the run ends at sol.ts[final], and only the rows before `final` are save-grid points.
+    final = jnp.sum(jnp.isfinite(sol.ts)) - 1
+    t_end = sol.ts[final]
+    y_end = jax.tree_util.tree_map(lambda a: a[final], sol.ys)
+    rows = lambda mask, a: mask.reshape((-1,) + (1,) * (a.ndim - 1))
+    grid = jnp.arange(ts.shape[0]) < final
     ys = loop.with_hysteresis_output(sol.ts[:-1], jax.tree_util.tree_map(lambda a: a[:-1], sol.ys), params)
-    # after max_steps diffrax leaves t1's slot as inf: fall back to the last finite save point
-    saved_ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a.reshape(a.shape[0], -1)), axis=1) for a in jax.tree_util.tree_leaves(ys)]), axis=0)
-    last = jnp.max(jnp.where(saved_ok, jnp.arange(ts.shape[0]), 0))
-    end_ok = jnp.isfinite(sol.ts[-1])
-    t_end = jnp.where(end_ok, sol.ts[-1], ts[last])
-    y_end = jax.tree_util.tree_map(lambda a, b: jnp.where(end_ok, a[-1], b[last]), sol.ys, ys)
+    ys = jax.tree_util.tree_map(lambda a: jnp.where(rows(grid, a), a, jnp.inf), ys)
+    if resume is not None:   # the rows the first solve reached are its own
+        before = ts <= resume.t_end
+        ys = jax.tree_util.tree_map(lambda a, b: jnp.where(rows(before, a), a, b), resume.ys, ys)
     _, blowup, diverged = sol.event_mask
     solver_result = sol.result
     result = RunStatus.where(solver_result == diffrax.RESULTS.successful, RunStatus.ok, RunStatus.solver_failed)
@@ -126,7 +145,8 @@ def solve_closed_loop(loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=Non
     finite_end = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in jax.tree_util.tree_leaves(y_end)]))
     result = RunStatus.where((result == RunStatus.ok) & ~finite_end, RunStatus.non_finite, result)
     result = RunStatus.where(loop.infeasible_start(params), RunStatus.infeasible_start, result)
-    return RawSolution(ts=ts, ys=ys, t_end=t_end, y_end=y_end, result=result, num_steps=sol.stats["num_steps"])
+    steps = sol.stats["num_steps"] + (0 if resume is None else resume.num_steps)
+    return RawSolution(ts=ts, ys=ys, t_end=t_end, y_end=y_end, result=result, num_steps=steps)
 
 
 @eqx.filter_jit

@@ -71,6 +71,8 @@ SWEEP_KEYS = {
     "chunk": "runs per vmapped solve (>= 1)",
     "trajectories": "store decimated e(t) and y(t) per run (true/false)",
     "trajectory_points": "points of the decimated trajectories (>= 2)",
+    "first_pass_steps": "solver steps per run in the first pass; runs that need more continue together "
+                        "in full chunks (integer >= 0; 0: one pass; default max_steps // 4)",
     "description": "free text: what the sweep answers",
 }
 TOP_KEYS = ("sweep", "set", "axes")
@@ -95,6 +97,7 @@ class SweepSpec:
     chunk: int
     trajectories: bool
     trajectory_points: int
+    first_pass_steps: Optional[int] = None   # None: max_steps // 4 (first_pass_budget)
 
     @property
     def n_runs(self) -> int:
@@ -163,6 +166,12 @@ def load_sweep(source, chunk: Optional[int] = None) -> SweepSpec:
     tpts = sw.get("trajectory_points", 101)
     if not _is_int(tpts) or tpts < 2:
         raise ParameterError(f"[sweep] trajectory_points={tpts!r}: must be an integer >= 2")
+    first_pass = sw.get("first_pass_steps")
+    if first_pass is not None and (not _is_int(first_pass) or first_pass < 0):
+        raise ParameterError(
+            f"[sweep] first_pass_steps={first_pass!r}: must be an integer >= 0 (solver steps per run before the runs "
+            "that need more are re-batched; 0 turns re-batching off), e.g. first_pass_steps = 100000"
+        )
 
     base_text, config_file = None, None
     if "config" in sw:
@@ -201,7 +210,7 @@ def load_sweep(source, chunk: Optional[int] = None) -> SweepSpec:
     design = build_design(axes, sw.get("samples"), seed)
     spec = SweepSpec(
         doc=doc, source_text=source_text, base_text=base_text, base=base, axes=axes, design=design,
-        seed=seed, chunk=chunk, trajectories=traj, trajectory_points=tpts,
+        seed=seed, chunk=chunk, trajectories=traj, trajectory_points=tpts, first_pass_steps=first_pass,
     )
     _validate_design(spec)
     return spec
@@ -302,24 +311,41 @@ def _canonical_loop(cfg: Config) -> ClosedLoop:
     return ClosedLoop(plant=loop.plant, options=loop.options.replace(t1=1.0, n_save=2))
 
 
-def _one_run(loop: ClosedLoop, p: dict, ts):
-    """One run's status, metrics (ctrljax.metrics) and e, y on the save grid (NaN after t_end)."""
-    raw = solve_closed_loop(loop, p, ts)
+def _one_run(loop: ClosedLoop, p: dict, ts, max_steps: Optional[int] = None, resume=None):
+    """One run's status, metrics (ctrljax.metrics) and e, y on the save grid (NaN after t_end), and
+    its RawSolution (what a later pass continues from when the run stopped at ``max_steps``)."""
+    raw = solve_closed_loop(loop, p, ts, max_steps=max_steps, resume=resume)
     sig = signals(loop, p, ts, raw.ys)
     valid = valid_rows(ts, raw.t_end, loop.infeasible_start(p))
     y = jnp.where(valid[:, None], raw.ys.x[:, :, 0], jnp.nan)
-    return dict(status=raw.status, t_end=raw.t_end, num_steps=raw.num_steps, e=y - sig["y_ref"], y=y,
-                **run_metrics(loop, p, raw, sig))
+    out = dict(status=raw.status, t_end=raw.t_end, num_steps=raw.num_steps, e=y - sig["y_ref"], y=y,
+               **run_metrics(loop, p, raw, sig))
+    return out, raw
 
 
-def _chunk(loop: ClosedLoop, params: dict, ts):
-    return jax.vmap(lambda p: _one_run(loop, p, ts))(params)
+def _chunk(loop: ClosedLoop, params: dict, ts, max_steps: Optional[int] = None):
+    return jax.vmap(lambda p: _one_run(loop, p, ts, max_steps))(params)
 
 
-#: one compile per (loop options, chunk size, n_save): padding keeps the chunk size fixed
+def _continued_chunk(loop: ClosedLoop, params: dict, ts, raws, max_steps: int):
+    return jax.vmap(lambda p, r: _one_run(loop, p, ts, max_steps, r)[0])(params, raws)
+
+
+#: one compile per (loop options, chunk size, n_save, step budget): padding keeps the chunk size fixed
 _solve_chunk = eqx.filter_jit(_chunk)
+_continue_chunk = eqx.filter_jit(_continued_chunk)
 
 
+def first_pass_budget(spec: "SweepSpec") -> Optional[int]:
+    """Steps per run of the first pass (None: one pass). A chunk is one vmapped adaptive solve that
+    runs until its slowest lane is done, so one stiff run makes its whole chunk pay for its steps
+    (measured on the ready Monte Carlo sweep: 5 of 64 runs hit max_steps = 400,000 where the others
+    took 41,000-56,000, and each chunk holding one took 8x as long; benchmarks/README.md, "Lock-step
+    waste"). So every run first gets ``first_pass_steps`` (default max_steps // 4); the runs that
+    need more continue from where they stopped, re-batched into full chunks (:func:`_solved_chunks`)."""
+    most = spec.base.options.max_steps
+    budget = most // 4 if spec.first_pass_steps is None else spec.first_pass_steps
+    return budget if 0 < budget < most else None
 def _check_device_count(devices) -> None:
     if devices is not None and (not _is_int(devices) or devices < 1):
         raise ParameterError(f"--devices {devices!r}: must be an integer >= 1")
@@ -356,15 +382,26 @@ def _host_record(out: dict) -> dict:
     return rec
 
 
-def _run_chunk(loop, spec: SweepSpec, rows: np.ndarray, ts_np: np.ndarray, devs) -> dict:
-    """Solve ``rows`` (padded to spec.chunk by repeating the first row) and return host arrays."""
-    n_real = len(rows)
-    padded = np.concatenate([rows, np.full(spec.chunk - n_real, rows[0], dtype=rows.dtype)])
-    params = run_params(spec, padded)
-    p_dev, ts_dev = _place(params, jnp.asarray(ts_np), devs)
-    out = _solve_chunk(loop, p_dev, ts_dev)
-    out = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_real], jax.block_until_ready(out))
-    return _host_record(out)
+def _padded(rows: np.ndarray, chunk: int) -> np.ndarray:
+    return np.concatenate([rows, np.full(chunk - len(rows), rows[0], dtype=rows.dtype)])
+
+
+def _run_chunk(loop, spec: SweepSpec, rows: np.ndarray, ts_np: np.ndarray, devs, max_steps: Optional[int] = None):
+    """Solve ``rows`` (padded to spec.chunk by repeating the first row) with at most ``max_steps``
+    steps per run (default: the options'); return host arrays and the RawSolutions (on device)."""
+    p_dev, ts_dev = _place(run_params(spec, _padded(rows, spec.chunk)), jnp.asarray(ts_np), devs)
+    out, raws = jax.block_until_ready(_solve_chunk(loop, p_dev, ts_dev, max_steps))
+    return _host_record(jax.tree_util.tree_map(lambda a: np.asarray(a)[:len(rows)], out)), raws
+
+
+def _continue_runs(loop, spec: SweepSpec, rows: np.ndarray, raws, ts_np, devs, max_steps: int) -> dict:
+    """Continue the runs ``rows`` from their first-pass RawSolutions ``raws`` (stacked, one per row)
+    for at most ``max_steps`` more steps, in one padded chunk; return their host arrays."""
+    pad = _padded(np.arange(len(rows)), spec.chunk)
+    p_dev, ts_dev = _place(run_params(spec, rows[pad]), jnp.asarray(ts_np), devs)
+    r_dev, _ = _place(jax.tree_util.tree_map(lambda a: a[pad], raws), ts_dev, devs)
+    out = jax.block_until_ready(_continue_chunk(loop, p_dev, ts_dev, r_dev, max_steps))
+    return _host_record(jax.tree_util.tree_map(lambda a: np.asarray(a)[:len(rows)], out))
 
 
 # ----------------------------------------------------------------------------------------
@@ -566,12 +603,7 @@ def _solved_chunks(pending, chunk_rows, loop, spec, ts_np, devs, client, stop_af
     """Yield ``(k, host arrays, wall s)`` for every pending chunk: in process, in order, or as Dask
     tasks, as they finish (the rest are cancelled if the caller stops early)."""
     if client is None:
-        for n, k in enumerate(pending):
-            if stop_after is not None and n >= stop_after:
-                raise SweepInterrupted(f"stopped after {n} chunk(s) (test hook)")
-            start = time.perf_counter()
-            res = _run_chunk(loop, spec, chunk_rows[k], ts_np, devs)
-            yield k, res, time.perf_counter() - start
+        yield from _rebatched_chunks(pending, chunk_rows, loop, spec, ts_np, devs, stop_after)
         return
     import uuid
 
@@ -591,6 +623,54 @@ def _solved_chunks(pending, chunk_rows, loop, spec, ts_np, devs, client, stop_af
             yield futures[fut], res, wall
     finally:
         client.cancel(list(futures))
+
+
+def _rebatched_chunks(pending, chunk_rows, loop, spec, ts_np, devs, stop_after):
+    """In process: every chunk's first pass gets ``first_pass_budget(spec)`` steps per run; the runs
+    still unfinished then (status max_steps below the options' max_steps) wait in a pool, and every
+    ``spec.chunk`` of them (the rest at the end) continue together, from where each stopped, for the
+    remaining steps. A chunk is yielded once all its runs are done; its wall time is its first pass
+    plus its runs' share of the continuation batches they were in."""
+    budget = first_pass_budget(spec)
+    later = code("max_steps")
+    held, pool = {}, []        # k -> [record, runs left, wall]; pool: (k, index in chunk, raw on device)
+
+    def continue_pool(n):
+        batch, pool[:] = pool[:n], pool[n:]
+        rows = np.array([chunk_rows[k][i] for k, i, _ in batch])
+        raws = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[r for _, _, r in batch])
+        start = time.perf_counter()
+        rec = _continue_runs(loop, spec, rows, raws, ts_np, devs, spec.base.options.max_steps - budget)
+        share = (time.perf_counter() - start) / spec.chunk
+        for j, (k, i, _) in enumerate(batch):
+            entry = held[k]
+            for name, arr in rec.items():
+                entry[0][name][i] = arr[j]
+            entry[1] -= 1
+            entry[2] += share
+
+    def finished():
+        for k in [k for k, entry in held.items() if entry[1] == 0]:
+            rec, _, wall = held.pop(k)
+            yield k, rec, wall
+
+    for n, k in enumerate(pending):
+        if stop_after is not None and n >= stop_after:
+            raise SweepInterrupted(f"stopped after {n} chunk(s) (test hook)")
+        start = time.perf_counter()
+        rec, raws = _run_chunk(loop, spec, chunk_rows[k], ts_np, devs, budget)
+        wall = time.perf_counter() - start
+        left = np.flatnonzero(rec["status"] == later) if budget is not None else np.zeros(0, int)
+        if len(left):   # writable copies: the continued runs' rows are filled in later
+            rec = {name: np.array(arr) for name, arr in rec.items()}
+        held[k] = [rec, len(left), wall]
+        pool.extend((k, int(i), jax.tree_util.tree_map(lambda a: a[i], raws)) for i in left)
+        while len(pool) >= spec.chunk:
+            continue_pool(spec.chunk)
+        yield from finished()
+    while pool:
+        continue_pool(spec.chunk)
+    yield from finished()
 
 
 class _WorkerDevice:

@@ -240,16 +240,27 @@ def step_overhead_table(doc) -> str:
 
 def lockstep_table(doc) -> str:
     q = doc["steps_quantiles"]
-    lines = [f"`{doc['config']}`, {doc['samples']} runs of {doc['t1_s']:g} s (`python -m benchmarks.lockstep`): steps per run "
-             f"min {q['0.0']:,.0f}, median {q['0.5']:,.0f}, 90 % {q['0.9']:,.0f}, max {q['1.0']:,.0f} "
-             f"({sum(s != 'ok' for s in doc['status'])} not ok); Spearman(steps, max|e(0)|/μ₀) = "
-             f"{doc['spearman_steps_vs_initial_funnel_ratio']:.2f}. Waste = 1 − Σ steps / (chunk × slowest lane), per chunking:", "",
-             "| chunk | as run | sorted by max\\|e(0)\\|/μ₀ | sorted by the measured steps (best possible order) | two passes, budget 2x median (estimate) |",
-             "|---|---|---|---|---|"]
+    lines = [f"`{doc['config']}`, {doc['samples']} runs of {doc['t1_s']:g} s, chunk {doc['chunk']} (`python -m benchmarks.lockstep`): "
+             f"steps per run in one pass min {q['0.0']:,.0f}, median {q['0.5']:,.0f}, 90 % {q['0.9']:,.0f}, max {q['1.0']:,.0f} "
+             f"({sum(s != 'ok' for s in doc['status'])} not ok: {', '.join(sorted(set(s for s in doc['status'] if s != 'ok')))}); "
+             f"Spearman(steps, max|e(0)|/μ₀) = {doc['spearman_steps_vs_initial_funnel_ratio']:.2f}.", ""]
+    m = doc.get("measured")
+    if m:
+        w = m["wall_s"]
+        diff = m["max_relative_difference_ok_runs"]
+        lines += [f"**Measured, same process:** one pass {w['one_pass']:.0f} s, re-batched (first pass {m['first_pass_steps']:,} steps "
+                  f"per run) {w['rebatched']:.0f} s: **{m['speedup']:.2f}x**, both including compilation; statuses "
+                  f"{'identical' if m['same_statuses'] else 'DIFFERENT'}; on the runs ok in both, the largest relative difference of "
+                  f"ISE {diff['ISE']:.1e}, control energy {diff['control_energy']:.1e}, max|u| {diff['max_abs_u']:.1e} "
+                  "(a continued run is another solution at the same tolerances).", ""]
+    lines += ["Waste = 1 − Σ steps / (chunk × slowest lane), in lane-steps from the one-pass counts, per chunking:", "",
+              "| chunk | as run | sorted by max\\|e(0)\\|/μ₀ | sorted by the measured steps (best possible order) | re-batched (model of what `ctrljax.sweep` does) |",
+              "|---|---|---|---|---|"]
     for c, r in doc["by_chunk"].items():
-        tp = r["two_pass_budget_2x_median"]
+        rb = r.get("rebatched")
+        rb_cell = f"{rb['waste']:.0%} ({rb['speedup_vs_as_run']:.2f}x fewer lane-steps than as run, {rb['runs_continued']} runs continued)" if rb else "off"
         lines.append(f"| {c} | {r['as_run']['waste']:.0%} | {r['sorted_by_initial_funnel_ratio']['waste']:.0%} | "
-                     f"{r['sorted_by_measured_steps']['waste']:.0%} | {tp['waste']:.0%} ({tp['speedup_vs_as_run']:.2f}x vs as run) |")
+                     f"{r['sorted_by_measured_steps']['waste']:.0%} | {rb_cell} |")
     rho = doc.get("spearman_steps_vs_inputs", {})
     if rho:
         lines += ["", f"Rank correlation of the steps with each sampled input: largest |Spearman| "

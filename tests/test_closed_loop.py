@@ -66,6 +66,47 @@ def test_a_stage_state_no_step_can_use_fails_the_step_with_finite_partials(hyste
 register_third_order_example()
 
 
+@pytest.mark.parametrize("hysteresis", ["rate", "closed-form"])
+def test_a_solve_stopped_at_its_step_budget_ends_at_its_own_time_and_continues(hysteresis):
+    """A solve that hits ``max_steps`` ends at the time it stopped, inside a save interval (diffrax
+    writes that final state into the first unused save slot, which is not a save-grid point), keeps
+    the save points it reached, and ``resume=`` continues it to the uninterrupted solution.
+
+    Bounds (rtol 1e-10, atol 1e-12, 0.3 s). The first solve takes the uninterrupted solve's steps
+    until it stops, so their rows agree to rounding. The continued solve restarts the step size at
+    dt0, so it is another solution at the same tolerances: on the smooth rate form (2) it is within
+    the sum of the local errors, N (atol + rtol |x|) for N steps, of the uninterrupted one (times
+    V_GAIN = 100 for u, a high-gain function of the states: tests/test_sweep.py). The closed form (3)
+    is not converged at any rtol in this sense (its memory point moves at step ends: two solutions that
+    differ only in dt0 differ by ~6e-6 in x here), so there the continued solve must be no further
+    from the uninterrupted one than such a second solution is."""
+    rtol, atol, v_gain = 1e-10, 1e-12, 100.0
+    cfg = load_config("ex1-feasible", overrides=[f"rtol={rtol}", f"atol={atol}", f"hysteresis={hysteresis}"])
+    loop, params = make_loop(cfg), _params(cfg)
+    ts = jnp.linspace(0.0, 0.3, 31)
+    solve = jax.jit(lambda p, max_steps=None: ctrljax.solve_closed_loop(loop, p, ts, max_steps=max_steps), static_argnums=1)
+    full = solve(params)
+    first = solve(params, int(full.num_steps) // 2)
+    cont = jax.jit(lambda p, r: ctrljax.solve_closed_loop(loop, p, ts, resume=r))(params, first)
+    assert ctrljax.STATUS_NAMES[int(first.status)] == "max_steps" and ctrljax.STATUS_NAMES[int(cont.status)] == "ok"
+    k = int(np.sum(np.asarray(ts) <= float(first.t_end)))
+    assert ts[k - 1] <= first.t_end < ts[k]
+    assert int(cont.num_steps) > int(first.num_steps) == int(full.num_steps) // 2
+    names = ("x", "x_hat", "u", "W", "c_hat", "cost")
+    if hysteresis == "closed-form":
+        other = ctrljax.solve_closed_loop(make_loop(cfg.with_overrides(["dt0=3e-5"])), params, ts)
+    for name in names:
+        want, got = np.asarray(getattr(full.ys, name)), np.asarray(getattr(cont.ys, name))
+        before = np.asarray(getattr(first.ys, name))
+        np.testing.assert_allclose(before[:k], want[:k], rtol=1e-12, atol=1e-14, err_msg=name)
+        assert np.isinf(before[k:]).all(), name
+        if hysteresis == "rate":
+            bound = int(cont.num_steps) * (atol + rtol * np.max(np.abs(want))) * (v_gain if name == "u" else 1.0)
+        else:
+            bound = np.max(np.abs(np.asarray(getattr(other.ys, name)) - want))
+        assert np.max(np.abs(got - want)) <= bound, (name, np.max(np.abs(got - want)), bound)
+
+
 def test_controller_with_third_order_subsystem():
     # Exercises steps 1..3 of the design (X_3 = C_f(s_2)/C_h+(s_3), two DSC filters) on a plant the
     # controller knows nothing about. With these untuned gains the loop stays in the funnel and cuts

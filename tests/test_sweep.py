@@ -402,6 +402,33 @@ def test_vmapped_equals_one_by_one(base_run):
             assert row["failure_time"].values == 0.0
 
 
+def test_runs_over_the_first_pass_budget_continue_rebatched_to_the_same_results(base_run, tmp_path, monkeypatch):
+    """first_pass_steps below the runs' step counts: every feasible run stops in its chunk's first
+    pass and continues, pooled with the unfinished runs of other chunks, in full chunks. The results
+    are other solutions of the same runs at the same tolerances (the step size restarts at dt0), so
+    they get the module's two-solution tolerances against the one-pass sweep."""
+    ds, _, _ = base_run
+    budget = int(np.min(ds["num_steps"].values[ds["status_name"].values == "ok"])) // 2
+    monkeypatch.setattr(sw, "_solve_chunk", eqx.filter_jit(sw._chunk))   # a second budget: a second trace
+    batches = []
+    real = sw._continue_runs
+
+    def counted(loop, spec, rows, *rest):
+        batches.append(list(rows))
+        return real(loop, spec, rows, *rest)
+
+    monkeypatch.setattr(sw, "_continue_runs", counted)
+    got = sw.run_sweep(cfg(sweep__first_pass_steps=budget), tmp_path / "out", progress=False, _print=False, plots=False)
+    feasible = [i for i in range(len(X0)) if ds["status_name"].values[i] != "infeasible_start"]
+    # chunks of 2 hold runs (0, 1), (2, 3), (4, pad): the 4 continued runs fill two batches of 2,
+    # one of them mixing runs of two chunks
+    assert sorted(r for b in batches for r in b) == feasible and all(len(b) == 2 for b in batches), batches
+    assert any(len({r // 2 for r in b}) == 2 for b in batches), batches
+    assert (got["num_steps"].values[feasible] > budget).all()
+    np.testing.assert_array_equal(got["status_name"].values, ds["status_name"].values)
+    assert_runs_close(got, ds)
+
+
 def test_rerun_same_seed_identical_and_trajectory_switch(base_run, tmp_path):
     ds, _, _ = base_run
     again = sw.run_sweep(cfg(), tmp_path / "again", progress=False, _print=False, plots=False)
