@@ -89,6 +89,7 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=64)
     ap.add_argument("--t1", type=float, default=20.0)
     ap.add_argument("--chunk", type=int, default=None, help="runs per chunk (default: the ready config's)")
+    ap.add_argument("--dtmin", type=float, default=None, help="Options.dtmin for both sweeps (default: the default; 0: off)")
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--keep", type=Path, default=None, help="keep the sweeps' output folders under here (default: temporary)")
     ap.add_argument("--from-sweep", type=Path, default=None, help="analyse a finished one-pass sweep folder instead of running")
@@ -103,6 +104,11 @@ def main(argv=None) -> int:
     if a.chunk is not None:
         doc["sweep"]["chunk"] = a.chunk
     doc["set"].update(t1=a.t1, n_save=int(a.t1 * 10) + 1)
+    if a.dtmin is not None:
+        doc["set"]["dtmin"] = a.dtmin
+    from ctrljax.params import Options
+
+    dtmin = Options().dtmin if a.dtmin is None else a.dtmin
     chunk = int(doc["sweep"]["chunk"])
     budget = first_pass_budget(load_sweep(doc))
     walls, rebatch = {}, None
@@ -147,7 +153,7 @@ def main(argv=None) -> int:
                     "continued run restarts its step size, so it is another solution at the same tolerances",
         }
     res = {
-        "config": "sweeps/mc_ex1_feasible_ic.toml", "samples": a.samples, "t1_s": a.t1, "chunk": chunk,
+        "config": "sweeps/mc_ex1_feasible_ic.toml", "samples": a.samples, "t1_s": a.t1, "chunk": chunk, "dtmin": dtmin,
         "measured": measured, "steps": steps.tolist(), "status": status, "initial_funnel_ratio": e0.tolist(),
         "steps_quantiles": {q: float(np.quantile(steps, q)) for q in (0.0, 0.25, 0.5, 0.75, 0.9, 1.0)},
         "spearman_steps_vs_initial_funnel_ratio": spearman,

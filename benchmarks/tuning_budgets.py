@@ -40,6 +40,10 @@ from ctrljax.tuning.report import _before_after, _jsonable, gradient_curves  # n
 from benchmarks.common import machine_info  # noqa: E402
 
 
+#: tuners whose run does not depend on the seed (``[tune] start = "init"``: Adam from the paper's gains)
+SEED_FREE = ("gradient (init)",)
+
+
 def anytime(points, budget):
     """Best objective among ``points`` (sims, objective) that cost at most ``budget`` (None: none)."""
     vals = [f for s, f in points if s <= budget and f is not None and math.isfinite(f)]
@@ -115,8 +119,15 @@ def summarise(runs: list, budgets: list, gradient_budget: int, budget: int) -> d
         if m == "cma-es":
             continue
         per_seed = {r["seed"]: anytime(r["curve"], gradient_budget) for r in runs if r["method"] == m}
+        note = None
+        if m in SEED_FREE and len(per_seed) == 1 and cma:
+            # start = "init" draws nothing (the seed feeds only CMA-ES and the Sobol starts): its one
+            # run is what every seed would give, so it is compared with each CMA-ES seed
+            only = next(iter(per_seed.values()))
+            per_seed = {sd: only for sd in cma}
+            note = "seed-independent: one run, compared with every CMA-ES seed"
         beats = {s: (g is not None and cma.get(s) is not None and g <= cma[s]) for s, g in per_seed.items()}
-        verdicts[m] = dict(per_seed=per_seed, cma_at_budget=cma, beats_cma_per_seed=beats, all_seeds=all(beats.values()))
+        verdicts[m] = dict(per_seed=per_seed, cma_at_budget=cma, beats_cma_per_seed=beats, all_seeds=all(beats.values()), note=note)
     return dict(table=table, target=verdicts)
 
 
@@ -147,19 +158,30 @@ def main(argv=None) -> int:
     ap.add_argument("--budget", type=int, default=1000, help="CMA-ES simulations (0: no CMA-ES run)")
     ap.add_argument("--gradient-budget", type=int, default=200, help="gradient tuner search simulations")
     ap.add_argument("--budgets", type=int, nargs="+", default=[100, 200, 500, 1000], help="rows of the summary")
-    ap.add_argument("--starts", nargs="+", default=["init", "multistart", "cma"], choices=T.START_METHODS)
+    ap.add_argument("--starts", nargs="*", default=["init", "multistart", "cma"], choices=T.START_METHODS,
+                    help="gradient starts to run (none: CMA-ES only)")
     ap.add_argument("--t1", type=float, default=None)
     ap.add_argument("--out", required=True)
+    ap.add_argument("--merge", action="store_true",
+                    help="keep the runs already in --out (same config, horizon and budgets) that this call does not redo")
     a = ap.parse_args(argv)
     doc = T.parse_tune_config(a.config)
     if a.t1 is not None:
         doc["tune"]["t1"] = a.t1
     out = Path(a.out)
-    runs, t0 = [], time.perf_counter()
+    runs, t0, seeds, wall0 = [], time.perf_counter(), list(a.seeds), 0.0
+    if a.merge and out.exists():
+        old = json.loads(out.read_text())
+        for key, want in (("config", a.config), ("t1", doc["tune"].get("t1")), ("budget", a.budget), ("gradient_budget", a.gradient_budget)):
+            if old.get(key) != want:
+                raise SystemExit(f"--merge: {out} has {key}={old.get(key)!r}, this call {want!r}; use another --out")
+        redo = {(f"gradient ({st})", sd) for sd in a.seeds for st in a.starts} | ({("cma-es", sd) for sd in a.seeds} if a.budget > 0 else set())
+        runs = [r for r in old["runs"] if (r["method"], r["seed"]) not in redo]
+        seeds, wall0 = sorted(set(old["seeds"]) | set(a.seeds)), float(old.get("wall_s") or 0.0)
 
     def save():
-        res = dict(config=a.config, t1=doc["tune"].get("t1"), seeds=a.seeds, budget=a.budget,
-                   gradient_budget=a.gradient_budget, machine=machine_info(), wall_s=time.perf_counter() - t0,
+        res = dict(config=a.config, t1=doc["tune"].get("t1"), seeds=seeds, budget=a.budget,
+                   gradient_budget=a.gradient_budget, machine=machine_info(), wall_s=wall0 + time.perf_counter() - t0,
                    runs=runs, summary=summarise(runs, a.budgets, a.gradient_budget, a.budget))
         atomic_write_text(out, json.dumps(_jsonable(res), indent=1) + "\n")
         return res
@@ -177,7 +199,7 @@ def main(argv=None) -> int:
             print(f"seed {seed} cma-es: best val {anytime(r['curve'], a.budget):.5g} ({r['wall_s']:.0f} s)", flush=True)
             save()
     res = save()
-    plot(runs, out.with_suffix(".png"), f"{Path(a.config).name}, t1 = {res['t1']} s, seeds {a.seeds}")
+    plot(runs, out.with_suffix(".png"), f"{Path(a.config).name}, t1 = {res['t1']} s, seeds {seeds}")
     print(json.dumps(res["summary"]["target"], indent=1))
     return 0
 

@@ -116,7 +116,9 @@ def solve_closed_loop(
         y0=z0,
         args=(params, y0, layout),
         saveat=diffrax.SaveAt(ts=save_ts, t1=True, fn=lambda t, z, args: unpack(z, args)),
-        stepsize_controller=diffrax.PIDController(rtol=opt.rtol, atol=opt.atol),
+        # dtmin: a run whose field is too large for any step (e.g. the plant escaping in finite time,
+        # ex1's f22 = x21 x22 exp(x22)) would otherwise reject steps until max_steps (docs: "Stalls")
+        stepsize_controller=diffrax.PIDController(rtol=opt.rtol, atol=opt.atol, dtmin=opt.dtmin or None, force_dtmin=False),
         max_steps=opt.max_steps if max_steps is None else max_steps,
         event=event,
         throw=False,
@@ -250,6 +252,9 @@ def _status_detail(status: str, t_end: float, y_end: State, loop: ClosedLoop, pa
     if status == "infeasible_start":
         e0 = np.asarray(loop.initial_error(params))
         return f"|e(0)|={np.abs(e0).round(6).tolist()} >= mu0={float(params['mu0'])}: outside the funnel at t=0"
+    if loop.options.dtmin:
+        return (f"solver failed at t={t_end:.6g} s: the step size fell below dtmin={loop.options.dtmin:g} s (the field is too large "
+                "there for any step, as when the plant escapes in finite time) or an implicit solve diverged")
     return f"solver failed at t={t_end:.6g} s"
 
 

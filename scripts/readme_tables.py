@@ -240,7 +240,8 @@ def step_overhead_table(doc) -> str:
 
 def lockstep_table(doc) -> str:
     q = doc["steps_quantiles"]
-    lines = [f"`{doc['config']}`, {doc['samples']} runs of {doc['t1_s']:g} s, chunk {doc['chunk']} (`python -m benchmarks.lockstep`): "
+    lines = [f"`{doc['config']}`, {doc['samples']} runs of {doc['t1_s']:g} s, chunk {doc['chunk']}, dtmin {doc['dtmin']:g}"
+             f"{' (off)' if not doc['dtmin'] else ''} (`python -m benchmarks.lockstep`): "
              f"steps per run in one pass min {q['0.0']:,.0f}, median {q['0.5']:,.0f}, 90 % {q['0.9']:,.0f}, max {q['1.0']:,.0f} "
              f"({sum(s != 'ok' for s in doc['status'])} not ok: {', '.join(sorted(set(s for s in doc['status'] if s != 'ok')))}); "
              f"Spearman(steps, max|e(0)|/μ₀) = {doc['spearman_steps_vs_initial_funnel_ratio']:.2f}.", ""]
@@ -265,6 +266,28 @@ def lockstep_table(doc) -> str:
     if rho:
         lines += ["", f"Rank correlation of the steps with each sampled input: largest |Spearman| "
                       f"{max(abs(v) for v in rho.values()):.2f} ({', '.join(f'{k} {v:+.2f}' for k, v in rho.items())})."]
+    return "\n".join(lines)
+
+
+def stalls_table(doc) -> str:
+    lines = [f"`{doc['config']}`, the first {doc['samples']} draws over {doc['t1_s']:g} s, max_steps {doc['max_steps']:,} "
+             "(`python -m benchmarks.stalls`), for each dtmin:", "",
+             "| dtmin | statuses | runs ok at dtmin = 0 that are not ok | largest relative ISE difference of the others | steps of all runs | steps of the slowest failed run | wall |",
+             "|---|---|---|---|---|---|---|"]
+    for r in doc["rows"]:
+        st = ", ".join(f"{n} {k}" for n, k in r["statuses"].items())
+        label = f"{r['dtmin']:g}" if r["dtmin"] else "0 (off)"
+        ise = "–" if r["max_rel_ISE_difference_ok_runs"] is None else f"{r['max_rel_ISE_difference_ok_runs']:.1e}"
+        lines.append(f"| {label} | {st} | {r['ok_runs_changed']} | {ise} | "
+                     f"{r['total_steps']:,} | {r['largest_failed_steps']:,} | {r['wall_s']:.0f} s |")
+    lines.append("")
+    safe = doc["largest_dtmin_changing_no_ok_run"]
+    lines.append(f"The default dtmin = {doc['default_dtmin']:g} s; the largest dtmin tried that makes no run fail that is ok without "
+                 f"it: {safe:g} s, so the default sits a factor {doc['margin_of_default']:.0e} below a step size these runs never propose."
+                 if safe else "Every dtmin tried changed some run that is ok without it.")
+    nom = "; ".join(f"{ex}: {v['steps_default']:,} steps with the default, {v['steps_off']:,} without, both {v['status_default']}, "
+                    f"max |Δe| {v['max_abs_e_difference']:.1e}" for ex, v in doc["nominal_20s"].items())
+    lines.append(f"The nominal 20 s runs: {nom}.")
     return "\n".join(lines)
 
 
@@ -388,8 +411,8 @@ def tuning_budgets_table(doc) -> str:
             continue
         seeds = ", ".join(f"seed {s}: {g:.4f} vs {v['cma_at_budget'][s]:.4f}" for s, g in v["per_seed"].items())
         lines.append(f"Target (≤ {doc['gradient_budget']} simulations at or below CMA-ES at {doc['budget']}), {m}: "
-                     f"**{'met' if v['all_seeds'] else 'missed'}** on {sum(v['beats_cma_per_seed'].values())} of "
-                     f"{len(v['per_seed'])} seeds ({seeds}).")
+                     f"**{'met' if v['all_seeds'] else 'missed'}**, met on {sum(v['beats_cma_per_seed'].values())} of "
+                     f"{len(v['per_seed'])} seeds ({seeds})" + (f"; {v['note']}." if v.get("note") else "."))
     return "\n".join(lines)
 
 
@@ -417,6 +440,8 @@ BUILDERS = {
     "op-counts": ("op-counts.json", op_counts_table),
     "step-overhead": ("step-overhead.json", step_overhead_table),
     "lockstep": ("lockstep.json", lockstep_table),
+    "lockstep-dtmin-0": ("lockstep-dtmin-0.json", lockstep_table),
+    "stalls": ("stalls.json", stalls_table),
     "cpu-threads": ("cpu-threads.json", cpu_threads_table),
 }
 
