@@ -89,7 +89,7 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=64)
     ap.add_argument("--t1", type=float, default=20.0)
     ap.add_argument("--chunk", type=int, default=None, help="runs per chunk (default: the ready config's)")
-    ap.add_argument("--dtmin", type=float, default=None, help="Options.dtmin for both sweeps (default: the default; 0: off)")
+    ap.add_argument("--stall-ratio", type=float, default=None, help="Options.stall_ratio for both sweeps (default: the default; 0: off)")
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--keep", type=Path, default=None, help="keep the sweeps' output folders under here (default: temporary)")
     ap.add_argument("--from-sweep", type=Path, default=None, help="analyse a finished one-pass sweep folder instead of running")
@@ -104,11 +104,11 @@ def main(argv=None) -> int:
     if a.chunk is not None:
         doc["sweep"]["chunk"] = a.chunk
     doc["set"].update(t1=a.t1, n_save=int(a.t1 * 10) + 1)
-    if a.dtmin is not None:
-        doc["set"]["dtmin"] = a.dtmin
+    if a.stall_ratio is not None:
+        doc["set"]["stall_ratio"] = a.stall_ratio
     from ctrljax.params import Options
 
-    dtmin = Options().dtmin if a.dtmin is None else a.dtmin
+    stall_ratio = Options().stall_ratio if a.stall_ratio is None else a.stall_ratio
     chunk = int(doc["sweep"]["chunk"])
     budget = first_pass_budget(load_sweep(doc))
     walls, rebatch = {}, None
@@ -153,7 +153,7 @@ def main(argv=None) -> int:
                     "continued run restarts its step size, so it is another solution at the same tolerances",
         }
     res = {
-        "config": "sweeps/mc_ex1_feasible_ic.toml", "samples": a.samples, "t1_s": a.t1, "chunk": chunk, "dtmin": dtmin,
+        "config": "sweeps/mc_ex1_feasible_ic.toml", "samples": a.samples, "t1_s": a.t1, "chunk": chunk, "stall_ratio": stall_ratio,
         "measured": measured, "steps": steps.tolist(), "status": status, "initial_funnel_ratio": e0.tolist(),
         "steps_quantiles": {q: float(np.quantile(steps, q)) for q in (0.0, 0.25, 0.5, 0.75, 0.9, 1.0)},
         "spearman_steps_vs_initial_funnel_ratio": spearman,

@@ -122,7 +122,7 @@ class Options:
     t1: float = 20.0
     n_save: int = 2001
     dt0: float = 1e-4
-    dtmin: float = 1e-14               # a proposed step below this ends the run as solver_failed (a stall); 0: off
+    stall_ratio: float = 1e-13         # a proposed step below stall_ratio * t ends the run as solver_failed; 0: off
     e_max: float = 10.0
 
     def __post_init__(self):
@@ -137,9 +137,9 @@ class Options:
             val = getattr(self, name)
             if not (isinstance(val, (int, float)) and not isinstance(val, bool) and val > 0 and np.isfinite(val)):
                 raise ParameterError(f"{name}={val!r}: must be a positive finite number; e.g. --set {name}={example}")
-        if not (isinstance(self.dtmin, (int, float)) and not isinstance(self.dtmin, bool) and 0 <= self.dtmin < self.dt0):
-            raise ParameterError(f"dtmin={self.dtmin!r}: must be a number in [0, dt0={self.dt0!r}) (0 turns the stall check "
-                                 "off); e.g. --set dtmin=1e-12")
+        if not (isinstance(self.stall_ratio, (int, float)) and not isinstance(self.stall_ratio, bool) and 0 <= self.stall_ratio < 1e-3):
+            raise ParameterError(f"stall_ratio={self.stall_ratio!r}: must be a number in [0, 1e-3) (the shortest step, as a fraction "
+                                 "of t, before a run counts as stalled; 0 turns the check off); e.g. --set stall_ratio=1e-13")
         for name, most, why in (("max_steps", MAX_STEPS_LIMIT, "a longer run needs a shorter horizon or a looser rtol"),
                                 ("n_save", N_SAVE_LIMIT, "every saved point holds the whole state; save fewer points")):
             val = getattr(self, name)
@@ -175,7 +175,7 @@ OPTION_MEANINGS = {
     "t1": "horizon in seconds",
     "n_save": "number of saved time points",
     "dt0": "initial step size",
-    "dtmin": "smallest step size: a smaller proposed step ends the run as solver_failed (a stall); 0 = off",
+    "stall_ratio": "a proposed step shorter than stall_ratio * t ends the run as solver_failed (a stall); 0 = off",
     "e_max": "stop with status 'diverged' once any |e| exceeds this",
 }
 

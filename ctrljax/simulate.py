@@ -31,6 +31,7 @@ __all__ = [
     "RawSolution",
     "make_loop",
     "make_solver",
+    "StallCheck",
     "solve_closed_loop",
     "simulate",
     "SimulationResult",
@@ -49,6 +50,29 @@ class RawSolution(eqx.Module):
     def status(self) -> jax.Array:
         """The integer code of ``result`` (index into ``STATUS_NAMES``), as stored in files."""
         return self.result._value
+
+
+class StallCheck(diffrax.PIDController):
+    """diffrax's PID step-size controller that also ends the solve (``RESULTS.dt_min_reached``, the
+    status ``solver_failed``) once a proposed step is shorter than ``stall_ratio * t``.
+
+    Where the field is too large for any step -- ex1's plant escaping in finite time, f22 = x21 x22
+    exp(x22) ~ 1e18 at x22 = 40 -- the solver otherwise keeps proposing steps of about one rounding
+    unit of t, advancing by nothing, until ``max_steps`` (400,000 steps in the ready Monte Carlo
+    sweep's stalled runs, at dt / t ~ 2e-16). A very stiff transient that the solver does get
+    through takes far longer steps relative to t; an absolute ``dtmin`` cannot tell the two apart
+    (at t ~ 1e-6 s the printed c_hat law's start needs steps below 1e-14 s). The ratio is chosen by
+    measurement: ``python -m benchmarks.stalls`` (benchmarks/README.md, "Stalls")."""
+
+    stall_ratio: float = 0.0
+
+    def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state):
+        keep, next_t0, next_t1, jump, state, result = super().adapt_step_size(
+            t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state)
+        if self.stall_ratio:
+            stalled = next_t1 - next_t0 < self.stall_ratio * jnp.abs(next_t0)
+            result = diffrax.RESULTS.where(stalled, diffrax.RESULTS.dt_min_reached, result)
+        return keep, next_t0, next_t1, jump, state, result
 
 
 def make_solver(name: str):
@@ -116,9 +140,7 @@ def solve_closed_loop(
         y0=z0,
         args=(params, y0, layout),
         saveat=diffrax.SaveAt(ts=save_ts, t1=True, fn=lambda t, z, args: unpack(z, args)),
-        # dtmin: a run whose field is too large for any step (e.g. the plant escaping in finite time,
-        # ex1's f22 = x21 x22 exp(x22)) would otherwise reject steps until max_steps (docs: "Stalls")
-        stepsize_controller=diffrax.PIDController(rtol=opt.rtol, atol=opt.atol, dtmin=opt.dtmin or None, force_dtmin=False),
+        stepsize_controller=StallCheck(rtol=opt.rtol, atol=opt.atol, stall_ratio=opt.stall_ratio),
         max_steps=opt.max_steps if max_steps is None else max_steps,
         event=event,
         throw=False,
@@ -252,9 +274,9 @@ def _status_detail(status: str, t_end: float, y_end: State, loop: ClosedLoop, pa
     if status == "infeasible_start":
         e0 = np.asarray(loop.initial_error(params))
         return f"|e(0)|={np.abs(e0).round(6).tolist()} >= mu0={float(params['mu0'])}: outside the funnel at t=0"
-    if loop.options.dtmin:
-        return (f"solver failed at t={t_end:.6g} s: the step size fell below dtmin={loop.options.dtmin:g} s (the field is too large "
-                "there for any step, as when the plant escapes in finite time) or an implicit solve diverged")
+    if loop.options.stall_ratio:
+        return (f"solver failed at t={t_end:.6g} s: the proposed step fell below stall_ratio * t = {loop.options.stall_ratio * t_end:.3g} s "
+                "(the field is too large there for any step, as when the plant escapes in finite time) or an implicit solve diverged")
     return f"solver failed at t={t_end:.6g} s"
 
 

@@ -35,7 +35,7 @@ class RunStatus(eqx.Enumeration):
         "|e(0)| >= mu0: outside the funnel at t = 0; move x0[m,1] towards y_d(0) or raise mu0"
     )
     solver_failed = (
-        "the solver failed (the step size fell below dtmin, as when the field is too large for any step -- "
+        "the solver failed (the step size fell below stall_ratio * t, as when the field is too large for any step -- "
         "the plant escaping in finite time -- or an implicit solve diverged); lower the gains or start closer "
         "to the reference, or try another solver (--set solver=dopri8) or looser rtol/atol"
     )

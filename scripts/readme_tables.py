@@ -240,8 +240,8 @@ def step_overhead_table(doc) -> str:
 
 def lockstep_table(doc) -> str:
     q = doc["steps_quantiles"]
-    lines = [f"`{doc['config']}`, {doc['samples']} runs of {doc['t1_s']:g} s, chunk {doc['chunk']}, dtmin {doc['dtmin']:g}"
-             f"{' (off)' if not doc['dtmin'] else ''} (`python -m benchmarks.lockstep`): "
+    lines = [f"`{doc['config']}`, {doc['samples']} runs of {doc['t1_s']:g} s, chunk {doc['chunk']}, stall_ratio {doc['stall_ratio']:g}"
+             f"{' (off)' if not doc['stall_ratio'] else ''} (`python -m benchmarks.lockstep`): "
              f"steps per run in one pass min {q['0.0']:,.0f}, median {q['0.5']:,.0f}, 90 % {q['0.9']:,.0f}, max {q['1.0']:,.0f} "
              f"({sum(s != 'ok' for s in doc['status'])} not ok: {', '.join(sorted(set(s for s in doc['status'] if s != 'ok')))}); "
              f"Spearman(steps, max|e(0)|/μ₀) = {doc['spearman_steps_vs_initial_funnel_ratio']:.2f}.", ""]
@@ -249,8 +249,11 @@ def lockstep_table(doc) -> str:
     if m:
         w = m["wall_s"]
         diff = m["max_relative_difference_ok_runs"]
+        cont = sum(st > m["first_pass_steps"] for st in m["steps_rebatched"])
+        why = (f"{cont} runs continued in the second pass" if cont else
+               "no run needed the second pass, so the two did the same work and the ratio is run-to-run noise")
         lines += [f"**Measured, same process:** one pass {w['one_pass']:.0f} s, re-batched (first pass {m['first_pass_steps']:,} steps "
-                  f"per run) {w['rebatched']:.0f} s: **{m['speedup']:.2f}x**, both including compilation; statuses "
+                  f"per run) {w['rebatched']:.0f} s: **{m['speedup']:.2f}x** ({why}), both including compilation; statuses "
                   f"{'identical' if m['same_statuses'] else 'DIFFERENT'}; on the runs ok in both, the largest relative difference of "
                   f"ISE {diff['ISE']:.1e}, control energy {diff['control_energy']:.1e}, max|u| {diff['max_abs_u']:.1e} "
                   "(a continued run is another solution at the same tolerances).", ""]
@@ -270,22 +273,23 @@ def lockstep_table(doc) -> str:
 
 
 def stalls_table(doc) -> str:
-    lines = [f"`{doc['config']}`, the first {doc['samples']} draws over {doc['t1_s']:g} s, max_steps {doc['max_steps']:,} "
-             "(`python -m benchmarks.stalls`), for each dtmin:", "",
-             "| dtmin | statuses | runs ok at dtmin = 0 that are not ok | largest relative ISE difference of the others | steps of all runs | steps of the slowest failed run | wall |",
-             "|---|---|---|---|---|---|---|"]
+    stiff_names = list(doc["rows"][0]["stiff_runs"])
+    lines = [f"`{doc['config']}`, the first {doc['samples']} draws over {doc['t1_s']:g} s, max_steps {doc['max_steps']:,}, and the "
+             f"stiffest starts the solver gets through ({'; '.join(stiff_names)}) over {doc['stiff_t1_s']:g} s (`python -m benchmarks.stalls`):", "",
+             "| stall_ratio | cut: statuses | cut: runs ok with the check off that fail | cut: largest relative ISE difference of the others "
+             "| cut: steps of all runs | cut: wall | " + " | ".join(f"{n}: status, steps" for n in stiff_names) + " |",
+             "|---|---|---|---|---|---|" + "---|" * len(stiff_names)]
     for r in doc["rows"]:
         st = ", ".join(f"{n} {k}" for n, k in r["statuses"].items())
-        label = f"{r['dtmin']:g}" if r["dtmin"] else "0 (off)"
+        label = f"{r['stall_ratio']:g}" if r["stall_ratio"] else "0 (off)"
         ise = "–" if r["max_rel_ISE_difference_ok_runs"] is None else f"{r['max_rel_ISE_difference_ok_runs']:.1e}"
-        lines.append(f"| {label} | {st} | {r['ok_runs_changed']} | {ise} | "
-                     f"{r['total_steps']:,} | {r['largest_failed_steps']:,} | {r['wall_s']:.0f} s |")
+        stiff = " | ".join(f"{v['status']}, {v['steps']:,}" for v in r["stiff_runs"].values())
+        lines.append(f"| {label} | {st} | {r['ok_runs_failed']} | {ise} | {r['total_steps']:,} | {r['wall_s']:.0f} s | {stiff} |")
     lines.append("")
-    safe = doc["largest_dtmin_changing_no_ok_run"]
-    lines.append(f"The default dtmin = {doc['default_dtmin']:g} s; the largest dtmin tried that makes no run fail that is ok without "
-                 f"it: {safe:g} s, so the default sits a factor {doc['margin_of_default']:.0e} below a step size these runs never propose."
-                 if safe else "Every dtmin tried changed some run that is ok without it.")
-    nom = "; ".join(f"{ex}: {v['steps_default']:,} steps with the default, {v['steps_off']:,} without, both {v['status_default']}, "
+    lo, hi = doc["smallest_ratio_catching_every_stall"], doc["largest_ratio_touching_no_finishing_run"]
+    lines.append(f"Every stall is caught from stall_ratio = {lo:g}; no finishing run is touched up to {hi:g}; the default is "
+                 f"{doc['default_stall_ratio']:g}." if lo and hi else "The two sides do not leave a window here.")
+    nom = "; ".join(f"{ex}: {v['steps_default']:,} steps with the default, {v['steps_off']:,} with the check off, both {v['status_default']}, "
                     f"max |Δe| {v['max_abs_e_difference']:.1e}" for ex, v in doc["nominal_20s"].items())
     lines.append(f"The nominal 20 s runs: {nom}.")
     return "\n".join(lines)
@@ -440,7 +444,7 @@ BUILDERS = {
     "op-counts": ("op-counts.json", op_counts_table),
     "step-overhead": ("step-overhead.json", step_overhead_table),
     "lockstep": ("lockstep.json", lockstep_table),
-    "lockstep-dtmin-0": ("lockstep-dtmin-0.json", lockstep_table),
+    "lockstep-stall-check-off": ("lockstep-stall-check-off.json", lockstep_table),
     "stalls": ("stalls.json", stalls_table),
     "cpu-threads": ("cpu-threads.json", cpu_threads_table),
 }

@@ -107,19 +107,19 @@ def test_a_solve_stopped_at_its_step_budget_ends_at_its_own_time_and_continues(h
         assert np.max(np.abs(got - want)) <= bound, (name, np.max(np.abs(got - want)), bound)
 
 
-def test_a_plant_escaping_in_finite_time_fails_at_dtmin_instead_of_stalling_to_max_steps():
+def test_a_plant_escaping_in_finite_time_ends_as_a_stall_instead_of_creeping_to_max_steps():
     """A draw of the ready Monte Carlo sweep (sweeps/mc_ex1_feasible_ic.toml, seed 2024, run 9):
-    x22 grows past 40 within 0.5 ms, where ex1's f22 = x21 x22 exp(x22) is ~1e18, so every trial
-    step puts a stage beyond STAGE_LIMIT and is rejected. Without dtmin the solver rejects steps
-    at the same t until max_steps; with the default dtmin the run ends as solver_failed at once,
-    at that t (benchmarks/results/stalls.json: no run that finishes is touched)."""
+    x22 grows past 40 within 0.5 ms, where ex1's f22 = x21 x22 exp(x22) is ~1e18, so no step longer
+    than about one rounding unit of t passes the error test. Without the stall check the solver
+    creeps at that t until max_steps; with the default stall_ratio the run ends as solver_failed
+    at once, at that t (benchmarks/results/stalls.json: no run that finishes is touched)."""
     draw = ["x0[1,1]=-0.32897932435019606", "x0[1,2]=0.4149881336524096", "x0[2,1]=0.20184941111721955",
             "x0[2,2]=0.3820300479126545", "x_hat0[1,1]=0.08407671787496152", "x_hat0[2,1]=0.3918082520171233",
             "W0=0.15830928722668483"]
     cfg = load_config("ex1-feasible", overrides=draw + ["max_steps=20000"])
     ts = jnp.linspace(0.0, 0.01, 11)
     fast = ctrljax.solve_closed_loop(make_loop(cfg), _params(cfg), ts)
-    stall = ctrljax.solve_closed_loop(make_loop(cfg.with_overrides(["dtmin=0"])), _params(cfg), ts)
+    stall = ctrljax.solve_closed_loop(make_loop(cfg.with_overrides(["stall_ratio=0"])), _params(cfg), ts)
     assert ctrljax.STATUS_NAMES[int(fast.status)] == "solver_failed" and int(fast.num_steps) < 1000
     assert ctrljax.STATUS_NAMES[int(stall.status)] == "max_steps" and int(stall.num_steps) == 20000
     assert float(stall.t_end) < 1e-3 and abs(float(fast.t_end) - float(stall.t_end)) <= 1e-9   # neither passes the escape

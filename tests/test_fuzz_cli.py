@@ -139,7 +139,8 @@ indices = st.one_of(st.none(),
 def assignment(draw, option_values=True):
     """One ``--set`` text; with ``option_values=False`` options only get values that must be refused
     (a valid other solver or tolerance would compile a new vector field, which the simulate test
-    cannot afford per example; their valid values are run by the rest of the suite)."""
+    cannot afford per example; their valid values are run by the rest of the suite), but for
+    ``stall_ratio=0``, which is valid (the stall check off) and so is run like any valid case."""
     name = draw(names)
     if draw(st.integers(0, 20)) == 0:
         return draw(st.text(alphabet="ab=[]1,. ", max_size=10))   # anything at all
