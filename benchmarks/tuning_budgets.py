@@ -172,8 +172,10 @@ def main(argv=None) -> int:
     runs, t0, seeds, wall0 = [], time.perf_counter(), list(a.seeds), 0.0
     if a.merge and out.exists():
         old = json.loads(out.read_text())
-        for key, want in (("config", a.config), ("t1", doc["tune"].get("t1")), ("budget", a.budget), ("gradient_budget", a.gradient_budget)):
-            if old.get(key) != want:
+        # the config by file name: a result may have been made from a copy of the ready config elsewhere
+        for key, want, read in (("config", Path(a.config).name, lambda v: Path(v).name if v else v), ("t1", doc["tune"].get("t1"), None),
+                                ("budget", a.budget, None), ("gradient_budget", a.gradient_budget, None)):
+            if (read or (lambda v: v))(old.get(key)) != want:
                 raise SystemExit(f"--merge: {out} has {key}={old.get(key)!r}, this call {want!r}; use another --out")
         redo = {(f"gradient ({st})", sd) for sd in a.seeds for st in a.starts} | ({("cma-es", sd) for sd in a.seeds} if a.budget > 0 else set())
         runs = [r for r in old["runs"] if (r["method"], r["seed"]) not in redo]
