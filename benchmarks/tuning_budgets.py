@@ -15,6 +15,10 @@ across seeds, the per-seed verdict of the issue's target (gradient at <= 200 sim
 1000), and the validation metrics (ISE_normalised, max |u|) of each run's final parameters against
 the config's initial (paper) gains. Writes ``--out`` (JSON) and the figure next to it (PNG).
 ``--t1`` overrides the config's horizon (for a quick look; the ready configs hold the measured one).
+``--merge`` adds this call's runs to an existing ``--out`` of the same config (by file name), horizon
+and budgets, replacing only the (tuner, seed) pairs it redoes: seeds can be added one session at a
+time (``--starts`` with no value runs CMA-ES only). ``start = "init"`` draws nothing, so its one run
+stands for every seed in the verdict.
 """
 
 from __future__ import annotations
