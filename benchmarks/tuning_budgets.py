@@ -177,10 +177,11 @@ def main(argv=None) -> int:
     if a.merge and out.exists():
         old = json.loads(out.read_text())
         # the config by file name: a result may have been made from a copy of the ready config elsewhere
-        for key, want, read in (("config", Path(a.config).name, lambda v: Path(v).name if v else v), ("t1", doc["tune"].get("t1"), None),
-                                ("budget", a.budget, None), ("gradient_budget", a.gradient_budget, None)):
-            if (read or (lambda v: v))(old.get(key)) != want:
-                raise SystemExit(f"--merge: {out} has {key}={old.get(key)!r}, this call {want!r}; use another --out")
+        have = dict(old, config=Path(old.get("config") or "").name)
+        for key, want in (("config", Path(a.config).name), ("t1", doc["tune"].get("t1")), ("budget", a.budget),
+                          ("gradient_budget", a.gradient_budget)):
+            if have.get(key) != want:
+                raise SystemExit(f"--merge: {out} has {key}={have.get(key)!r}, this call {want!r}; use another --out")
         redo = {(f"gradient ({st})", sd) for sd in a.seeds for st in a.starts} | ({("cma-es", sd) for sd in a.seeds} if a.budget > 0 else set())
         runs = [r for r in old["runs"] if (r["method"], r["seed"]) not in redo]
         seeds, wall0 = sorted(set(old["seeds"]) | set(a.seeds)), float(old.get("wall_s") or 0.0)

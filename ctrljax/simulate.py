@@ -64,7 +64,7 @@ class StallCheck(diffrax.PIDController):
     (at t ~ 1e-6 s the printed c_hat law's start needs steps below 1e-14 s). The ratio is chosen by
     measurement: ``python -m benchmarks.stalls`` (benchmarks/README.md, "Stalls")."""
 
-    stall_ratio: float = 0.0
+    stall_ratio: float = eqx.field(static=True, default=0.0)
 
     def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state):
         keep, next_t0, next_t1, jump, state, result = super().adapt_step_size(

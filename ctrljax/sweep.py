@@ -324,6 +324,8 @@ def _one_run(loop: ClosedLoop, p: dict, ts, max_steps: Optional[int] = None, res
 
 
 def _chunk(loop: ClosedLoop, params: dict, ts, max_steps: Optional[int] = None):
+    # the RawSolutions are returned also where nothing continues from them (Dask, one pass): the
+    # same outputs compile to the same arithmetic, so Dask and in-process results stay bit-identical
     return jax.vmap(lambda p: _one_run(loop, p, ts, max_steps))(params)
 
 
@@ -342,10 +344,12 @@ def first_pass_budget(spec: "SweepSpec") -> Optional[int]:
     (measured on the ready Monte Carlo sweep: 5 of 64 runs hit max_steps = 400,000 where the others
     took 41,000-56,000, and each chunk holding one took 8x as long; benchmarks/README.md, "Lock-step
     waste"). So every run first gets ``first_pass_steps`` (default max_steps // 4); the runs that
-    need more continue from where they stopped, re-batched into full chunks (:func:`_solved_chunks`)."""
+    need more continue from where they stopped, re-batched into full chunks (:func:`_rebatched_chunks`)."""
     most = spec.base.options.max_steps
     budget = most // 4 if spec.first_pass_steps is None else spec.first_pass_steps
     return budget if 0 < budget < most else None
+
+
 def _check_device_count(devices) -> None:
     if devices is not None and (not _is_int(devices) or devices < 1):
         raise ParameterError(f"--devices {devices!r}: must be an integer >= 1")
@@ -665,6 +669,7 @@ def _rebatched_chunks(pending, chunk_rows, loop, spec, ts_np, devs, stop_after):
             rec = {name: np.array(arr) for name, arr in rec.items()}
         held[k] = [rec, len(left), wall]
         pool.extend((k, int(i), jax.tree_util.tree_map(lambda a: a[i], raws)) for i in left)
+        del raws   # only the continued runs' states stay on the device, not the whole chunk's
         while len(pool) >= spec.chunk:
             continue_pool(spec.chunk)
         yield from finished()
