@@ -18,7 +18,10 @@ the config's initial (paper) gains. Writes ``--out`` (JSON) and the figure next 
 ``--merge`` adds this call's runs to an existing ``--out`` of the same config (by file name), horizon
 and budgets, replacing only the (tuner, seed) pairs it redoes: seeds can be added one session at a
 time (``--starts`` with no value runs CMA-ES only). ``start = "init"`` draws nothing, so its one run
-stands for every seed in the verdict.
+stands for every seed in the verdict. ``--combine A.json B.json ...`` runs nothing: it pools the runs
+of result files written by separate processes (seeds run side by side, each to its own ``--out``)
+into ``--out`` (its ``wall_s`` the sum of theirs), under the same checks as ``--merge``; a (tuner,
+seed) pair in two files is an error.
 """
 
 from __future__ import annotations
@@ -155,6 +158,20 @@ def plot(runs: list, path: Path, title: str) -> None:
     save_figure(fig, path)
 
 
+def _compatible(path: Path, flag: str, a, doc: dict) -> dict:
+    """The result file at ``path`` if it has this call's config (by file name), horizon and budgets."""
+    if not path.exists():
+        raise SystemExit(f"{flag}: {path} does not exist; give result files written by this script")
+    old = json.loads(path.read_text())
+    # the config by file name: a result may have been made from a copy of the ready config elsewhere
+    have = dict(old, config=Path(old.get("config") or "").name)
+    for key, want in (("config", Path(a.config).name), ("t1", doc["tune"].get("t1")), ("budget", a.budget),
+                      ("gradient_budget", a.gradient_budget)):
+        if have.get(key) != want:
+            raise SystemExit(f"{flag}: {path} has {key}={have.get(key)!r}, this call {want!r}; use another --out")
+    return old
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--config", required=True)
@@ -168,32 +185,39 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--merge", action="store_true",
                     help="keep the runs already in --out (same config, horizon and budgets) that this call does not redo")
+    ap.add_argument("--combine", nargs="+", metavar="JSON", default=None,
+                    help="run nothing: pool the runs of these result files (same config, horizon and budgets) into --out")
     a = ap.parse_args(argv)
     doc = T.parse_tune_config(a.config)
     if a.t1 is not None:
         doc["tune"]["t1"] = a.t1
     out = Path(a.out)
     runs, t0, seeds, wall0 = [], time.perf_counter(), list(a.seeds), 0.0
-    if a.merge and out.exists():
-        old = json.loads(out.read_text())
-        # the config by file name: a result may have been made from a copy of the ready config elsewhere
-        have = dict(old, config=Path(old.get("config") or "").name)
-        for key, want in (("config", Path(a.config).name), ("t1", doc["tune"].get("t1")), ("budget", a.budget),
-                          ("gradient_budget", a.gradient_budget)):
-            if have.get(key) != want:
-                raise SystemExit(f"--merge: {out} has {key}={have.get(key)!r}, this call {want!r}; use another --out")
+    if a.combine:
+        runs, seeds = [], []
+        for path in a.combine:
+            old = _compatible(Path(path), "--combine", a, doc)
+            pairs = {(r["method"], r["seed"]) for r in runs}
+            twice = sorted(p for p in ((r["method"], r["seed"]) for r in old["runs"]) if p in pairs)
+            if twice:
+                raise SystemExit(f"--combine: {path} repeats the runs {twice} of an earlier file; combine each once")
+            runs += old["runs"]
+            seeds = sorted(set(seeds) | set(old["seeds"]))
+            wall0 += float(old.get("wall_s") or 0.0)
+    elif a.merge and out.exists():
+        old = _compatible(out, "--merge", a, doc)
         redo = {(f"gradient ({st})", sd) for sd in a.seeds for st in a.starts} | ({("cma-es", sd) for sd in a.seeds} if a.budget > 0 else set())
         runs = [r for r in old["runs"] if (r["method"], r["seed"]) not in redo]
         seeds, wall0 = sorted(set(old["seeds"]) | set(a.seeds)), float(old.get("wall_s") or 0.0)
 
     def save():
         res = dict(config=a.config, t1=doc["tune"].get("t1"), seeds=seeds, budget=a.budget,
-                   gradient_budget=a.gradient_budget, machine=machine_info(), wall_s=wall0 + time.perf_counter() - t0,
+                   gradient_budget=a.gradient_budget, machine=machine_info(), wall_s=wall0 + (0.0 if a.combine else time.perf_counter() - t0),
                    runs=runs, summary=summarise(runs, a.budgets, a.gradient_budget, a.budget))
         atomic_write_text(out, json.dumps(_jsonable(res), indent=1) + "\n")
         return res
 
-    for seed in a.seeds:
+    for seed in ([] if a.combine else a.seeds):
         for start in a.starts:
             runs.append(run_gradient(doc, seed, start, a.gradient_budget))
             r = runs[-1]

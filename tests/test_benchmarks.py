@@ -116,3 +116,40 @@ def test_hlo_counts():
     text = jax.jit(lambda x: jnp.sin(x) * 2.0 + jnp.cos(x)).lower(jnp.ones(3)).compile().as_text()
     counts = hlo_counts(text)
     assert counts["hlo_entry_instructions"] >= 1 and counts["hlo_fusions"] >= 1, counts
+
+
+def _budget_result(path, runs, seeds, t1=5.0):
+    from benchmarks import tuning_budgets as tb
+
+    res = dict(config="sweeps/tune_ex1_5s_gamma.toml", t1=t1, seeds=seeds, budget=1000, gradient_budget=200,
+               wall_s=10.0, runs=runs, summary=tb.summarise(runs, [200, 1000], 200, 1000))
+    path.write_text(json.dumps(res))
+
+
+def test_tuning_budgets_combine_pools_seeds_run_in_separate_processes(tmp_path):
+    """``--combine`` pools runs from separate result files into one verdict, and refuses a pair twice
+    or a file of another horizon (synthetic runs: the combination logic, not the tuners)."""
+    from benchmarks import tuning_budgets as tb
+
+    grad = dict(method="gradient (init)", seed=0, curve=[[8, 1.30], [200, 1.27]])
+    cma = [dict(method="cma-es", seed=s, curve=[[8, 1.40], [1000, f]]) for s, f in ((0, 1.26), (1, 1.28), (2, 1.29))]
+    a, b, c = tmp_path / "a.json", tmp_path / "b.json", tmp_path / "c.json"
+    _budget_result(a, [grad, cma[0]], [0])
+    _budget_result(b, [cma[1]], [1])
+    _budget_result(c, [cma[2]], [2])
+    out = tmp_path / "all.json"
+    argv = ["--config", "sweeps/tune_ex1_5s_gamma.toml", "--budgets", "200", "1000", "--out", str(out)]
+    assert tb.main(argv + ["--combine", str(a), str(b), str(c)]) == 0
+    res = json.loads(out.read_text())
+    assert res["seeds"] == [0, 1, 2] and len(res["runs"]) == 4 and res["wall_s"] == 30.0
+    verdict = res["summary"]["target"]["gradient (init)"]
+    # the seed-free gradient run (1.27) against CMA-ES seeds 1.26, 1.28, 1.29
+    assert verdict["beats_cma_per_seed"] == {"0": False, "1": True, "2": True}
+    assert verdict["all_seeds"] is False
+    assert res["summary"]["table"]["cma-es"]["1000"] == dict(median=1.28, min=1.26, max=1.29, n=3)
+    assert out.with_suffix(".png").exists()
+    with pytest.raises(SystemExit, match="repeats the runs"):
+        tb.main(argv + ["--combine", str(a), str(a)])
+    _budget_result(c, [cma[2]], [2], t1=20.0)
+    with pytest.raises(SystemExit, match="has t1=20.0"):
+        tb.main(argv + ["--combine", str(a), str(c)])
