@@ -145,6 +145,39 @@ def _with_hysteresis(form):
     return doc
 
 
+def test_max_u_hinge_is_a_soft_constraint_at_the_limit():
+    from ctrljax.tuning.objective import max_u_hinge
+
+    for limit in (0.5, 1.1, 3.0):
+        x = np.linspace(0.0, 3 * limit, 301)
+        h = np.asarray(max_u_hinge(x, limit))
+        assert np.all(np.diff(h) > 0) and np.all(h > 0)
+        assert np.max(h[x <= 0.85 * limit]) <= np.log1p(np.exp(-3.0)) / 20 * limit * (1 + 1e-12)  # its value at 0.85 L
+        assert np.allclose(h[x >= 2 * limit], x[x >= 2 * limit] - limit, rtol=0, atol=1e-6 * limit)
+
+
+def test_max_u_limit_replaces_the_linear_max_u_term_by_the_hinge():
+    """The objective with ``max_u_limit`` differs from the plain one exactly by w (hinge(x) - x) on the
+    max_u term (x its normalised value; one training scenario, so the mean terms are its terms)."""
+    from ctrljax.tuning.objective import max_u_hinge
+
+    plain = T.Problem(T.build_setup(cfg()))
+    limited = T.Problem(T.build_setup(cfg(objective__max_u_limit=0.8)))
+    z0 = plain.setup.reparam.init_z()
+    norm = plain.initial_norm(z0)
+    plain.set_norm(norm)
+    limited.set_norm(norm)
+    a, b = plain.objective(z0), limited.objective(z0)
+    i = T.TERMS.index("max_u")
+    x = a["terms"][i] / norm[i]
+    assert x == pytest.approx(1.0, rel=1e-12)                 # normalised by its own initial value
+    w = plain.setup.weights[i]
+    np.testing.assert_allclose(b["terms"], a["terms"], rtol=0, atol=0)
+    np.testing.assert_allclose(b["per_scenario"], a["per_scenario"] + w * (float(max_u_hinge(x, 0.8)) - x), rtol=1e-12)
+    with pytest.raises(ParameterError, match="max_u_limit"):
+        T.build_setup(cfg(objective__max_u_limit=-1.0))
+
+
 def test_gradient_matches_central_differences():
     """ForwardMode gradient vs central differences in z, float64, t1 = 0.1 s, rate form (2).
 

@@ -32,6 +32,7 @@ class _Static:
     max_u_p: float
     margin_target: float
     failure_penalty: float
+    max_u_limit: float = 0.0
 
 
 #: "auto" uses forward mode up to this many trainable entries, reverse mode above (measured:
@@ -86,11 +87,23 @@ def _scenario(z, lower, upper_safe, box, params, ts, static: _Static):
     return terms, ok, jax.lax.stop_gradient(raw.t_end), raw.num_steps
 
 
+def max_u_hinge(x, limit: float):
+    """The max |u| term under ``[objective] max_u_limit`` L: softplus(s (x - L)) / s with s = 20/L, x
+    the normalised smooth max |u| (1 at the initial gains when ``normalise``). About 0 below 0.85 L,
+    slope 1 above L: a soft constraint "max |u| at most L times the initial gains'" instead of a
+    cost on every unit of max |u|."""
+    s = 20.0 / limit
+    return jax.nn.softplus(s * (x - limit)) / s
+
+
 def _batch_objective(z, lower, upper_safe, box, batch, ts, weights, norm, static: _Static):
     terms, ok, t_end, steps = jax.vmap(_scenario, in_axes=(None, None, None, None, 0, None, None))(
         z, lower, upper_safe, box, batch, ts, static
     )
-    per = jnp.sum(weights * terms / norm, axis=1)
+    scaled = terms / norm
+    if static.max_u_limit > 0:
+        scaled = scaled.at[:, TERMS.index("max_u")].set(max_u_hinge(scaled[:, TERMS.index("max_u")], static.max_u_limit))
+    per = jnp.sum(weights * scaled, axis=1)
     t1 = ts[-1]
     penalty = static.failure_penalty * (2.0 - t_end / t1)
     per = jnp.where(ok, per, penalty)
@@ -142,6 +155,7 @@ class Problem:
         self.static = _Static(
             self.loop, self.reparam.layout(), self.adjoint, setup.settings.checkpoints,
             setup.objective["max_u_p"], setup.objective["margin_target"], setup.objective["failure_penalty"],
+            setup.objective["max_u_limit"],
         )
         self.batches = {k: {n: jnp.asarray(v) for n, v in b.items()} for k, b in (("train", setup.train), ("val", setup.val))}
         self.weights = jnp.asarray(setup.weights)

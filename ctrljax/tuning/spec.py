@@ -77,7 +77,8 @@ SOLVER_KEYS = ("t1", "n_save", "rtol", "atol", "max_steps", "dt0", "solver")
 SOLVER_DEFAULTS = {"t1": 1.0, "n_save": 41, "max_steps": 400000}
 #: [objective]: the weight of each term (TERMS), then the objective's options
 WEIGHT_DEFAULTS = {"ISE_normalised": 1.0, "IAE": 0.0, "control_energy": 0.1, "max_u": 0.1, "funnel_barrier": 1.0, "observer_error": 0.0}
-OBJECTIVE_DEFAULTS = {"max_u_p": 16.0, "margin_target": 0.2, "failure_penalty": 100.0, "normalise": True, "grid_power": 2.0, "metrics_n_save": 2001}
+OBJECTIVE_DEFAULTS = {"max_u_p": 16.0, "margin_target": 0.2, "failure_penalty": 100.0, "normalise": True, "grid_power": 2.0, "metrics_n_save": 2001,
+                      "max_u_limit": 0.0}
 #: [scenarios] keys (defaults where they are read, in _make_scenarios)
 SCENARIO_KEYS = {"n_train", "n_val", "seed", "perturb", "scale", "ranges", "train", "val", "include_nominal"}
 #: the most random scenarios per batch (each is one solve per iteration)
@@ -273,6 +274,8 @@ def build_setup(source) -> TuneSetup:
     _number(objective["max_u_p"], "objective max_u_p", 2.0, example="max_u_p = 16")
     _number(objective["margin_target"], "objective margin_target", 0.0, 1.0, example="margin_target = 0.2", positive=True)
     _number(objective["failure_penalty"], "objective failure_penalty", 0.0, example="failure_penalty = 100", positive=True)
+    # max_u_limit > 0: the max_u term becomes a soft constraint at that multiple of its normaliser (objective.max_u_hinge)
+    _number(objective["max_u_limit"], "objective max_u_limit", 0.0, example="max_u_limit = 1.1 (0: off)")
     if not isinstance(objective["normalise"], bool):
         _err(f"objective normalise={objective['normalise']!r}: must be true or false")
     objective = {key: type(default)(objective[key]) for key, default in OBJECTIVE_DEFAULTS.items()}
