@@ -18,8 +18,11 @@ README.md is replaced by the table NAME built from:
 - ``lockstep``: benchmarks/results/lockstep.json (``python -m benchmarks.lockstep``);
 - ``cpu-threads``: benchmarks/results/cpu-threads.json (``python -m benchmarks.cpu_threads``);
 - ``gradient-validity``: benchmarks/results/gradient-validity.json (``python -m benchmarks.gradient_validity``);
-- ``tuning-budgets-ex1-5s``, ``tuning-budgets-ex1-5s-multistart``: benchmarks/results/tuning-budgets-ex1-5s.json
-  and -multistart.json (``python -m benchmarks.tuning_budgets``).
+- ``tuning-budgets-ex1-5s``, ``tuning-budgets-ex1-5s-multistart``, ``tuning-budgets-ex2-5s``:
+  benchmarks/results/tuning-budgets-ex1-5s.json, -multistart.json and tuning-budgets-ex2-5s.json
+  (``python -m benchmarks.tuning_budgets``);
+- ``tune-ex1-5s``, ``tune-ex1-5s-ise``: benchmarks/results/tune-ex1-5s/metrics.json and
+  tune-ex1-5s-ise/metrics.json (``ctrljax tune sweeps/tune_ex1_5s.toml``, ``..._ise.toml``).
 
 The blocks may sit in README.md, benchmarks/README.md or docs/tuning.md (``DOCUMENTS``).
 ``--check`` exits 1 if a document is not what the result files say (nothing is written).
@@ -427,6 +430,8 @@ BUILDERS = {
     "tune-ex1-5s": ("tune-ex1-5s/metrics.json", tune_run_table),
     "tuning-gradients-ex1-5s": ("tuning-gradients-ex1-5s.json", tuning_gradients_table),
     "tuning-budgets-ex1-5s-multistart": ("tuning-budgets-ex1-5s-multistart.json", tuning_budgets_table),
+    "tuning-budgets-ex2-5s": ("tuning-budgets-ex2-5s.json", tuning_budgets_table),
+    "tune-ex1-5s-ise": ("tune-ex1-5s-ise/metrics.json", tune_run_table),
     "ci-timing": ("ci-timing.json", ci_timing_line),
     "dask-scale": ("dask-scale.json", dask_scale_table),
     "results-default": ("results-table.json", lambda d: results_table(d, "default")),

@@ -157,23 +157,27 @@ def test_max_u_hinge_is_a_soft_constraint_at_the_limit():
 
 
 def test_max_u_limit_replaces_the_linear_max_u_term_by_the_hinge():
-    """The objective with ``max_u_limit`` differs from the plain one exactly by w (hinge(x) - x) on the
-    max_u term (x its normalised value; one training scenario, so the mean terms are its terms)."""
+    """Under ``max_u_limit`` the max_u term of each scenario is hinge(its max |u| / its own value at the
+    initial gains): at the initial gains hinge(1) on every scenario, the other terms unchanged; the
+    reference solves are not counted as search simulations (two training scenarios, so the per-scenario
+    reference differs from the batch mean the plain objective divides by)."""
     from ctrljax.tuning.objective import max_u_hinge
 
-    plain = T.Problem(T.build_setup(cfg()))
-    limited = T.Problem(T.build_setup(cfg(objective__max_u_limit=0.8)))
+    two = dict(scenarios__n_train=1)
+    plain = T.Problem(T.build_setup(cfg(**two)))
+    limited = T.Problem(T.build_setup(cfg(objective__max_u_limit=0.8, **two)))
     z0 = plain.setup.reparam.init_z()
     norm = plain.initial_norm(z0)
     plain.set_norm(norm)
     limited.set_norm(norm)
     a, b = plain.objective(z0), limited.objective(z0)
+    assert limited.n_sims == plain.n_sims - 2 == 2             # initial_norm's 2 solves, then one objective each
     i = T.TERMS.index("max_u")
-    x = a["terms"][i] / norm[i]
-    assert x == pytest.approx(1.0, rel=1e-12)                 # normalised by its own initial value
+    x = a["scenario_terms"][:, i] / norm[i]                   # the plain objective's normalised max_u
+    assert abs(x[0] - x[1]) > 1e-3 and np.mean(x) == pytest.approx(1.0, rel=1e-12)
     w = plain.setup.weights[i]
-    np.testing.assert_allclose(b["terms"], a["terms"], rtol=0, atol=0)
-    np.testing.assert_allclose(b["per_scenario"], a["per_scenario"] + w * (float(max_u_hinge(x, 0.8)) - x), rtol=1e-12)
+    np.testing.assert_allclose(b["scenario_terms"], a["scenario_terms"], rtol=0, atol=0)
+    np.testing.assert_allclose(b["per_scenario"], a["per_scenario"] + w * (float(max_u_hinge(1.0, 0.8)) - x), rtol=1e-12)
     with pytest.raises(ParameterError, match="max_u_limit"):
         T.build_setup(cfg(objective__max_u_limit=-1.0))
 

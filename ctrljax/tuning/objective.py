@@ -89,7 +89,8 @@ def _scenario(z, lower, upper_safe, box, params, ts, static: _Static):
 
 def max_u_hinge(x, limit: float):
     """The max |u| term under ``[objective] max_u_limit`` L: softplus(s (x - L)) / s with s = 20/L, x
-    the normalised smooth max |u| (1 at the initial gains when ``normalise``). About 0 below 0.85 L,
+    the scenario's smooth max |u| over its own value at the initial parameters (``Problem._norm``),
+    whatever ``normalise`` says. About 0 below 0.85 L,
     slope 1 above L: a soft constraint "max |u| at most L times the initial gains'" instead of a
     cost on every unit of max |u|."""
     s = 20.0 / limit
@@ -110,7 +111,7 @@ def _batch_objective(z, lower, upper_safe, box, batch, ts, weights, norm, static
     J = jnp.mean(per)
     okf = ok.astype(float)
     mean_terms = jnp.sum(terms * okf[:, None], axis=0) / jnp.maximum(jnp.sum(okf), 1.0)
-    return J, dict(J=J, terms=mean_terms, per_scenario=per, ok=ok, num_steps=steps)
+    return J, dict(J=J, terms=mean_terms, per_scenario=per, ok=ok, num_steps=steps, scenario_terms=terms)
 
 
 def value_and_grad(z, lower, upper_safe, box, batch, ts, weights, norm, static):
@@ -161,6 +162,7 @@ class Problem:
         self.weights = jnp.asarray(setup.weights)
         self.norm = jnp.ones(len(TERMS))
         self.n_sims = 0
+        self._max_u_reference = {}
 
     def batch_size(self, which):
         return int(next(iter(self.batches[which].values())).shape[0])
@@ -170,7 +172,26 @@ class Problem:
 
     def args(self, which: str) -> tuple:
         """The arguments after z of the objective functions, for the ``which`` batch."""
-        return (self.lower, self.upper_safe, self.box, self.batches[which], self.ts, self.weights, self.norm, self.static)
+        return (self.lower, self.upper_safe, self.box, self.batches[which], self.ts, self.weights, self._norm(which), self.static)
+
+    def _norm(self, which: str):
+        """The normalisers of the ``which`` batch: ``self.norm`` for every scenario, except that under
+        ``max_u_limit`` each scenario's max_u is divided by its own value at the initial parameters
+        (so the limit reads "at most L times this scenario's max |u| at the paper's gains")."""
+        if self.static.max_u_limit <= 0:
+            return self.norm
+        if which not in self._max_u_reference:
+            n_sims, i = self.n_sims, TERMS.index("max_u")
+            z0 = jnp.asarray(self.setup.reparam.init_z())
+            plain = (self.lower, self.upper_safe, self.box, self.batches[which], self.ts, self.weights, jnp.ones(len(TERMS)), self.static)
+            aux = jax.tree_util.tree_map(np.asarray, _objective_jit(z0, *plain)[1])
+            self.n_sims = n_sims   # a reference, not a step of the search
+            ref = aux["scenario_terms"][:, i]
+            # a scenario that fails at the initial parameters has no value of its own: the batch mean
+            ok = aux["ok"] & (ref > 0)
+            self._max_u_reference[which] = np.where(ok, ref, np.mean(ref[ok]) if ok.any() else 1.0)
+        norm = jnp.broadcast_to(self.norm, (self.batch_size(which), len(TERMS)))
+        return norm.at[:, TERMS.index("max_u")].set(jnp.asarray(self._max_u_reference[which]))
 
     def objective(self, z, which="train") -> dict:
         aux = _objective_jit(jnp.asarray(z), *self.args(which))[1]
