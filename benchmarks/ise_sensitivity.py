@@ -9,7 +9,8 @@ with ``ctrljax sweep`` on ex1-feasible from the paper's initial state (default m
 
 - ``gains``: the step-1 gains gamma[1,1] x gamma[2,1] (the paper's 1.5, 2.5 times 1 ... 16) x the
   observer gain l (all entries, 25 and 100);
-- ``tau-m``: tau (the paper's 1) x m (all entries, the paper's 1) x gamma (all entries 0.75 or 1.5;
+- ``tau-m``: tau (the paper's 1) x m (all entries, the paper's 1; 0.1 is the lower bound of the ready
+  tuning configs' box) x gamma (all entries 0.75 or 1.5;
   the paper's are 1.5 and 2.5).
 
 Writes ``benchmarks/results/ise-sensitivity.json`` (table "ISE sensitivity" in docs/tuning.md).
@@ -33,7 +34,7 @@ OUT = ROOT / "benchmarks" / "results" / "ise-sensitivity.json"
 
 GRIDS = {
     "gains": {"gamma[1,1]": [1.5, 3.0, 6.0, 12.0, 24.0], "gamma[2,1]": [2.5, 5.0, 10.0, 20.0, 40.0], "l": [25.0, 100.0]},
-    "tau-m": {"tau": [0.25, 0.5, 1.0, 2.0, 4.0, 8.0], "m": [0.25, 1.0, 4.0], "gamma": [0.75, 1.5]},
+    "tau-m": {"tau": [0.25, 0.5, 1.0, 2.0, 4.0, 8.0], "m": [0.1, 0.25, 1.0, 4.0], "gamma": [0.75, 1.5]},
 }
 
 

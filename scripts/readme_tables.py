@@ -21,6 +21,7 @@ README.md is replaced by the table NAME built from:
 - ``tuning-budgets-ex1-5s``, ``tuning-budgets-ex1-5s-multistart``, ``tuning-budgets-ex2-5s``:
   benchmarks/results/tuning-budgets-ex1-5s.json, -multistart.json and tuning-budgets-ex2-5s.json
   (``python -m benchmarks.tuning_budgets``);
+- ``ise-sensitivity``: benchmarks/results/ise-sensitivity.json (``python -m benchmarks.ise_sensitivity``);
 - ``tune-ex1-5s``, ``tune-ex1-5s-ise``: benchmarks/results/tune-ex1-5s/metrics.json and
   tune-ex1-5s-ise/metrics.json (``ctrljax tune sweeps/tune_ex1_5s.toml``, ``..._ise.toml``).
 
@@ -423,6 +424,44 @@ def tuning_budgets_table(doc) -> str:
     return "\n".join(lines)
 
 
+def ise_sensitivity_table(doc) -> str:
+    """``benchmarks/ise_sensitivity.py``: ISE_normalised and max |u| of each scanned gain set against
+    the paper's gains, one table per value of each grid's third axis."""
+    ref = doc["paper"]
+    lines = [f"ex1-feasible, default model, {doc['t1']:g} s, 0.5 ms grid (`python -m benchmarks.ise_sensitivity`, "
+             f"{doc['wall_s'] / 60:.0f} min here). At the paper's gains ISE_normalised (summed over the outputs) = "
+             f"{ref['ISE_normalised']:.4g}, max \\|u\\| = {ref['max_abs_u']:.4g}. Cells: change of ISE_normalised, in brackets of "
+             "max \\|u\\|, against the paper's gains (– where a run did not end ok)."]
+    ok = []
+    for name, g in doc["grids"].items():
+        (ra, va), (cb, vb), (tc, vc) = g["axes"].items()
+        key = lambda n: n.replace("[", "_").replace(",", "_").replace("]", "")
+        for c in vc:
+            lines += ["", f"**{name}**, {tc} = {c:g}:", "",
+                      f"| {ra} \\ {cb} | " + " | ".join(f"{x:g}" for x in vb) + " |", "|---|" + "---|" * len(vb)]
+            for x in va:
+                cells = []
+                for y in vb:
+                    r = next(r for r in g["runs"] if r[key(ra)] == x and r[key(cb)] == y and r[key(tc)] == c)
+                    if r["status"] != "ok":
+                        cells.append("–")
+                        continue
+                    ok.append(r)
+                    cells.append(f"{100 * (r['ISE_normalised'] / ref['ISE_normalised'] - 1):+.0f} % "
+                                 f"({100 * (r['max_abs_u'] / ref['max_abs_u'] - 1):+.0f} %)")
+                lines.append(f"| {x:g} | " + " | ".join(cells) + " |")
+    lo = min(ok, key=lambda r: r["ISE_normalised"])
+    within = [r for r in ok if r["max_abs_u"] <= 1.1 * ref["max_abs_u"]]
+    lw = min(within, key=lambda r: r["ISE_normalised"])
+    pct = lambda r, k: 100 * (r[k] / ref[k] - 1)
+    lines += ["", f"Lowest ISE_normalised of the {len(ok)} runs that ended ok: {pct(lo, 'ISE_normalised'):+.1f} %, with max "
+              f"\\|u\\| {pct(lo, 'max_abs_u'):+.0f} %; of the {len(within)} with max \\|u\\| at most +10 % (the issue's "
+              f"limit): {pct(lw, 'ISE_normalised'):+.1f} % (max \\|u\\| {pct(lw, 'max_abs_u'):+.0f} %, "
+              + ", ".join(f"{k} = {v:g}" for k, v in lw.items() if k not in ("status", "ISE_normalised", "max_abs_u", "num_steps"))
+              + ")."]
+    return "\n".join(lines)
+
+
 BUILDERS = {
     "gradient-validity": ("gradient-validity.json", gradient_validity_table),
     "tuning-budgets-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_budgets_table),
@@ -432,6 +471,7 @@ BUILDERS = {
     "tuning-budgets-ex1-5s-multistart": ("tuning-budgets-ex1-5s-multistart.json", tuning_budgets_table),
     "tuning-budgets-ex2-5s": ("tuning-budgets-ex2-5s.json", tuning_budgets_table),
     "tune-ex1-5s-ise": ("tune-ex1-5s-ise/metrics.json", tune_run_table),
+    "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     "ci-timing": ("ci-timing.json", ci_timing_line),
     "dask-scale": ("dask-scale.json", dask_scale_table),
     "results-default": ("results-table.json", lambda d: results_table(d, "default")),
