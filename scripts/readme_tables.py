@@ -21,7 +21,10 @@ README.md is replaced by the table NAME built from:
 - ``tuning-budgets-ex1-5s``, ``tuning-budgets-ex1-5s-multistart``, ``tuning-budgets-ex2-5s``:
   benchmarks/results/tuning-budgets-ex1-5s.json, -multistart.json and tuning-budgets-ex2-5s.json
   (``python -m benchmarks.tuning_budgets``);
-- ``ise-sensitivity``: benchmarks/results/ise-sensitivity.json (``python -m benchmarks.ise_sensitivity``);
+- ``ise-sensitivity``, ``ise-sensitivity-line``: benchmarks/results/ise-sensitivity.json
+  (``python -m benchmarks.ise_sensitivity``);
+- ``tuning-verdict-ex1-5s``, ``tuning-verdict-ex2-5s``: the verdicts of tuning-budgets-ex1-5s.json and
+  tuning-budgets-ex2-5s.json, one line each;
 - ``tune-ex1-5s``, ``tune-ex1-5s-ise``: benchmarks/results/tune-ex1-5s/metrics.json and
   tune-ex1-5s-ise/metrics.json (``ctrljax tune sweeps/tune_ex1_5s.toml``, ``..._ise.toml``).
 
@@ -424,6 +427,34 @@ def tuning_budgets_table(doc) -> str:
     return "\n".join(lines)
 
 
+def tuning_verdict_line(doc) -> str:
+    """One line of ``benchmarks/tuning_budgets.py``'s verdict for the README: each gradient tuner at
+    its budget against CMA-ES at its own, over the seeds."""
+    summ, out = doc["summary"], []
+    cma = summ["table"]["cma-es"][str(doc["budget"])]
+    for m, v in summ["target"].items():
+        if not v["cma_at_budget"]:
+            continue
+        g = summ["table"][m][str(doc["gradient_budget"])]
+        gv = f"{g['median']:.4f}" if g["n"] == 1 else f"median {g['median']:.4f} [{g['min']:.4f}, {g['max']:.4f}]"
+        out.append(f"`{Path(doc['config']).name}` ({doc['t1']:g} s): {m} at ≤ {doc['gradient_budget']} simulations {gv} "
+                   f"against CMA-ES at {doc['budget']}: median {cma['median']:.4f} [{cma['min']:.4f}, {cma['max']:.4f}] over "
+                   f"{cma['n']} seeds; at or below CMA-ES on {sum(v['beats_cma_per_seed'].values())} of {len(v['per_seed'])} seeds.")
+    return " ".join(out)
+
+
+def ise_sensitivity_line(doc) -> str:
+    """The ISE scan's two extremes for the README (the table is in docs/tuning.md)."""
+    ref = doc["paper"]
+    ok = [r for g in doc["grids"].values() for r in g["runs"] if r["status"] == "ok"]
+    within = [r for r in ok if r["max_abs_u"] <= 1.1 * ref["max_abs_u"]]
+    pct = lambda r, k: 100 * (r[k] / ref[k] - 1)
+    lo, lw = min(ok, key=lambda r: r["ISE_normalised"]), min(within, key=lambda r: r["ISE_normalised"])
+    return (f"Scanning the trainable constants ({len(ok)} gain sets, `python -m benchmarks.ise_sensitivity`), the lowest "
+            f"ISE_normalised is {pct(lo, 'ISE_normalised'):+.1f} % at max \\|u\\| {pct(lo, 'max_abs_u'):+.0f} %, and "
+            f"{pct(lw, 'ISE_normalised'):+.1f} % among those within +10 % max \\|u\\|.")
+
+
 def ise_sensitivity_table(doc) -> str:
     """``benchmarks/ise_sensitivity.py``: ISE_normalised and max |u| of each scanned gain set against
     the paper's gains, one table per value of each grid's third axis."""
@@ -472,6 +503,9 @@ BUILDERS = {
     "tuning-budgets-ex2-5s": ("tuning-budgets-ex2-5s.json", tuning_budgets_table),
     "tune-ex1-5s-ise": ("tune-ex1-5s-ise/metrics.json", tune_run_table),
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
+    "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
+    "tuning-verdict-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_verdict_line),
+    "tuning-verdict-ex2-5s": ("tuning-budgets-ex2-5s.json", tuning_verdict_line),
     "ci-timing": ("ci-timing.json", ci_timing_line),
     "dask-scale": ("dask-scale.json", dask_scale_table),
     "results-default": ("results-table.json", lambda d: results_table(d, "default")),
