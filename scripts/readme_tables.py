@@ -18,9 +18,9 @@ README.md is replaced by the table NAME built from:
 - ``lockstep``: benchmarks/results/lockstep.json (``python -m benchmarks.lockstep``);
 - ``cpu-threads``: benchmarks/results/cpu-threads.json (``python -m benchmarks.cpu_threads``);
 - ``gradient-validity``: benchmarks/results/gradient-validity.json (``python -m benchmarks.gradient_validity``);
-- ``tuning-budgets-ex1-5s``, ``tuning-budgets-ex1-5s-multistart``, ``tuning-budgets-ex2-5s``:
-  benchmarks/results/tuning-budgets-ex1-5s.json, -multistart.json and tuning-budgets-ex2-5s.json
-  (``python -m benchmarks.tuning_budgets``);
+- ``tuning-budgets-ex1-5s``, ``tuning-budgets-ex1-5s-multistart``, ``tuning-budgets-ex2-5s``,
+  ``tuning-budgets-ex2-5s-starts``: benchmarks/results/tuning-budgets-ex1-5s.json, -multistart.json,
+  tuning-budgets-ex2-5s.json and -starts.json (``python -m benchmarks.tuning_budgets``);
 - ``ise-sensitivity``, ``ise-sensitivity-line``: benchmarks/results/ise-sensitivity.json
   (``python -m benchmarks.ise_sensitivity``);
 - ``tuning-verdict-ex1-5s``, ``tuning-verdict-ex2-5s``: the verdicts of tuning-budgets-ex1-5s.json and
@@ -501,6 +501,7 @@ BUILDERS = {
     "tuning-gradients-ex1-5s": ("tuning-gradients-ex1-5s.json", tuning_gradients_table),
     "tuning-budgets-ex1-5s-multistart": ("tuning-budgets-ex1-5s-multistart.json", tuning_budgets_table),
     "tuning-budgets-ex2-5s": ("tuning-budgets-ex2-5s.json", tuning_budgets_table),
+    "tuning-budgets-ex2-5s-starts": ("tuning-budgets-ex2-5s-starts.json", tuning_budgets_table),
     "tune-ex1-5s-ise": ("tune-ex1-5s-ise/metrics.json", tune_run_table),
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
