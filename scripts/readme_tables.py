@@ -45,7 +45,7 @@ RESULTS = ROOT / "benchmarks" / "results"
 README = ROOT / "README.md"
 DOCUMENTS = (README, ROOT / "benchmarks" / "README.md", ROOT / "docs" / "tuning.md")
 #: the quick benchmark run the bench-targets block reports (rename when a newer run replaces it)
-BENCH_QUICK = "cpu-intel_r_xeon_r_processor-2c-2026-12-14.json"
+BENCH_QUICK = "cpu-intel_r_xeon_r_processor-2c-2026-12-15.json"
 
 
 def _g(x, digits=3):
