@@ -3,8 +3,9 @@
 
 The tuners of ``docs/tuning.md`` lower the validation ISE_normalised = sum_m int (e_m/mu)^2 by
 15-30 %, never by the issue's 50 %. This scans the trainable design constants one pair at a time
-with ``ctrljax sweep`` on ex1-feasible from the paper's initial state (default model, ``--t1`` s:
-99 % of the ISE of a 20 s run lies in its first 0.3 s) and records, per run, the ISE_normalised
+with ``ctrljax sweep`` on ex1-feasible from the paper's initial state (default model, ``--t1`` s;
+the paper's gains are also run over 20 s, to show how much of a 20 s run's ISE the short horizon
+holds) and records, per run, the ISE_normalised
 (summed over the outputs), max |u| on a 0.5 ms grid and the status, next to the paper's gains:
 
 - ``gains``: the step-1 gains gamma[1,1] x gamma[2,1] (the paper's 1.5, 2.5 times 1 ... 16) x the
@@ -80,7 +81,7 @@ def main(argv=None) -> int:
     from benchmarks.common import machine_info
 
     t0 = time.perf_counter()
-    res = dict(doc=__doc__, t1=a.t1, machine=machine_info(), paper=_paper(a.t1), grids={})
+    res = dict(doc=__doc__, t1=a.t1, machine=machine_info(), paper=_paper(a.t1), paper_20s=_paper(20.0), grids={})
     with tempfile.TemporaryDirectory() as tmp:
         for name, axes in GRIDS.items():
             res["grids"][name] = dict(axes={k: v for k, v in axes.items()}, runs=_runs(_doc(axes, a.t1), Path(tmp), name))

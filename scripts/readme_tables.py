@@ -461,7 +461,8 @@ def ise_sensitivity_table(doc) -> str:
     ref = doc["paper"]
     lines = [f"ex1-feasible, default model, {doc['t1']:g} s, 0.5 ms grid (`python -m benchmarks.ise_sensitivity`, "
              f"{doc['wall_s'] / 60:.0f} min here). At the paper's gains ISE_normalised (summed over the outputs) = "
-             f"{ref['ISE_normalised']:.4g}, max \\|u\\| = {ref['max_abs_u']:.4g}. Cells: change of ISE_normalised, in brackets of "
+             f"{ref['ISE_normalised']:.4g} ({100 * ref['ISE_normalised'] / doc['paper_20s']['ISE_normalised']:.1f} % of its "
+             f"value over 20 s), max \\|u\\| = {ref['max_abs_u']:.4g}. Cells: change of ISE_normalised, in brackets of "
              "max \\|u\\|, against the paper's gains (– where a run did not end ok)."]
     ok = []
     for name, g in doc["grids"].items():
