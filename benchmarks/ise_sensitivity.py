@@ -5,14 +5,13 @@ The tuners of ``docs/tuning.md`` lower the validation ISE_normalised = sum_m int
 15-30 %, never by the issue's 50 %. This scans the trainable design constants one pair at a time
 with ``ctrljax sweep`` on ex1-feasible from the paper's initial state (default model, ``--t1`` s;
 the paper's gains are also run over 20 s, to show how much of a 20 s run's ISE the short horizon
-holds) and records, per run, the ISE_normalised
-(summed over the outputs), max |u| on a 0.5 ms grid and the status, next to the paper's gains:
+holds) and records, per run, the ISE_normalised (summed over the outputs), max |u| on a 0.5 ms grid
+and the status, next to the paper's gains:
 
 - ``gains``: the step-1 gains gamma[1,1] x gamma[2,1] (the paper's 1.5, 2.5 times 1 ... 16) x the
   observer gain l (all entries, 25 and 100);
 - ``tau-m``: tau (the paper's 1) x m (all entries, the paper's 1; 0.1 is the lower bound of the ready
-  tuning configs' box) x gamma (all entries 0.75 or 1.5;
-  the paper's are 1.5 and 2.5).
+  tuning configs' box) x gamma (all entries 0.75 or 1.5; the paper's are 1.5 and 2.5).
 
 Writes ``benchmarks/results/ise-sensitivity.json`` (table "ISE sensitivity" in docs/tuning.md).
 """
@@ -39,11 +38,16 @@ GRIDS = {
 }
 
 
+def _n_save(t1: float) -> int:
+    """Save points of a 0.5 ms grid over [0, t1] (max |u|'s peaks are a few ms wide)."""
+    return int(round(t1 / 5e-4)) + 1
+
+
 def _doc(axes: dict, t1: float) -> dict:
     ax = {name: {"kind": "grid", "values": values} for name, values in axes.items()}
     return {"sweep": {"description": "ISE sensitivity", "example": "ex1-feasible", "controller": "paper", "seed": 0,
                       "chunk": 25, "trajectories": False},
-            "set": {"t1": t1, "n_save": int(round(t1 / 5e-4)) + 1, "max_steps": 400000}, "axes": ax}
+            "set": {"t1": t1, "n_save": _n_save(t1), "max_steps": 400000}, "axes": ax}
 
 
 def _runs(doc: dict, tmp: Path, name: str) -> list:
@@ -66,7 +70,7 @@ def _paper(t1: float) -> dict:
     """The paper's gains, same model, grid and horizon (the reference of every ratio)."""
     import ctrljax
 
-    res = ctrljax.simulate("ex1-feasible", t1=t1, n_save=int(round(t1 / 5e-4)) + 1)
+    res = ctrljax.simulate("ex1-feasible", t1=t1, n_save=_n_save(t1))
     outs = res.metrics["outputs"]
     return dict(status=res.status, ISE_normalised=float(sum(o["ISE_normalised"] for o in outs)),
                 max_abs_u=float(max(o["max_abs_u"] for o in outs)), num_steps=int(res.metrics["num_steps"]))
@@ -84,7 +88,7 @@ def main(argv=None) -> int:
     res = dict(doc=__doc__, t1=a.t1, machine=machine_info(), paper=_paper(a.t1), paper_20s=_paper(20.0), grids={})
     with tempfile.TemporaryDirectory() as tmp:
         for name, axes in GRIDS.items():
-            res["grids"][name] = dict(axes={k: v for k, v in axes.items()}, runs=_runs(_doc(axes, a.t1), Path(tmp), name))
+            res["grids"][name] = dict(axes=dict(axes), runs=_runs(_doc(axes, a.t1), Path(tmp), name))
             print(f"{name}: {len(res['grids'][name]['runs'])} runs", flush=True)
     res["wall_s"] = time.perf_counter() - t0
     atomic_write_text(Path(a.out), json.dumps(res, indent=1) + "\n")

@@ -443,13 +443,19 @@ def tuning_verdict_line(doc) -> str:
     return " ".join(out)
 
 
-def ise_sensitivity_line(doc) -> str:
-    """The ISE scan's two extremes for the README (the table is in docs/tuning.md)."""
+def _ise_extremes(doc):
+    """The ISE scan's runs that ended ok, those within +10 % max |u| of the paper's gains, the lowest
+    ISE of each, and the change in % against the paper's gains (``pct(run, key)``)."""
     ref = doc["paper"]
     ok = [r for g in doc["grids"].values() for r in g["runs"] if r["status"] == "ok"]
     within = [r for r in ok if r["max_abs_u"] <= 1.1 * ref["max_abs_u"]]
-    pct = lambda r, k: 100 * (r[k] / ref[k] - 1)
-    lo, lw = min(ok, key=lambda r: r["ISE_normalised"]), min(within, key=lambda r: r["ISE_normalised"])
+    lowest = lambda rs: min(rs, key=lambda r: r["ISE_normalised"])
+    return ok, within, lowest(ok), lowest(within), lambda r, k: 100 * (r[k] / ref[k] - 1)
+
+
+def ise_sensitivity_line(doc) -> str:
+    """The ISE scan's two extremes for the README (the table is in docs/tuning.md)."""
+    ok, _, lo, lw, pct = _ise_extremes(doc)
     return (f"Scanning the trainable constants ({len(ok)} gain sets, `python -m benchmarks.ise_sensitivity`), the lowest "
             f"ISE_normalised is {pct(lo, 'ISE_normalised'):+.1f} % at max \\|u\\| {pct(lo, 'max_abs_u'):+.0f} %, and "
             f"{pct(lw, 'ISE_normalised'):+.1f} % among those within +10 % max \\|u\\|.")
@@ -459,12 +465,12 @@ def ise_sensitivity_table(doc) -> str:
     """``benchmarks/ise_sensitivity.py``: ISE_normalised and max |u| of each scanned gain set against
     the paper's gains, one table per value of each grid's third axis."""
     ref = doc["paper"]
+    ok, within, lo, lw, pct = _ise_extremes(doc)
     lines = [f"ex1-feasible, default model, {doc['t1']:g} s, 0.5 ms grid (`python -m benchmarks.ise_sensitivity`, "
              f"{doc['wall_s'] / 60:.0f} min here). At the paper's gains ISE_normalised (summed over the outputs) = "
              f"{ref['ISE_normalised']:.4g} ({100 * ref['ISE_normalised'] / doc['paper_20s']['ISE_normalised']:.1f} % of its "
              f"value over 20 s), max \\|u\\| = {ref['max_abs_u']:.4g}. Cells: change of ISE_normalised, in brackets of "
              "max \\|u\\|, against the paper's gains (– where a run did not end ok)."]
-    ok = []
     for name, g in doc["grids"].items():
         (ra, va), (cb, vb), (tc, vc) = g["axes"].items()
         key = lambda n: n.replace("[", "_").replace(",", "_").replace("]", "")
@@ -478,14 +484,8 @@ def ise_sensitivity_table(doc) -> str:
                     if r["status"] != "ok":
                         cells.append("–")
                         continue
-                    ok.append(r)
-                    cells.append(f"{100 * (r['ISE_normalised'] / ref['ISE_normalised'] - 1):+.0f} % "
-                                 f"({100 * (r['max_abs_u'] / ref['max_abs_u'] - 1):+.0f} %)")
+                    cells.append(f"{pct(r, 'ISE_normalised'):+.0f} % ({pct(r, 'max_abs_u'):+.0f} %)")
                 lines.append(f"| {x:g} | " + " | ".join(cells) + " |")
-    lo = min(ok, key=lambda r: r["ISE_normalised"])
-    within = [r for r in ok if r["max_abs_u"] <= 1.1 * ref["max_abs_u"]]
-    lw = min(within, key=lambda r: r["ISE_normalised"])
-    pct = lambda r, k: 100 * (r[k] / ref[k] - 1)
     lines += ["", f"Lowest ISE_normalised of the {len(ok)} runs that ended ok: {pct(lo, 'ISE_normalised'):+.1f} %, with max "
               f"\\|u\\| {pct(lo, 'max_abs_u'):+.0f} %; of the {len(within)} with max \\|u\\| at most +10 % (the issue's "
               f"limit): {pct(lw, 'ISE_normalised'):+.1f} % (max \\|u\\| {pct(lw, 'max_abs_u'):+.0f} %, "

@@ -90,9 +90,8 @@ def _scenario(z, lower, upper_safe, box, params, ts, static: _Static):
 def max_u_hinge(x, limit: float):
     """The max |u| term under ``[objective] max_u_limit`` L: softplus(s (x - L)) / s with s = 20/L, x
     the scenario's smooth max |u| over its own value at the initial parameters (``Problem._norm``),
-    whatever ``normalise`` says. About 0 below 0.85 L,
-    slope 1 above L: a soft constraint "max |u| at most L times the initial gains'" instead of a
-    cost on every unit of max |u|."""
+    whatever ``normalise`` says. About 0 below 0.85 L, slope 1 above L: a soft constraint "max |u|
+    at most L times the initial gains'" instead of a cost on every unit of max |u|."""
     s = 20.0 / limit
     return jax.nn.softplus(s * (x - limit)) / s
 
@@ -172,7 +171,10 @@ class Problem:
 
     def args(self, which: str) -> tuple:
         """The arguments after z of the objective functions, for the ``which`` batch."""
-        return (self.lower, self.upper_safe, self.box, self.batches[which], self.ts, self.weights, self._norm(which), self.static)
+        return self._args(which, self._norm(which))
+
+    def _args(self, which: str, norm) -> tuple:
+        return (self.lower, self.upper_safe, self.box, self.batches[which], self.ts, self.weights, norm, self.static)
 
     def _norm(self, which: str):
         """The normalisers of the ``which`` batch: ``self.norm`` for every scenario, except that under
@@ -183,8 +185,7 @@ class Problem:
         if which not in self._max_u_reference:
             n_sims, i = self.n_sims, TERMS.index("max_u")
             z0 = jnp.asarray(self.setup.reparam.init_z())
-            plain = (self.lower, self.upper_safe, self.box, self.batches[which], self.ts, self.weights, jnp.ones(len(TERMS)), self.static)
-            aux = jax.tree_util.tree_map(np.asarray, _objective_jit(z0, *plain)[1])
+            aux = jax.tree_util.tree_map(np.asarray, _objective_jit(z0, *self._args(which, jnp.ones(len(TERMS))))[1])
             self.n_sims = n_sims   # a reference, not a step of the search
             ref = aux["scenario_terms"][:, i]
             # a scenario that fails at the initial parameters has no value of its own: the batch mean

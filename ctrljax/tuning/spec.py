@@ -274,7 +274,8 @@ def build_setup(source) -> TuneSetup:
     _number(objective["max_u_p"], "objective max_u_p", 2.0, example="max_u_p = 16")
     _number(objective["margin_target"], "objective margin_target", 0.0, 1.0, example="margin_target = 0.2", positive=True)
     _number(objective["failure_penalty"], "objective failure_penalty", 0.0, example="failure_penalty = 100", positive=True)
-    # max_u_limit > 0: the max_u term becomes a soft constraint at that multiple of its normaliser (objective.max_u_hinge)
+    # max_u_limit > 0: each scenario's max_u term becomes a soft constraint at that multiple of its own value at the
+    # initial parameters (objective.max_u_hinge, Problem._norm)
     _number(objective["max_u_limit"], "objective max_u_limit", 0.0, example="max_u_limit = 1.1 (0: off)")
     if not isinstance(objective["normalise"], bool):
         _err(f"objective normalise={objective['normalise']!r}: must be true or false")
