@@ -56,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .funnel import error_transform
-from .gain import gain_C_f_h
+from .gain import gain_C_f, gain_C_f_h
 from .observer import lyapunov_P
 
 __all__ = ["ControlTerms", "control_law", "c_hat_rate", "observer_nn_terms", "step_masks"]
@@ -120,9 +120,11 @@ def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTe
         s1, g, phi, F_phi_dot, F = e, jnp.ones_like(e), jnp.ones_like(e), jnp.zeros_like(e), jnp.zeros_like(e)
 
     s = jnp.where(exists, jnp.where(first, s1[:, None], x_hat - c_f), 0.0)   # s_1 (22); s_j = x_hat_j - c_j
-    # C_f at every step, C_h+ (21) with it in one evaluation; X_j reads C_h+ at steps j >= 2 only
-    Cf, Ch = gain_C_f_h(s, o, m_bar, kind, params["joint_width"])
-    Cf1, Cf_hi, Ch_hi = Cf[:, 0], Cf[:, 1:], Ch[:, 1:]
+    # C_f at every step; C_h+ only at steps j >= 2, where X_j needs it (columns 1: below)
+    width = params["joint_width"]
+    Cf1 = gain_C_f(s[:, 0], o, m_bar, kind, width)
+    Cf_hi, Ch_hi = gain_C_f_h(s[:, 1:], o, m_bar, kind, width)
+    Cf = jnp.concatenate([Cf1[:, None], Cf_hi], axis=1)
     S = _cumulative_rbf(x_hat, exists, params["rbf_centres"], params["rbf_width"])
     nn = jnp.einsum("mjp,mjp->mj", W, S)                                    # W_j^T S(x_hat_bar_j)
     # step 1, (29)

@@ -53,13 +53,6 @@ def _ramp(i, m_bar, w):
     return x, jnp.where(x <= w, x**2 / (2.0 * w), x - w / 2.0)
 
 
-def _printed_joint(i, o, m_bar):
-    """(C(i), C_d(i)) of (19),(20) at the printed joint, sharing |i| and the excess ln(o)(|i| - m_bar)."""
-    inside, excess = jnp.abs(i) <= m_bar, _outer_excess(i, o, m_bar)
-    C = jnp.where(inside, i, jnp.sign(i) * (jnp.log1p(excess) / jnp.log(o) + m_bar))
-    return C, jnp.where(inside, 1.0, 1.0 / (1.0 + excess))
-
-
 def gain_C(i, o, m_bar, kind: str = "nonlinear", width=None):
     """C(i), eq. (19); ``kind="smooth"``: the C^1-C_d joint of width ``width`` (module docstring)."""
     if kind == "linear":
@@ -71,7 +64,8 @@ def gain_C(i, o, m_bar, kind: str = "nonlinear", width=None):
         on_ramp = jnp.arctan(jnp.where(x <= w, x, w) * k) / k                  # int_0^min(x,w) ds / (1 + a s^2/(2w))
         beyond = jnp.log1p(a * (jnp.where(x > w, x, w) - w) / (1.0 + a * w / 2.0)) / a
         return jnp.where(jnp.abs(i) <= m_bar, i, jnp.sign(i) * (m_bar + on_ramp + beyond))   # beyond = 0 on the ramp
-    return _printed_joint(i, o, m_bar)[0]
+    outer = jnp.sign(i) * (jnp.log1p(_outer_excess(i, o, m_bar)) / jnp.log(o) + m_bar)
+    return jnp.where(jnp.abs(i) <= m_bar, i, outer)
 
 
 def gain_C_d(i, o, m_bar, kind: str = "nonlinear", width=None):
@@ -80,14 +74,11 @@ def gain_C_d(i, o, m_bar, kind: str = "nonlinear", width=None):
         return jnp.ones_like(i)
     if kind == "smooth":
         return 1.0 / (1.0 + jnp.log(o) * _ramp(i, m_bar, width)[1])
-    return _printed_joint(i, o, m_bar)[1]
+    return jnp.where(jnp.abs(i) <= m_bar, 1.0, 1.0 / (1.0 + _outer_excess(i, o, m_bar)))
 
 
 def gain_C_f(i, o, m_bar, kind: str = "nonlinear", width=None):
     """C_f(i) = C_d(i) i + C(i) (Property 2)."""
-    if kind == "nonlinear":
-        C, C_d = _printed_joint(i, o, m_bar)
-        return C_d * i + C
     return gain_C_d(i, o, m_bar, kind, width) * i + gain_C(i, o, m_bar, kind, width)
 
 
