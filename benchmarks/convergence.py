@@ -4,7 +4,9 @@ For each example at its defaults (20 s): the default run, and two references wit
 solver setting and, for the second, another formulation of the hysteresis:
 
 - ``ref-closed-form``: closed form (3) with the per-step memory point, Dopri8 at rtol 1e-10;
-- ``ref-rate``: the rate form (2) with exact dv/dt, Dopri8 at rtol 1e-10.
+- ``ref-rate``: the rate form (2) with exact dv/dt, Dopri8 at rtol 1e-10;
+
+both with the stall check off (``stall_ratio=0``, see REFERENCES).
 
 Errors on a 1 ms grid, per signal (y, e, v, u, x_hat): ``max_t |a - b| / max_t |b|`` over every
 output and step (the issue's criterion), and the same in RMS over time; per cost integral:
@@ -37,9 +39,12 @@ from ctrljax.io import atomic_write_text
 RESULTS = Path(__file__).resolve().parent / "results"
 SIGNALS = ("y", "e", "v", "u", "x_hat")
 COSTS = ("ISE", "IAE", "ISE_normalised", "control_energy")
+# stall_ratio=0: a reference must not be cut short by the stall check. Measured (benchmarks/burst.py):
+# the closed-form reference of ex2 stalls (by that check) inside the burst of chattering at t ~ 1.53 s
+# and would end there as solver_failed, where with the check off it gets through.
 REFERENCES = {
-    "ref-closed-form": ["hysteresis=closed-form", "solver=dopri8", "rtol=1e-10", "atol=1e-12"],
-    "ref-rate": ["hysteresis=rate", "solver=dopri8", "rtol=1e-10", "atol=1e-12"],
+    "ref-closed-form": ["hysteresis=closed-form", "solver=dopri8", "rtol=1e-10", "atol=1e-12", "stall_ratio=0"],
+    "ref-rate": ["hysteresis=rate", "solver=dopri8", "rtol=1e-10", "atol=1e-12", "stall_ratio=0"],
 }
 CANDIDATES = {
     "default": [],
@@ -65,16 +70,20 @@ def costs(res) -> np.ndarray:
     return np.array([[o[k] for k in COSTS] for o in res.metrics["outputs"]])
 
 
-def errors(a, b) -> dict:
-    """Relative differences of run ``a`` against reference ``b`` (see the module docstring)."""
+def errors(a, b, keep=None) -> dict:
+    """Relative differences of run ``a`` against reference ``b`` (see the module docstring).
+
+    ``keep``, a boolean mask over the save times, restricts the differences to those times; the
+    scales (max_t |b| and the RMS of b) stay the whole run's, and the cost integrals are the whole run's."""
+    keep = np.ones(len(b.t), bool) if keep is None else np.asarray(keep, bool)
     out = {}
     for k in SIGNALS:
         x, r = getattr(a, k), getattr(b, k)
         scale = np.nanmax(np.abs(r))
-        diff = np.abs(x - r).reshape(len(b.t), -1)
+        diff = np.abs(x - r).reshape(len(b.t), -1)[keep]
         out[f"{k}_max"] = float(np.nanmax(diff) / scale)
         out[f"{k}_rms"] = float(np.sqrt(np.nanmean(diff**2)) / np.sqrt(np.nanmean(r.reshape(len(b.t), -1) ** 2)))
-        out[f"{k}_argmax_t"] = float(b.t[int(np.nanargmax(np.nanmax(diff, axis=1)))])
+        out[f"{k}_argmax_t"] = float(b.t[keep][int(np.nanargmax(np.nanmax(diff, axis=1)))])
     out["cost_max"] = float(np.nanmax(np.abs(costs(a) / costs(b) - 1.0)))
     return out
 

@@ -9,6 +9,10 @@ integrates (parameters baked in as constants, as ``benchmarks.common.flat_vector
 - ``fusions``: kernels in the optimized HLO's entry computation (what XLA's CPU runtime launches);
 - ``flops`` and ``transcendentals``: XLA's cost analysis.
 
+On trees with the stage guard of ``ClosedLoop.flat_vector_field`` also ``stage_guard``: the same
+counts for ex1-feasible's closed form without the guard, with its input or output ``where`` alone,
+and with both.
+
 Works on this tree and on the tree before the vectorisation (commit be35277, where the state was a
 raveled PyTree): ``git worktree add /tmp/old be35277 && PYTHONPATH=/tmp/old python
 benchmarks/op_counts.py --label before`` run from this repository (as a script, so that ``ctrljax``
@@ -51,6 +55,32 @@ def flat_field(example: str, hysteresis: str):
     y0 = loop.initial_state(params)
     z0, unravel = ravel_pytree(y0)
     return (lambda t, z: ravel_pytree(loop.vector_field(t, unravel(z), params))[0]), z0
+
+
+def guard_variants(example: str = "ex1-feasible", hysteresis: str = "closed-form") -> dict:
+    """Counts of the flat field without the stage guard of ``ClosedLoop.flat_vector_field``, with
+    only its input ``where`` (a stage beyond STAGE_LIMIT replaced by y0), only its output ``where``
+    (nan derivative there), and with both (the field itself)."""
+    import jax.numpy as jnp
+
+    import ctrljax
+    from ctrljax.closed_loop import STAGE_LIMIT
+
+    cfg = ctrljax.load_config(example).with_overrides([], hysteresis=hysteresis)
+    loop = ctrljax.make_loop(cfg)
+    params = loop.prepare({k: jnp.asarray(v) for k, v in cfg.params.items()})
+    y0 = loop.initial_state(params)
+    layout = loop.layout(y0)
+    usable = lambda z: jnp.all(jnp.abs(z[: layout.span("cost").start]) < STAGE_LIMIT)
+    rates = lambda t, z: layout.pack(loop._rates(t, layout.unpack(z, y0), params))
+    fields = {
+        "none": rates,
+        "input": lambda t, z: rates(t, jnp.where(usable(z), z, layout.pack(y0))),
+        "output": lambda t, z: jnp.where(usable(z), rates(t, z), jnp.nan),
+        "both": lambda t, z: loop.flat_vector_field(t, z, (params, y0, layout)),
+    }
+    out = {name: {k: v for k, v in counts(f, layout.pack(y0)).items() if k != "most_common"} for name, f in fields.items()}
+    return {"workload": f"{example} / {hysteresis}", **out}
 
 
 def counts(f, z0) -> dict:
@@ -96,6 +126,11 @@ def main(argv=None) -> int:
             print(a.label, example, hysteresis, {k: v for k, v in rows[f"{example} / {hysteresis}"].items() if k != "most_common"}, flush=True)
     doc = json.loads(a.out.read_text()) if a.out.exists() else {"doc": __doc__}
     doc[a.label] = {"ctrljax_source": str(src), "commit": commit + ("+local changes" if dirty else ""), "rows": rows}
+    import ctrljax.closed_loop as cl
+
+    if hasattr(cl, "STAGE_LIMIT"):  # the trees since the stage guard
+        doc[a.label]["stage_guard"] = guard_variants()
+        print(a.label, "stage guard", doc[a.label]["stage_guard"], flush=True)
     from ctrljax.io import atomic_write_text
 
     a.out.parent.mkdir(parents=True, exist_ok=True)

@@ -69,6 +69,13 @@ def max_stable_step(R, eigenvalues, h_hi=1.0):
     return h_hi
 
 
+def field_jacobian(loop, params, y_template):
+    """jac(t, z): the Jacobian of the closed loop's vector field on the raveled State (all leaves,
+    ``ravel_pytree`` of a State like ``y_template``), jitted."""
+    _, unravel = ravel_pytree(y_template)
+    return jax.jit(lambda t, z: jax.jacfwd(lambda zz: ravel_pytree(loop.vector_field(t, unravel(zz), params))[0])(z))
+
+
 def run(example: str, dt: float, solver_names=("dopri8", "tsit5")) -> dict:
     res = ctrljax.simulate(example)  # the default run: its own step count
     cfg = ctrljax.load_config(example).with_overrides([], n_save=int(round(res.options.t1 / dt)) + 1)
@@ -77,8 +84,7 @@ def run(example: str, dt: float, solver_names=("dopri8", "tsit5")) -> dict:
     ts = jnp.linspace(0.0, cfg.options.t1, cfg.options.n_save)
     raw = ctrljax.solve_closed_loop(loop, params, ts)
     y_at = lambda i: jax.tree_util.tree_map(lambda a: a[i], raw.ys)
-    z0, unravel = ravel_pytree(y_at(0))
-    jac = jax.jit(lambda t, z: jax.jacfwd(lambda zz: ravel_pytree(loop.vector_field(t, unravel(zz), params))[0])(z))
+    jac = field_jacobian(loop, params, y_at(0))
     stab = {name: stability_function(type(make_solver(name)).tableau) for name in solver_names}
     rows = []
     for i in range(len(ts)):

@@ -5,6 +5,7 @@ README.md is replaced by the table NAME built from:
 
 - ``results``: benchmarks/results/results-table.json (``scripts/results_table.py``);
 - ``convergence``: benchmarks/results/convergence.json (``python -m benchmarks.convergence``);
+- ``burst``: benchmarks/results/ex2-burst.json (``python -m benchmarks.burst``);
 - ``smoothness``: benchmarks/results/smoothness-map.json (``python -m benchmarks.smoothness_map``);
 - ``stiffness``: benchmarks/results/stiffness-bound.json (``python -m benchmarks.stiffness_bound``);
 - ``robustness-unknown-hysteresis``, ``robustness-previous-default``, ``robustness-eps-half``:
@@ -24,7 +25,8 @@ README.md is replaced by the table NAME built from:
 - ``ise-sensitivity``, ``ise-sensitivity-line``: benchmarks/results/ise-sensitivity.json
   (``python -m benchmarks.ise_sensitivity``);
 - ``tuning-verdict-ex1-5s``, ``tuning-verdict-ex2-5s``: the verdicts of tuning-budgets-ex1-5s.json and
-  tuning-budgets-ex2-5s.json, one line each;
+  tuning-budgets-ex2-5s.json, one line each; ``tuning-verdict-ex2-5s-starts``: the exploring starts of
+  tuning-budgets-ex2-5s-starts.json against the CMA-ES seeds of tuning-budgets-ex2-5s.json;
 - ``tune-ex1-5s``, ``tune-ex1-5s-ise``: benchmarks/results/tune-ex1-5s/metrics.json and
   tune-ex1-5s-ise/metrics.json (``ctrljax tune sweeps/tune_ex1_5s.toml``, ``..._ise.toml``).
 
@@ -94,6 +96,73 @@ def convergence_table(doc) -> str:
             cells = (" | ".join(f"{e[k + '_max']:.1e} ({e[k + '_rms']:.1e})" for k in sig) + f" | {e['cost_max']:.1e}") if e \
                 else " | ".join(["–"] * 6)
             lines.append(f"| {ex} | {name} | {r['num_steps']:,} | {cells} |")
+    return "\n".join(lines)
+
+
+def _windows(windows) -> str:
+    """'all in [a, b] s' or 'in n intervals: [a, b], [c, d] s'."""
+    spans = ", ".join(f"[{lo:.3f}, {hi:.3f}]" for lo, hi in windows)
+    return f"all in {spans} s" if len(windows) == 1 else f"in {len(windows)} intervals: {spans} s"
+
+
+def burst_table(doc) -> str:
+    """``benchmarks/burst.py``: where the convergence study's references disagree, the errors outside
+    that window, the least damped mode before it, the c_hat floor probe and the stall check."""
+    sig = ("y", "e", "v", "u", "x_hat")
+    (lo, hi), m = doc["window"], doc["burst_output"]
+    d = doc["runs"]["default"]
+    lines = [f"{doc['example']} over {doc['horizon_s']:g} s on a {doc['save_dt_s'] * 1e3:g} ms grid (`python -m benchmarks.burst`, "
+             f"{doc['wall_s'] / 60:.0f} min here): the two references' v differ by more than {doc['threshold']:g} of max_t \\|v\\| at "
+             f"{doc['unsettled_save_times']} save times, " + _windows(doc["windows"]) + f" (widened by {doc['pad_s'] * 1e3:g} ms), "
+             f"the first on output {m}: a burst of chattering (the default run's TV/s of v in it {_pair(d['tv_rate_window'])}, against "
+             f"{_pair(d['tv_rate_outside'])} from the last window's end to {doc['horizon_s']:g} s). Errors as in the convergence table, "
+             "over the whole run / outside the windows (costs: whole run):", "",
+             "| pair | " + " | ".join(sig) + " | costs |", "|---|" + "---|" * (len(sig) + 1)]
+    for pair, e in doc["errors"].items():
+        lines.append(f"| {pair} | " + " | ".join(f"{e['whole'][k]:.1e} / {e['outside'][k]:.1e}" for k in sig)
+                     + f" | {e['whole']['costs']:.1e} |")
+    loud = [r for r in doc["tv_rate_per_second"] if max(r["default"]) > 50]
+    if loud:
+        parts = []
+        for r in loud:
+            k = max(range(len(r["default"])), key=r["default"].__getitem__)
+            parts.append(f"{r['t']:g}–{r['t'] + 1:g} s: {max(r['default']):.0f} (output {k + 1}, ĉ {r['c_hat'][0][k]:.3g} → {r['c_hat'][1][k]:.3g})")
+        lines += ["", f"The default run's TV/s of v, per second instead of over [5, 20] s, is above issue 10's 50 in {len(loud)} of "
+                  f"{len(doc['tv_rate_per_second'])} seconds: " + "; ".join(parts) + ". It differs from the closed-form reference "
+                  f"by more than {doc['threshold']:g} (v) " + _windows(doc["default_windows"]) + "."]
+    modes = [r for r in doc["modes"] if "zeta" in r]
+    before = [r for r in modes if r["t"] < lo]
+    after = [r for r in doc["modes"] if r["t"] > hi]
+    lines += ["", f"Along the default run (Jacobian every {1e3 * (doc['modes'][1]['t'] - doc['modes'][0]['t']):.0f} ms from "
+              f"{doc['modes'][0]['t']:.2f} s): the least damped oscillatory mode has damping ratio ζ = {before[0]['zeta']:.3f} at "
+              f"{before[0]['t']:.2f} s and {min(r['zeta'] for r in before):.3f} just before the first window "
+              f"(λ = {before[-1]['eig'][0]:,.0f} ± {before[-1]['eig'][1]:,.0f}i 1/s, {100 * max(before[-1]['share']):.0f} % of its eigenvector in subsystem "
+              f"{before[-1]['subsystem']}); the largest real part of any eigenvalue before it is "
+              f"{max(r['max_real'] for r in doc['modes'] if r['t'] < lo):.3g} 1/s"
+              + (" (no growing mode)" if max(r['max_real'] for r in doc['modes'] if r['t'] < lo) <= 0 else "")
+              + f". ĉ of output {m} goes "
+              f"{before[-1]['c_hat'][m - 1]:.3g} → {after[-1]['c_hat'][m - 1]:.3g} across it (the chatter term)."]
+    for name, v in doc.get("variants", {}).items():
+        loud_v = [f"{i}–{i + 1} s" for i, x in enumerate(v["max_tv_rate_per_second"]) if x > 50]
+        dv = v["default_vs_ref_rate"]
+        lines += ["", f"`--set {name}` over {doc['horizon_s']:g} s: {v['num_steps'][0]:,} steps (its rate-form reference "
+                  f"{v['num_steps'][1]:,}), TV/s of v above 50 in {len(loud_v)} seconds ({', '.join(loud_v) or 'none'}), differs from its reference by v {dv['v']:.1e}, "
+                  f"u {dv['u']:.1e}, x̂ {dv['x_hat']:.1e}, y {dv['y']:.1e} (" + (_windows(v["windows_vs_ref_rate"]) if v["windows_vs_ref_rate"]
+                  else "nowhere beyond the threshold") + f" for v); ISE_normalised {_pair(v['ISE_normalised'])} against the default's "
+                  f"{_pair(v['ISE_normalised_default'])}."]
+    pr = doc["probe"]
+    held, base = pr["c_hat_min = c_hat0"], pr["default c_hat_min"]
+    win = held["windows_vs_ref_rate"]
+    lines += ["", f"With ĉ held at or above ĉ(0) (`--set c_hat_min={pr['c_hat_min']:g}`, {pr['t1_s']:g} s; min ĉ "
+              f"{_pair(held['min_c_hat'])} against {_pair(base['min_c_hat'])} at the default floor): the default run and the rate-form "
+              f"reference differ by v {held['default_vs_ref_rate']['v']:.1e}, u {held['default_vs_ref_rate']['u']:.1e} "
+              f"(at the default floor {base['default_vs_ref_rate']['v']:.1e}, {base['default_vs_ref_rate']['u']:.1e}), "
+              + (f"beyond 1e-3 " + _windows(win) if win else "nowhere beyond 1e-3")
+              + f"; TV/s of v from 1 s: {_pair(held['tv_rate'])} (default floor {_pair(base['tv_rate'])})."]
+    sc = doc["stall_check"]
+    lines += ["", f"The closed-form reference with the stall check on (stall_ratio {sc['stall_ratio']:g}, {sc['t1_s']:g} s): "
+              + ("ok" if sc["status"] == "ok" else f"{sc['status']} at t = {sc['status_time']:.4g} s after {sc['num_steps']:,} steps")
+              + "; the references run with it off (`stall_ratio=0`)."]
     return "\n".join(lines)
 
 
@@ -228,6 +297,11 @@ def op_counts_table(doc) -> str:
         cell = lambda q, digits=4: f"{_g(b[q], digits)} → {_g(a[q], digits)} ({b[q] / a[q]:.2g}x)"
         lines.append(f"| {k} | {cell('stablehlo_ops')} | {cell('arithmetic_ops')} | {cell('fusions')} | "
                      f"{_g(b['flops'], 4)} → {_g(a['flops'], 4)} | {b['state_size']} → {a['state_size']} |")
+    g = after.get("stage_guard")
+    if g:
+        label = {"none": "without it", "input": "its input `where` alone", "output": "its output `where` alone", "both": "both (the field)"}
+        lines += ["", f"The stage guard of `ClosedLoop.flat_vector_field`, {g['workload']} (ops / kernels / FLOPs): "
+                  + "; ".join(f"{label[k]} {g[k]['stablehlo_ops']} / {g[k]['fusions']} / {_g(g[k]['flops'], 4)}" for k in label) + "."]
     return "\n".join(lines)
 
 
@@ -443,6 +517,26 @@ def tuning_verdict_line(doc) -> str:
     return " ".join(out)
 
 
+def starts_verdict_line(doc, cma_doc) -> str:
+    """The exploring starts (a file run with ``--budget 0``) at their budget, seed by seed, against
+    CMA-ES at its budget in ``cma_doc`` (same config and horizon): same seed and the CMA-ES median."""
+    if (Path(doc["config"]).name, doc["t1"]) != (Path(cma_doc["config"]).name, cma_doc["t1"]):
+        raise ValueError(f"the starts file ({doc['config']}, {doc['t1']} s) and the CMA-ES file ({cma_doc['config']}, "
+                         f"{cma_doc['t1']} s) are not the same comparison")
+    cma = next(v["cma_at_budget"] for v in cma_doc["summary"]["target"].values() if v["cma_at_budget"])
+    cma_median = cma_doc["summary"]["table"]["cma-es"][str(cma_doc["budget"])]["median"]
+    out = []
+    for m, v in doc["summary"]["target"].items():
+        per = v["per_seed"]
+        same = [s for s, x in per.items() if s in cma and x <= cma[s]]
+        below = [s for s, x in per.items() if x <= cma_median]
+        out.append(f"{m} at ≤ {doc['gradient_budget']} simulations, seeds {', '.join(per)}: "
+                   + " / ".join(f"{x:.4f}" for x in per.values())
+                   + f"; at or below CMA-ES at {cma_doc['budget']} of the same seed on {len(same)} of {len(per)}, "
+                   f"below the CMA-ES median {cma_median:.4f} on {len(below)} of {len(per)}")
+    return f"`{Path(doc['config']).name}` ({doc['t1']:g} s), exploring starts: " + "; ".join(out) + "."
+
+
 def _ise_extremes(doc):
     """The ISE scan's runs that ended ok, those within +10 % max |u| of the paper's gains, the lowest
     ISE of each, and the change in % against the paper's gains (``pct(run, key)``)."""
@@ -508,6 +602,8 @@ BUILDERS = {
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
     "tuning-verdict-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_verdict_line),
     "tuning-verdict-ex2-5s": ("tuning-budgets-ex2-5s.json", tuning_verdict_line),
+    "tuning-verdict-ex2-5s-starts": ("tuning-budgets-ex2-5s-starts.json",
+                                     lambda d: starts_verdict_line(d, json.loads((RESULTS / "tuning-budgets-ex2-5s.json").read_text()))),
     "ci-timing": ("ci-timing.json", ci_timing_line),
     "dask-scale": ("dask-scale.json", dask_scale_table),
     "results-default": ("results-table.json", lambda d: results_table(d, "default")),
@@ -515,6 +611,7 @@ BUILDERS = {
     "results-errata": ("results-table.json", lambda d: results_table(d, "errata")),
     "results-tuning": ("results-table.json", lambda d: results_table(d, "tuning")),
     "convergence": ("convergence.json", convergence_table),
+    "burst": ("ex2-burst.json", burst_table),
     "peak-u": ("convergence.json", peak_u_line),
     "smoothness": ("smoothness-map.json", smoothness_table),
     "stiffness": ("stiffness-bound.json", stiffness_table),

@@ -153,3 +153,32 @@ def test_tuning_budgets_combine_pools_seeds_run_in_separate_processes(tmp_path):
     _budget_result(c, [cma[2]], [2], t1=20.0)
     with pytest.raises(SystemExit, match="has t1=20.0"):
         tb.main(argv + ["--combine", str(a), str(c)])
+
+
+def test_burst_windows_and_the_masked_convergence_error():
+    """benchmarks/burst.py's unsettled windows (joined within 2 pad, widened by pad) and
+    convergence.errors restricted to the times outside them, on synthetic runs (no solves)."""
+    from types import SimpleNamespace
+
+    from benchmarks.burst import outside, unsettled_windows
+    from benchmarks.convergence import SIGNALS, errors
+
+    t = np.round(np.arange(0.0, 1.0001, 0.001), 6)
+    v_ref = np.stack([np.sin(t), 2.0 * np.cos(t)], axis=1)         # max |v| = 2
+    bump = np.zeros_like(v_ref)
+    bump[(t >= 0.300) & (t <= 0.302), 1] = 0.1                     # 5e-2 of max |v|: beyond 1e-3
+    bump[(t >= 0.310) & (t <= 0.311), 1] = -0.1                    # 8 ms later: joined at pad 5 ms
+    bump[t == 0.700, 0] = 0.01                                     # a second window
+    bump[t == 0.500, 0] = 1e-3                                     # 5e-4 of max |v|: not beyond
+    run = lambda v: SimpleNamespace(t=t, **{k: v for k in SIGNALS}, metrics={"outputs": [{"ISE": 1.0, "IAE": 1.0,
+                                    "ISE_normalised": 1.0, "control_energy": 1.0}] * 2})
+    a, b = run(v_ref + bump), run(v_ref)
+    windows, n_bad = unsettled_windows(a, b, pad=0.005)
+    assert n_bad == 6
+    np.testing.assert_allclose(windows, [[0.295, 0.316], [0.695, 0.705]], atol=1e-12)
+    keep = outside(t, windows)
+    assert not keep[(t >= 0.295) & (t <= 0.316)].any() and keep[t == 0.5].all()
+    whole, out = errors(a, b), errors(a, b, keep=keep)
+    assert whole["v_max"] == pytest.approx(0.1 / 2.0) and whole["v_argmax_t"] == pytest.approx(0.300)
+    assert out["v_max"] == pytest.approx(1e-3 / 2.0) and out["v_argmax_t"] == pytest.approx(0.5)
+    assert out["cost_max"] == 0.0
