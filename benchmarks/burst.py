@@ -54,7 +54,7 @@ from .stiffness_bound import field_jacobian
 
 RESULTS = Path(__file__).resolve().parent / "results"
 THRESHOLD = 1e-3  # the convergence criterion's relative threshold (issue 10, item 3)
-VARIANTS = (["eps_e=0.01"],)  # run with the default's tolerances and with the rate-form reference's
+VARIANTS = (["eps_e=0.01"], ["c_hat_law=funnel-floor"])  # run with the default's tolerances and with the rate-form reference's
 OSCILLATORY = 100.0  # |Im lambda| above which a mode counts as an oscillation, 1/s (the reference is ~1 rad/s)
 
 

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _float64  # noqa: F401  (ctrljax computes in float64; README, "Float64")
-from .controller import ControlTerms, control_law, c_hat_rate, observer_nn_terms, step_masks
+from .controller import ENERGY_LAWS, ControlTerms, control_law, c_hat_floor_rate, c_hat_rate, observer_nn_terms, step_masks
 from .funnel import funnel_bounds, performance_mu
 from .hysteresis import backlash_from_memory, backlash_rate
 from .observer import observer_rhs
@@ -66,8 +66,9 @@ class State(eqx.Module):
     xi: jax.Array        # swapping filter of v (c_hat "swapping" law), (N, n_max)
     zeta: jax.Array      # swapping filter of c_hat v, (N, n_max)
     d_hat: jax.Array     # offset estimate of the least-squares c_hat law, (N,)
-    v_lp: jax.Array      # low-passed v of the "hf-energy" and "funnel-balance" c_hat laws, (N,): v - v_lp is v's high-frequency part
-    hf_energy: jax.Array # normalised high-frequency energy of v, in [0, 1), (N,) ("hf-energy", "funnel-balance" laws)
+    v_lp: jax.Array      # low-passed v of the energy-reading c_hat laws (controller.ENERGY_LAWS), (N,): v - v_lp is v's high-frequency part
+    hf_energy: jax.Array # normalised high-frequency energy of v, in [0, 1), (N,) (controller.ENERGY_LAWS)
+    c_hat_floor: jax.Array  # the c_hat at which the loop last stopped chattering, (N,) ("funnel-floor" law)
     c_hat_P: jax.Array   # covariance of the least-squares law for (c_hat, d_hat), (N, 2, 2)
     u: jax.Array         # hysteresis outputs u_m, (N,): the ODE state of (2) ("rate"), or u at the
                          # memory point ("closed-form"; the saved trajectories carry u(t) itself)
@@ -130,7 +131,8 @@ class ClosedLoop(eqx.Module):
         names += [] if law == "fixed" else ["c_hat"]
         names += ["xi", "zeta"] if law in ("swapping", "least-squares") else []
         names += ["d_hat", "c_hat_P"] if law == "least-squares" else []
-        names += ["v_lp", "hf_energy"] if law in ("hf-energy", "funnel-balance") else []
+        names += ["v_lp", "hf_energy"] if law in ENERGY_LAWS else []
+        names += ["c_hat_floor"] if law == "funnel-floor" else []
         # u: the ODE state of (2), or (closed form) the memory point that MemoryRefresh moves with v_mem
         names += ["u"] if rate else ["u", "v_mem"]
         return tuple(names + ["cost"])
@@ -165,6 +167,7 @@ class ClosedLoop(eqx.Module):
             d_hat=jnp.zeros((N,)),
             v_lp=jnp.zeros((N,)),
             hf_energy=jnp.zeros((N,)),
+            c_hat_floor=jnp.zeros((N,)),
             c_hat_P=jnp.stack([params["gamma_c"], params["gamma_d"]], -1)[:, :, None] * jnp.eye(2),
             u=params["u0"],
             v_mem=jnp.zeros((N,)),
@@ -269,7 +272,7 @@ class ClosedLoop(eqx.Module):
         zeros = jnp.zeros_like
         # hf-energy and funnel-balance laws: v_lp low-passes v at omega_c; hf_energy averages
         # q = v_hf^2/(1 + v_hf^2), v_hf = v - v_lp, at the same rate (both held constant under the other laws)
-        if law in ("hf-energy", "funnel-balance"):
+        if law in ENERGY_LAWS:
             v_hf2 = (terms.v - y.v_lp) ** 2
             dv_lp = params["omega_c"] * (terms.v - y.v_lp)
             d_energy = params["omega_c"] * (v_hf2 / (1.0 + v_hf2) - y.hf_energy)
@@ -295,6 +298,7 @@ class ClosedLoop(eqx.Module):
             d_hat=dd_hat,
             v_lp=dv_lp,
             hf_energy=d_energy,
+            c_hat_floor=c_hat_floor_rate(y, params, self.options),
             c_hat_P=dP,
             u=zeros(y.u),
             v_mem=zeros(y.v_mem),

@@ -43,6 +43,13 @@ c_hat laws (E4):
                  the funnel and falls while it uses more, at most at the relative rate gamma_e, and the
                  term is gated off while v chatters; in equilibrium |F| sits around eps_e. Same filters
                  as hf-energy (docs/c_hat.md section 3).
+  funnel-floor:  funnel-balance with a floor that remembers where the loop chattered: dc_f/dt =
+                 gamma_f max(E - kappa_c, 0) max(c_hat - c_f, 0), c_f(0) = 0, and c_hat projected to
+                 [max(c_hat_min, c_f), c_hat_max]. While v chatters c_f follows c_hat up; with s the
+                 integral of gamma_c max(E - kappa_c, 0) (c_hat grows as e^s) and k = gamma_f/gamma_c,
+                 c_f/c_hat -> k/(k + 1), so it ends near the c_hat that stopped the chatter;
+                 the funnel term cannot lower c_hat below it afterwards, which stops the hunting of the
+                 chattering onset that funnel-balance does (README "Convergence", benchmarks/burst.py).
   fixed:         dc_hat/dt = 0
 v always divides by max(c_hat, c_hat_min).
 """
@@ -59,7 +66,11 @@ from .funnel import error_transform
 from .gain import gain_C_f, gain_C_f_h
 from .observer import lyapunov_P
 
-__all__ = ["ControlTerms", "control_law", "c_hat_rate", "observer_nn_terms", "step_masks"]
+__all__ = ["ControlTerms", "control_law", "c_hat_rate", "c_hat_floor_rate", "observer_nn_terms", "step_masks",
+           "ENERGY_LAWS"]
+
+#: the c_hat laws that read v's high-frequency energy (the filters v_lp and hf_energy)
+ENERGY_LAWS = ("hf-energy", "funnel-balance", "funnel-floor")
 
 
 class ControlTerms(NamedTuple):
@@ -172,6 +183,14 @@ def observer_nn_terms(y, params, orders):
     return jnp.where(exists, y.W @ S, 0.0)
 
 
+def c_hat_floor_rate(y, params, options):
+    """dc_f/dt of the funnel-floor law's floor (module docstring); zero under the other laws."""
+    if options.c_hat_law != "funnel-floor":
+        return jnp.zeros_like(y.c_hat_floor)
+    chatter = jnp.maximum(y.hf_energy - params["kappa_c"], 0.0)
+    return params["gamma_f"] * chatter * jnp.maximum(y.c_hat - y.c_hat_floor, 0.0)
+
+
 def c_hat_rate(y, params, terms: ControlTerms, orders, options, funnel_use=None):
     """(d c_hat/dt, d d_hat/dt, d P/dt) under the chosen law (E4); d_hat and the covariance P belong
     to the least-squares law and stay constant under the others (docs/c_hat.md). ``funnel_use`` is
@@ -188,14 +207,16 @@ def c_hat_rate(y, params, terms: ControlTerms, orders, options, funnel_use=None)
         )
         raw = -params["eps"] * params["q"] * c_hat * P_norm2 * v**2 - params["a_c"] * c_hat
         return jnp.where((c_hat <= lo) & (raw < 0), 0.0, raw), zero, no_P
-    if options.c_hat_law in ("hf-energy", "funnel-balance"):
+    if options.c_hat_law in ENERGY_LAWS:
         # c_hat grows while v's normalised high-frequency energy exceeds kappa_c ...
         rel = params["gamma_c"] * jnp.maximum(y.hf_energy - params["kappa_c"], 0.0)
-        if options.c_hat_law == "funnel-balance":  # ... and, while v is smooth, balances F around eps_e
+        if options.c_hat_law != "hf-energy":  # ... and, while v is smooth, balances F around eps_e
             eps2, F2 = params["eps_e"] ** 2, funnel_use**2
             smooth = jnp.maximum(1.0 - y.hf_energy / params["kappa_c"], 0.0)
             rel = rel + params["gamma_e"] * smooth * (eps2 - F2) / (eps2 + F2)
         raw = c_hat * rel
+        if options.c_hat_law == "funnel-floor":  # the floor remembers where the loop chattered
+            lo = jnp.maximum(lo, y.c_hat_floor)
         blocked = ((c_hat <= lo) & (raw < 0)) | ((c_hat >= hi) & (raw > 0))
         return jnp.where(blocked, 0.0, raw), zero, no_P
     x_tilde_1 = y.x[:, 0] - y.x_hat[:, 0]

@@ -77,6 +77,7 @@ CONTROLLER_PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("omega_c", "subsystem", "corner (rad/s) above which v's energy drives the hf-energy / funnel-balance c_hat laws", "positive", "c_hat"),
     ParamSpec("kappa_c", "subsystem", "dead zone of the hf-energy / funnel-balance c_hat laws (normalised energy of v above omega_c, in [0, 1))", "positive", "c_hat"),
     ParamSpec("gamma_e", "subsystem", "largest relative rate (1/s) of the funnel-use term of the funnel-balance c_hat law", "positive", "c_hat"),
+    ParamSpec("gamma_f", "subsystem", "rate (1/s per unit of excess energy) at which the funnel-floor law's floor follows c_hat while v chatters", "positive", "c_hat"),
     ParamSpec("eps_e", "subsystem", "target funnel use |e|/mu of the funnel-balance c_hat law, in (0, 1)", "positive", "c_hat"),
     ParamSpec("sigma_c", "subsystem", "leakage of the swapping / output-error laws towards c_hat0", "nonnegative", "c_hat"),
     # hysteresis (2)
@@ -94,7 +95,7 @@ CONTROLLER_PARAM_SPECS: tuple[ParamSpec, ...] = (
 )
 
 CONTROLLERS = ("paper", "lf-ppc", "lf-dsc")
-C_HAT_LAWS = ("fixed", "funnel-balance", "hf-energy", "least-squares", "swapping", "output-error", "printed")
+C_HAT_LAWS = ("fixed", "funnel-balance", "funnel-floor", "hf-energy", "least-squares", "swapping", "output-error", "printed")
 READINGS = ("consistent", "printed")
 HYSTERESIS_FORMS = ("closed-form", "rate")
 GAIN_JOINTS = ("printed", "smooth")

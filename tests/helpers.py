@@ -58,6 +58,7 @@ gamma_d = 1.0
 omega_c = 50.0
 kappa_c = 0.3
 gamma_e = 1.0
+gamma_f = 10.0
 eps_e = 0.005
 sigma_c = 0.0
 [hysteresis]

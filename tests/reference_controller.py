@@ -18,7 +18,7 @@ import jax.numpy as jnp
 
 from ctrljax.basis import rbf_basis
 # the library's result type, and its c_hat laws (not vectorised, checked by tests/test_c_hat_laws.py)
-from ctrljax.controller import ControlTerms, c_hat_rate
+from ctrljax.controller import ENERGY_LAWS, ControlTerms, c_hat_floor_rate, c_hat_rate
 from ctrljax.funnel import error_transform, performance_mu
 from ctrljax.gain import gain_C_f, gain_C_h_plus
 from ctrljax.hysteresis import backlash_from_memory, backlash_rate
@@ -157,7 +157,7 @@ def reference_vector_field(loop, t, y, params):
                       for m, n in enumerate(orders)])
         mu, _ = performance_mu(t, params["mu0"], params["mu_inf"], params["a"])
         dc_hat, dd_hat, dP = c_hat_rate(yy, params, terms, orders, options, funnel_use=terms.e / mu)
-        if options.c_hat_law in ("hf-energy", "funnel-balance"):
+        if options.c_hat_law in ENERGY_LAWS:
             v_hf2 = (terms.v - yy.v_lp) ** 2
             dv_lp = params["omega_c"] * (terms.v - yy.v_lp)
             d_energy = params["omega_c"] * (v_hf2 / (1.0 + v_hf2) - yy.hf_energy)
@@ -170,7 +170,8 @@ def reference_vector_field(loop, t, y, params):
         e = terms.e
         dcost = jnp.stack([e**2, jnp.abs(e), (e / mu) ** 2, terms.v**2], axis=1)
         return type(yy)(x=pad(dxs), z=dz, x_hat=dx_hat, W=terms.W_dot, c_filter=terms.c_filter_dot, c_hat=dc_hat,
-                        xi=dxi, zeta=dzeta, d_hat=dd_hat, v_lp=dv_lp, hf_energy=d_energy, c_hat_P=dP,
+                        xi=dxi, zeta=dzeta, d_hat=dd_hat, v_lp=dv_lp, hf_energy=d_energy,
+                        c_hat_floor=c_hat_floor_rate(yy, params, options), c_hat_P=dP,
                         u=jnp.zeros_like(yy.u), v_mem=jnp.zeros_like(yy.v_mem), cost=dcost)
 
     if options.hysteresis == "rate":

@@ -46,7 +46,8 @@ def _run(law, d, gamma_c, gamma_d, t1=20.0):
     def state(x_tilde, xi, zeta, c_hat, d_hat, P):
         return State(x=x_tilde[None], z=jnp.zeros((0,)), x_hat=zeros, W=jnp.zeros((1, 2, 1)), c_filter=zeros,
                      c_hat=c_hat, xi=xi[None], zeta=zeta[None], d_hat=d_hat, c_hat_P=P, v_lp=jnp.zeros((1,)),
-                     hf_energy=jnp.zeros((1,)), u=jnp.zeros((1,)), v_mem=jnp.zeros((1,)), cost=jnp.zeros((1, 4)))
+                     hf_energy=jnp.zeros((1,)), c_hat_floor=jnp.zeros((1,)), u=jnp.zeros((1,)), v_mem=jnp.zeros((1,)),
+                     cost=jnp.zeros((1, 4)))
 
     def field(t, y, _):
         x_tilde, xi, zeta, c_hat, d_hat, P, integral = y
@@ -113,7 +114,8 @@ def test_hf_energy_law_invariants():
     zeros = jnp.zeros(n)
     y = State(x=jnp.zeros((n, 1)), z=jnp.zeros((0,)), x_hat=jnp.zeros((n, 1)), W=jnp.zeros((n, 1, 1)),
               c_filter=jnp.zeros((n, 1)), c_hat=c_hat, xi=jnp.zeros((n, 1)), zeta=jnp.zeros((n, 1)), d_hat=zeros,
-              c_hat_P=jnp.zeros((n, 2, 2)), v_lp=zeros, hf_energy=E, u=zeros, v_mem=zeros, cost=jnp.zeros((n, 4)))
+              c_hat_P=jnp.zeros((n, 2, 2)), v_lp=zeros, hf_energy=E, c_hat_floor=zeros, u=zeros, v_mem=zeros,
+              cost=jnp.zeros((n, 4)))
     terms = ControlTerms(v=jnp.asarray(rng.normal(0, 10, n)), e=None, F=None, s=None, alpha=None, c_filter_dot=None,
                          W_dot=None, bracket=None)
     rate = np.asarray(c_hat_rate(y, params, terms, (1,) * n, Options(c_hat_law="hf-energy"))[0])
@@ -141,8 +143,8 @@ def test_funnel_balance_law_invariants():
     zeros = jnp.zeros(n)
     y = State(x=jnp.zeros((n, 1)), z=jnp.zeros((0,)), x_hat=jnp.zeros((n, 1)), W=jnp.zeros((n, 1, 1)),
               c_filter=jnp.zeros((n, 1)), c_hat=jnp.asarray(c_hat), xi=jnp.zeros((n, 1)), zeta=jnp.zeros((n, 1)),
-              d_hat=zeros, c_hat_P=jnp.zeros((n, 2, 2)), v_lp=zeros, hf_energy=jnp.asarray(E), u=zeros, v_mem=zeros,
-              cost=jnp.zeros((n, 4)))
+              d_hat=zeros, c_hat_P=jnp.zeros((n, 2, 2)), v_lp=zeros, hf_energy=jnp.asarray(E), c_hat_floor=zeros,
+              u=zeros, v_mem=zeros, cost=jnp.zeros((n, 4)))
     terms = ControlTerms(v=zeros, e=None, F=None, s=None, alpha=None, c_filter_dot=None, W_dot=None, bracket=None)
     rate = np.asarray(c_hat_rate(y, params, terms, (1,) * n, Options(c_hat_law="funnel-balance"),
                                  funnel_use=jnp.asarray(F))[0])
@@ -157,3 +159,41 @@ def test_funnel_balance_law_invariants():
     rel = rate / c_hat
     assert np.all(rel >= -gamma_e * (1 + 1e-15)) and np.all(rel <= (gamma_c * (1 - kappa) + gamma_e) * (1 + 1e-15))
     assert np.all(rate[c_hat >= hi] <= 0) and np.all(rate[c_hat <= lo] >= 0)
+
+
+def test_funnel_floor_law_invariants():
+    """The funnel-floor law: the floor c_f rises only while v chatters (E > kappa_c) and only towards
+    c_hat, at gamma_f (E - kappa_c) (c_hat - c_f); c_hat's rate is the funnel-balance rate except that
+    it does not fall at or below max(c_hat_min, c_f); with c_f = 0 the two laws are the same."""
+    from ctrljax.controller import c_hat_floor_rate
+
+    rng = np.random.default_rng(3)
+    n = 4000
+    gamma_c, gamma_f, kappa, gamma_e, eps, lo, hi = 300.0, 3000.0, 0.3, 1.0, 0.005, 0.01, 20.0
+    params = dict(gamma_c=gamma_c * jnp.ones(n), gamma_f=gamma_f * jnp.ones(n), kappa_c=kappa * jnp.ones(n),
+                  gamma_e=gamma_e * jnp.ones(n), eps_e=eps * jnp.ones(n), c_hat_min=lo * jnp.ones(n),
+                  c_hat_max=hi * jnp.ones(n))
+    E = np.where(rng.random(n) < 0.5, 0.0, rng.uniform(0.0, 1.0, n))
+    F = eps * 10.0 ** rng.uniform(-2, 2, n) * rng.choice([-1.0, 1.0], n)
+    c_hat = rng.uniform(lo, hi, n)
+    floor = np.where(rng.random(n) < 0.3, 0.0, c_hat * rng.uniform(0.5, 1.5, n))
+    zeros = jnp.zeros(n)
+    state = lambda f: State(x=jnp.zeros((n, 1)), z=jnp.zeros((0,)), x_hat=jnp.zeros((n, 1)), W=jnp.zeros((n, 1, 1)),
+                            c_filter=jnp.zeros((n, 1)), c_hat=jnp.asarray(c_hat), xi=jnp.zeros((n, 1)),
+                            zeta=jnp.zeros((n, 1)), d_hat=zeros, c_hat_P=jnp.zeros((n, 2, 2)), v_lp=zeros,
+                            hf_energy=jnp.asarray(E), c_hat_floor=jnp.asarray(f), u=zeros, v_mem=zeros,
+                            cost=jnp.zeros((n, 4)))
+    terms = ControlTerms(v=zeros, e=None, F=None, s=None, alpha=None, c_filter_dot=None, W_dot=None, bracket=None)
+    law = lambda name, f: np.asarray(c_hat_rate(state(f), params, terms, (1,) * n, Options(c_hat_law=name),
+                                                funnel_use=jnp.asarray(F))[0])
+    floor_rate = np.asarray(c_hat_floor_rate(state(floor), params, Options(c_hat_law="funnel-floor")))
+    np.testing.assert_allclose(floor_rate, gamma_f * np.maximum(E - kappa, 0) * np.maximum(c_hat - floor, 0), rtol=1e-14)
+    assert np.all(floor_rate[E <= kappa] == 0) and np.all(floor_rate[c_hat <= floor] == 0)
+    assert np.all(floor_rate[(E > kappa) & (c_hat > floor)] > 0)
+    np.testing.assert_array_equal(c_hat_floor_rate(state(floor), params, Options(c_hat_law="funnel-balance")), 0.0)
+    with_floor, balance = law("funnel-floor", floor), law("funnel-balance", floor)
+    np.testing.assert_array_equal(law("funnel-floor", np.zeros(n)), law("funnel-balance", np.zeros(n)))
+    below = c_hat <= np.maximum(lo, floor)
+    assert np.all(with_floor[below] >= 0)
+    np.testing.assert_array_equal(with_floor[~below], balance[~below])
+    np.testing.assert_array_equal(with_floor[below], np.maximum(balance[below], 0.0))

@@ -88,7 +88,7 @@ def test_vector_field_equals_per_step_formulation(example, hysteresis, controlle
 
 
 @pytest.mark.parametrize("law, step1, last", list(itertools.product(
-    ["fixed", "printed", "output-error", "swapping", "least-squares", "hf-energy", "funnel-balance"], ["consistent"],
+    ["fixed", "printed", "output-error", "swapping", "least-squares", "hf-energy", "funnel-balance", "funnel-floor"], ["consistent"],
     ["consistent"]))
     + [("fixed", "printed", "consistent"), ("fixed", "consistent", "printed"), ("hf-energy", "printed", "printed")])
 def test_every_law_and_printed_reading(law, step1, last):
