@@ -530,10 +530,12 @@ def starts_verdict_line(doc, cma_doc) -> str:
         per = v["per_seed"]
         same = [s for s, x in per.items() if s in cma and x <= cma[s]]
         below = [s for s, x in per.items() if x <= cma_median]
+        best = [s for s, x in per.items() if x <= min(cma.values())]
         out.append(f"{m} at ≤ {doc['gradient_budget']} simulations, seeds {', '.join(per)}: "
                    + " / ".join(f"{x:.4f}" for x in per.values())
                    + f"; at or below CMA-ES at {cma_doc['budget']} of the same seed on {len(same)} of {len(per)}, "
-                   f"below the CMA-ES median {cma_median:.4f} on {len(below)} of {len(per)}")
+                   f"at or below the CMA-ES median {cma_median:.4f} on {len(below)} of {len(per)}, at or below its best seed "
+                   f"{min(cma.values()):.4f} on {len(best)} of {len(per)}")
     return f"`{Path(doc['config']).name}` ({doc['t1']:g} s), exploring starts: " + "; ".join(out) + "."
 
 
