@@ -25,8 +25,9 @@ README.md is replaced by the table NAME built from:
 - ``ise-sensitivity``, ``ise-sensitivity-line``: benchmarks/results/ise-sensitivity.json
   (``python -m benchmarks.ise_sensitivity``);
 - ``tuning-verdict-ex1-5s``, ``tuning-verdict-ex2-5s``: the verdicts of tuning-budgets-ex1-5s.json and
-  tuning-budgets-ex2-5s.json, one line each; ``tuning-verdict-ex2-5s-starts``: the exploring starts of
-  tuning-budgets-ex2-5s-starts.json against the CMA-ES seeds of tuning-budgets-ex2-5s.json;
+  tuning-budgets-ex2-5s.json, one line each; ``tuning-verdict-ex1-5s-starts``, ``tuning-verdict-ex2-5s-starts``:
+  the exploring starts of tuning-budgets-ex1-5s-multistart.json and tuning-budgets-ex2-5s-starts.json
+  against the CMA-ES seeds of tuning-budgets-ex1-5s.json and tuning-budgets-ex2-5s.json;
 - ``tune-ex1-5s``, ``tune-ex1-5s-ise``: benchmarks/results/tune-ex1-5s/metrics.json and
   tune-ex1-5s-ise/metrics.json (``ctrljax tune sweeps/tune_ex1_5s.toml``, ``..._ise.toml``).
 
@@ -604,6 +605,8 @@ BUILDERS = {
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
     "tuning-verdict-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_verdict_line),
     "tuning-verdict-ex2-5s": ("tuning-budgets-ex2-5s.json", tuning_verdict_line),
+    "tuning-verdict-ex1-5s-starts": ("tuning-budgets-ex1-5s-multistart.json",
+                                     lambda d: starts_verdict_line(d, json.loads((RESULTS / "tuning-budgets-ex1-5s.json").read_text()))),
     "tuning-verdict-ex2-5s-starts": ("tuning-budgets-ex2-5s-starts.json",
                                      lambda d: starts_verdict_line(d, json.loads((RESULTS / "tuning-budgets-ex2-5s.json").read_text()))),
     "ci-timing": ("ci-timing.json", ci_timing_line),
