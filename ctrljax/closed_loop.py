@@ -270,7 +270,7 @@ class ClosedLoop(eqx.Module):
         dc_hat, dd_hat, dP = c_hat_rate(y, params, terms, self.orders, self.options, funnel_use=F)
         law = self.options.c_hat_law
         zeros = jnp.zeros_like
-        # hf-energy and funnel-balance laws: v_lp low-passes v at omega_c; hf_energy averages
+        # the energy laws (ENERGY_LAWS): v_lp low-passes v at omega_c; hf_energy averages
         # q = v_hf^2/(1 + v_hf^2), v_hf = v - v_lp, at the same rate (both held constant under the other laws)
         if law in ENERGY_LAWS:
             v_hf2 = (terms.v - y.v_lp) ** 2

@@ -201,6 +201,9 @@ def load_config(
         raw_options.update(o)
     if controller is not None:
         raw_options["controller"] = controller
+    for name, spec in specs.items():
+        if name not in raw_params and spec.default is not None:
+            raw_params[name] = spec.default
     missing = [name for name in specs if name not in raw_params]
     if missing:
         raise ParameterError(f"example {example!r}: parameters {missing} have no value; add them to its TOML")

@@ -40,6 +40,7 @@ class ParamSpec:
     meaning: str
     constraint: Optional[str] = None   # "positive" | "nonnegative" | "k" | "gt1" | None
     section: str = "controller"
+    default: Optional[float] = None   # used where a TOML gives no value (parameters added after users' TOMLs were written)
 
 
 CONTROLLER_PARAM_SPECS: tuple[ParamSpec, ...] = (
@@ -77,7 +78,10 @@ CONTROLLER_PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("omega_c", "subsystem", "corner (rad/s) above which v's energy drives the hf-energy / funnel-balance c_hat laws", "positive", "c_hat"),
     ParamSpec("kappa_c", "subsystem", "dead zone of the hf-energy / funnel-balance c_hat laws (normalised energy of v above omega_c, in [0, 1))", "positive", "c_hat"),
     ParamSpec("gamma_e", "subsystem", "largest relative rate (1/s) of the funnel-use term of the funnel-balance c_hat law", "positive", "c_hat"),
-    ParamSpec("gamma_f", "subsystem", "rate (1/s per unit of excess energy) at which the funnel-floor law's floor follows c_hat while v chatters", "positive", "c_hat"),
+    # UNPRINTED, funnel-floor law only: 10 gamma_c (300/s), so the floor ends within ~10 % of the c_hat that
+    # stopped the chatter (c_f/c_hat -> k/(k+1), k = gamma_f/gamma_c; controller.py); a default, so TOMLs without it load
+    ParamSpec("gamma_f", "subsystem", "rate (1/s per unit of excess energy) at which the funnel-floor law's floor follows c_hat while v chatters", "positive", "c_hat",
+              default=3000.0),
     ParamSpec("eps_e", "subsystem", "target funnel use |e|/mu of the funnel-balance c_hat law, in (0, 1)", "positive", "c_hat"),
     ParamSpec("sigma_c", "subsystem", "leakage of the swapping / output-error laws towards c_hat0", "nonnegative", "c_hat"),
     # hysteresis (2)
