@@ -95,9 +95,10 @@ def least_damped(example: str, ts) -> list:
     cfg = ctrljax.load_config(example)
     loop = ctrljax.make_loop(cfg)
     params = {k: jnp.asarray(v) for k, v in cfg.params.items()}
-    raw = ctrljax.solve_closed_loop(loop, loop.prepare(params), jnp.asarray(ts))
+    prepared = loop.prepare(params)
+    raw = ctrljax.solve_closed_loop(loop, prepared, jnp.asarray(ts))
     y_at = lambda i: jax.tree_util.tree_map(lambda a: a[i], raw.ys)
-    jac = field_jacobian(loop, loop.prepare(params), y_at(0))
+    jac = field_jacobian(loop, prepared, y_at(0))
     owner = subsystem_index(y_at(0))
     rows = []
     for i, t in enumerate(ts):
@@ -120,6 +121,15 @@ def tv_rate(res, t_lo: float, t_hi: float) -> list:
     """Total variation of v per second on [t_lo, t_hi], per output."""
     sel = (res.t >= t_lo) & (res.t <= t_hi)
     return (np.sum(np.abs(np.diff(res.v[sel], axis=0)), axis=0) / (t_hi - t_lo)).tolist()
+
+
+def against_reference(d, r, pad: float) -> dict:
+    """Run ``d`` against its rate-form reference ``r``: statuses, steps, max-norm errors, where v
+    differs most and the windows beyond THRESHOLD."""
+    e = errors(d, r)
+    return {"status": [d.status, r.status], "num_steps": [d.metrics["num_steps"], r.metrics["num_steps"]],
+            "default_vs_ref_rate": {k: e[f"{k}_max"] for k in SIGNALS}, "argmax_t_v": e["v_argmax_t"],
+            "windows_vs_ref_rate": unsettled_windows(d, r, pad)[0]}
 
 
 def pair_errors(a, b, keep) -> dict:
@@ -201,21 +211,15 @@ def main(argv=None) -> int:
     doc["probe"] = {"c_hat_min": floor, "t1_s": args.probe_t1, "tv_from_s": 1.0}
     for label, pr in (("c_hat_min = c_hat0", probe), ("default c_hat_min", base)):
         d, r = pr["default"], pr["ref-rate"]
-        doc["probe"][label] = {"status": [d.status, r.status], "num_steps": [d.metrics["num_steps"], r.metrics["num_steps"]],
+        doc["probe"][label] = {**against_reference(d, r, args.pad),
                                "min_c_hat": np.nanmin(d.c_hat, axis=0).tolist(), "c_hat_end": d.c_hat[-1].tolist(),
-                               "tv_rate": tv_rate(d, 1.0, args.probe_t1), "ref_tv_rate": tv_rate(r, 1.0, args.probe_t1),
-                               "default_vs_ref_rate": {k: errors(d, r)[f"{k}_max"] for k in SIGNALS},
-                               "argmax_t_v": errors(d, r)["v_argmax_t"],
-                               "windows_vs_ref_rate": unsettled_windows(d, r, args.pad)[0]}
-    # a variant over the whole horizon: the funnel term's target eps_e doubled (it lowers c_hat while |F| > eps_e)
+                               "tv_rate": tv_rate(d, 1.0, args.probe_t1), "ref_tv_rate": tv_rate(r, 1.0, args.probe_t1)}
+    # the VARIANTS of the c_hat law over the whole horizon, each against its own rate-form reference
     doc["variants"] = {}
     for sets in VARIANTS:
         d, r = run(args.example, sets, args.horizon), run(args.example, sets + REFERENCES["ref-rate"], args.horizon)
-        e = errors(d, r)
         doc["variants"][" ".join(sets)] = {
-            "status": [d.status, r.status], "num_steps": [d.metrics["num_steps"], r.metrics["num_steps"]],
-            "default_vs_ref_rate": {k: e[f"{k}_max"] for k in SIGNALS}, "argmax_t_v": e["v_argmax_t"],
-            "windows_vs_ref_rate": unsettled_windows(d, r, args.pad)[0],
+            **against_reference(d, r, args.pad),
             "max_tv_rate_per_second": [max(tv_rate(d, t, t + 1.0)) for t in np.arange(0.0, args.horizon - 0.5, 1.0)],
             "ISE_normalised": [o["ISE_normalised"] for o in d.metrics["outputs"]],
             "ISE_normalised_default": [o["ISE_normalised"] for o in runs["default"].metrics["outputs"]]}

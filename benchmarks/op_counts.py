@@ -36,20 +36,29 @@ DATA_OPS = {"stablehlo.constant", "stablehlo.broadcast_in_dim", "stablehlo.resha
             "stablehlo.slice", "stablehlo.concatenate", "call", "func.return", "stablehlo.return"}
 
 
-def flat_field(example: str, hysteresis: str):
-    """(f(t, z), z0) on the flat state of the installed ctrljax (the raveled State before issue 12)."""
+def _loop(example: str, hysteresis: str):
+    """(loop, params as jnp arrays) of the installed ctrljax."""
     import jax.numpy as jnp
 
     import ctrljax
 
     cfg = ctrljax.load_config(example).with_overrides([], hysteresis=hysteresis)
-    loop = ctrljax.make_loop(cfg)
-    params = {k: jnp.asarray(v) for k, v in cfg.params.items()}
+    return ctrljax.make_loop(cfg), {k: jnp.asarray(v) for k, v in cfg.params.items()}
+
+
+def _flat_args(loop, params):
+    """The flat field's arguments (prepared params, y0, layout) (trees since issue 12)."""
+    prepared = loop.prepare(params)
+    y0 = loop.initial_state(prepared)
+    return prepared, y0, loop.layout(y0)
+
+
+def flat_field(example: str, hysteresis: str):
+    """(f(t, z), z0) on the flat state of the installed ctrljax (the raveled State before issue 12)."""
+    loop, params = _loop(example, hysteresis)
     if hasattr(loop, "flat_vector_field"):
-        prepared = loop.prepare(params)
-        y0 = loop.initial_state(prepared)
-        layout = loop.layout(y0)
-        return (lambda t, z: loop.flat_vector_field(t, z, (prepared, y0, layout))), layout.pack(y0)
+        args = _flat_args(loop, params)
+        return (lambda t, z: loop.flat_vector_field(t, z, args)), args[2].pack(args[1])
     from jax.flatten_util import ravel_pytree
 
     y0 = loop.initial_state(params)
@@ -63,14 +72,10 @@ def guard_variants(example: str = "ex1-feasible", hysteresis: str = "closed-form
     (nan derivative there), and with both (the field itself)."""
     import jax.numpy as jnp
 
-    import ctrljax
     from ctrljax.closed_loop import STAGE_LIMIT
 
-    cfg = ctrljax.load_config(example).with_overrides([], hysteresis=hysteresis)
-    loop = ctrljax.make_loop(cfg)
-    params = loop.prepare({k: jnp.asarray(v) for k, v in cfg.params.items()})
-    y0 = loop.initial_state(params)
-    layout = loop.layout(y0)
+    loop, raw = _loop(example, hysteresis)
+    params, y0, layout = _flat_args(loop, raw)
     usable = lambda z: jnp.all(jnp.abs(z[: layout.span("cost").start]) < STAGE_LIMIT)
     rates = lambda t, z: layout.pack(loop._rates(t, layout.unpack(z, y0), params))
     fields = {

@@ -134,13 +134,13 @@ def burst_table(doc) -> str:
     modes = [r for r in doc["modes"] if "zeta" in r]
     before = [r for r in modes if r["t"] < lo]
     after = [r for r in doc["modes"] if r["t"] > hi]
+    max_real = max(r["max_real"] for r in doc["modes"] if r["t"] < lo)
     lines += ["", f"Along the default run (Jacobian every {1e3 * (doc['modes'][1]['t'] - doc['modes'][0]['t']):.0f} ms from "
               f"{doc['modes'][0]['t']:.2f} s): the least damped oscillatory mode has damping ratio ζ = {before[0]['zeta']:.3f} at "
               f"{before[0]['t']:.2f} s and {min(r['zeta'] for r in before):.3f} just before the first window "
               f"(λ = {before[-1]['eig'][0]:,.0f} ± {before[-1]['eig'][1]:,.0f}i 1/s, {100 * max(before[-1]['share']):.0f} % of its eigenvector in subsystem "
               f"{before[-1]['subsystem']}); the largest real part of any eigenvalue before it is "
-              f"{max(r['max_real'] for r in doc['modes'] if r['t'] < lo):.3g} 1/s"
-              + (" (no growing mode)" if max(r['max_real'] for r in doc['modes'] if r['t'] < lo) <= 0 else "")
+              f"{max_real:.3g} 1/s" + (" (no growing mode)" if max_real <= 0 else "")
               + f". ĉ of output {m} goes "
               f"{before[-1]['c_hat'][m - 1]:.3g} → {after[-1]['c_hat'][m - 1]:.3g} across it (the chatter term)."]
     for name, v in doc.get("variants", {}).items():
@@ -526,18 +526,24 @@ def starts_verdict_line(doc, cma_doc) -> str:
                          f"{cma_doc['t1']} s) are not the same comparison")
     cma = next(v["cma_at_budget"] for v in cma_doc["summary"]["target"].values() if v["cma_at_budget"])
     cma_median = cma_doc["summary"]["table"]["cma-es"][str(cma_doc["budget"])]["median"]
+    cma_best = min(cma.values())
     out = []
     for m, v in doc["summary"]["target"].items():
         per = v["per_seed"]
         same = [s for s, x in per.items() if s in cma and x <= cma[s]]
         below = [s for s, x in per.items() if x <= cma_median]
-        best = [s for s, x in per.items() if x <= min(cma.values())]
+        best = [s for s, x in per.items() if x <= cma_best]
         out.append(f"{m} at ≤ {doc['gradient_budget']} simulations, seeds {', '.join(per)}: "
                    + " / ".join(f"{x:.4f}" for x in per.values())
                    + f"; at or below CMA-ES at {cma_doc['budget']} of the same seed on {len(same)} of {len(per)}, "
                    f"at or below the CMA-ES median {cma_median:.4f} on {len(below)} of {len(per)}, at or below its best seed "
-                   f"{min(cma.values()):.4f} on {len(best)} of {len(per)}")
+                   f"{cma_best:.4f} on {len(best)} of {len(per)}")
     return f"`{Path(doc['config']).name}` ({doc['t1']:g} s), exploring starts: " + "; ".join(out) + "."
+
+
+def _starts_against(cma_file: str):
+    """A builder: ``starts_verdict_line`` of a starts file against the CMA-ES seeds of ``cma_file``."""
+    return lambda doc: starts_verdict_line(doc, json.loads((RESULTS / cma_file).read_text()))
 
 
 def _ise_extremes(doc):
@@ -605,10 +611,8 @@ BUILDERS = {
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
     "tuning-verdict-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_verdict_line),
     "tuning-verdict-ex2-5s": ("tuning-budgets-ex2-5s.json", tuning_verdict_line),
-    "tuning-verdict-ex1-5s-starts": ("tuning-budgets-ex1-5s-multistart.json",
-                                     lambda d: starts_verdict_line(d, json.loads((RESULTS / "tuning-budgets-ex1-5s.json").read_text()))),
-    "tuning-verdict-ex2-5s-starts": ("tuning-budgets-ex2-5s-starts.json",
-                                     lambda d: starts_verdict_line(d, json.loads((RESULTS / "tuning-budgets-ex2-5s.json").read_text()))),
+    "tuning-verdict-ex1-5s-starts": ("tuning-budgets-ex1-5s-multistart.json", _starts_against("tuning-budgets-ex1-5s.json")),
+    "tuning-verdict-ex2-5s-starts": ("tuning-budgets-ex2-5s-starts.json", _starts_against("tuning-budgets-ex2-5s.json")),
     "ci-timing": ("ci-timing.json", ci_timing_line),
     "dask-scale": ("dask-scale.json", dask_scale_table),
     "results-default": ("results-table.json", lambda d: results_table(d, "default")),
