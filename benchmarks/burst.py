@@ -19,8 +19,12 @@ and measures what goes with it:
 3. The closed-form reference with the stall check on (the references run with it off) on
    [0, ``--probe-t1``]: where it stops.
 4. ``VARIANTS`` of the c_hat law over the whole horizon (eps_e doubled to 0.01, the funnel term's
-   target), each with the default's tolerances and as the rate-form reference: steps, errors,
-   the unsettled windows, TV/s of v per second, ISE_normalised against the default's.
+   target; the funnel-floor law; the chatter term's dead zone kappa_c halved to 0.15, and with the
+   floor at kappa_c = 0.125, 0.15, 0.175), each with the default's tolerances and as the rate-form reference: steps, errors,
+   the unsettled windows, TV/s of v per second, ISE_normalised against the default's, the range of
+   c_hat. ``CROSS_CHECK`` runs the same for one variant on another example (``--cross-example``).
+   For the default run and each variant: the largest normalised energy E of v above omega_c (the
+   chatter term's input, compared with kappa_c) in each second, from a solve on the same grid.
 5. A probe on [0, ``--probe-t1``]: the default run and the rate-form reference again with
    c_hat_min = c_hat(0), so that the funnel term of the c_hat law cannot lower c_hat below its
    start: whether the burst happens without the fall of c_hat, and how v's total variation and
@@ -54,7 +58,9 @@ from .stiffness_bound import field_jacobian
 
 RESULTS = Path(__file__).resolve().parent / "results"
 THRESHOLD = 1e-3  # the convergence criterion's relative threshold (issue 10, item 3)
-VARIANTS = (["eps_e=0.01"], ["c_hat_law=funnel-floor"])  # run with the default's tolerances and with the rate-form reference's
+VARIANTS = (["eps_e=0.01"], ["c_hat_law=funnel-floor"], ["kappa_c=0.15"],
+            *(["c_hat_law=funnel-floor", f"kappa_c={k}"] for k in (0.125, 0.15, 0.175)))  # run with the default's tolerances and with the rate-form reference's
+CROSS_CHECK = ["c_hat_law=funnel-floor", "kappa_c=0.15"]  # the variant that settles ex2, on --cross-example
 OSCILLATORY = 100.0  # |Im lambda| above which a mode counts as an oscillation, 1/s (the reference is ~1 rad/s)
 
 
@@ -117,6 +123,29 @@ def least_damped(example: str, ts) -> list:
     return rows
 
 
+def energy_per_second(example: str, sets, horizon: float, save_dt: float = 1e-3) -> list:
+    """The largest normalised high-frequency energy E of v (state ``hf_energy``, the chatter term's
+    input) in each second of a run with ``sets``, per output, on a ``save_dt`` grid."""
+    cfg = ctrljax.load_config(example, overrides=list(sets) + ["max_steps=3000000"])
+    loop = ctrljax.make_loop(cfg)
+    ts = np.arange(0.0, horizon + 0.5 * save_dt, save_dt)
+    raw = ctrljax.solve_closed_loop(loop, loop.prepare({k: jnp.asarray(v) for k, v in cfg.params.items()}), jnp.asarray(ts))
+    E = np.asarray(raw.ys.hf_energy).reshape(len(ts), -1)
+    return [np.nanmax(E[(ts >= t) & (ts < t + 1.0)], axis=0).tolist() for t in np.arange(0.0, horizon - 0.5, 1.0)]
+
+
+def variant(example: str, sets, horizon: float, pad: float, default) -> dict:
+    """A c_hat-law variant over the whole horizon against its own rate-form reference."""
+    d, r = run(example, sets, horizon), run(example, sets + REFERENCES["ref-rate"], horizon)
+    return {**against_reference(d, r, pad),
+            "max_tv_rate_per_second": [max(tv_rate(d, t, t + 1.0)) for t in np.arange(0.0, horizon - 0.5, 1.0)],
+            "ISE_normalised": [o["ISE_normalised"] for o in d.metrics["outputs"]],
+            "ISE_normalised_default": [o["ISE_normalised"] for o in default.metrics["outputs"]],
+            "c_hat_range": [np.nanmin(d.c_hat, axis=0).tolist(), np.nanmax(d.c_hat, axis=0).tolist()],
+            "c_hat_max_param": np.asarray(d.params["c_hat_max"]).ravel().tolist(),
+            "max_energy_per_second": energy_per_second(example, sets, horizon)}
+
+
 def tv_rate(res, t_lo: float, t_hi: float) -> list:
     """Total variation of v per second on [t_lo, t_hi], per output."""
     sel = (res.t >= t_lo) & (res.t <= t_hi)
@@ -172,6 +201,7 @@ def main(argv=None) -> int:
     ap.add_argument("--pad", type=float, default=0.01, help="widening of the window on each side, s")
     ap.add_argument("--jac-dt", type=float, default=0.01)
     ap.add_argument("--probe-t1", type=float, default=3.0)
+    ap.add_argument("--cross-example", default="ex1-feasible", help="where CROSS_CHECK also runs ('' = nowhere)")
     args = ap.parse_args(argv)
     start = time.perf_counter()
     runs = {"default": run(args.example, [], args.horizon)}
@@ -215,15 +245,18 @@ def main(argv=None) -> int:
                                "min_c_hat": np.nanmin(d.c_hat, axis=0).tolist(), "c_hat_end": d.c_hat[-1].tolist(),
                                "tv_rate": tv_rate(d, 1.0, args.probe_t1), "ref_tv_rate": tv_rate(r, 1.0, args.probe_t1)}
     # the VARIANTS of the c_hat law over the whole horizon, each against its own rate-form reference
+    doc["max_energy_per_second"] = energy_per_second(args.example, [], args.horizon)
     doc["variants"] = {}
     for sets in VARIANTS:
-        d, r = run(args.example, sets, args.horizon), run(args.example, sets + REFERENCES["ref-rate"], args.horizon)
-        doc["variants"][" ".join(sets)] = {
-            **against_reference(d, r, args.pad),
-            "max_tv_rate_per_second": [max(tv_rate(d, t, t + 1.0)) for t in np.arange(0.0, args.horizon - 0.5, 1.0)],
-            "ISE_normalised": [o["ISE_normalised"] for o in d.metrics["outputs"]],
-            "ISE_normalised_default": [o["ISE_normalised"] for o in runs["default"].metrics["outputs"]]}
+        doc["variants"][" ".join(sets)] = variant(args.example, sets, args.horizon, args.pad, runs["default"])
         print("variant", sets, doc["variants"][" ".join(sets)], flush=True)
+    if args.cross_example:
+        base = run(args.cross_example, [], args.horizon)
+        doc["cross_check"] = {"example": args.cross_example, "sets": CROSS_CHECK,
+                              "default_num_steps": base.metrics["num_steps"],
+                              "default_c_hat_range": [np.nanmin(base.c_hat, axis=0).tolist(), np.nanmax(base.c_hat, axis=0).tolist()],
+                              **variant(args.cross_example, CROSS_CHECK, args.horizon, args.pad, base)}
+        print("cross-check", doc["cross_check"], flush=True)
     # the stall check on the closed-form reference (which the references switch off)
     cut = run(args.example, [x for x in REFERENCES["ref-closed-form"] if not x.startswith("stall_ratio")], args.probe_t1)
     doc["stall_check"] = {"stall_ratio": cut.options.stall_ratio, "t1_s": args.probe_t1, "status": cut.status,

@@ -5,7 +5,7 @@ What it implements
 ------------------
 The ODE that ``benchmarks.common.make_workload(example, horizon)`` builds: the rate form (2) of
 the hysteresis (``hysteresis="rate"``), controller ``"paper"`` (nonlinear gain (19)-(21), consistent
-readings E1/E2), c_hat law ``"funnel-balance"``, ``"hf-energy"`` or ``"fixed"``; examples **ex1 / ex1-feasible** (eq. 70)
+readings E1/E2), c_hat law ``"funnel-floor"``, ``"funnel-balance"``, ``"hf-energy"`` or ``"fixed"``; examples **ex1 / ex1-feasible** (eq. 70)
 and **ex2** (the CE 150 helicopter (71) with its two LuGre bristle states). Any other option raises
 ``NotImplementedError`` (``supported(w)`` says why). Every number comes from ``w.params``.
 
@@ -30,7 +30,7 @@ and **ex2** (the CE 150 helicopter (71) with its two LuGre bristle states). Any 
   (``LEAF_ORDER``): x, z, x_hat, W, c_filter (columns 2..n only; column 1 is unused and constant),
   c_hat, xi and zeta (only where ctrljax integrates the swapping filters, i.e. they are on its
   flat layout, see ``filters_integrated``), v_lp and hf_energy
-  (``funnel-balance`` / ``hf-energy`` laws), u, cost. d_hat, c_hat_P and v_mem are constant under these options and
+  (``funnel-floor`` / ``funnel-balance`` / ``hf-energy`` laws), c_hat_floor (``funnel-floor``), u, cost. d_hat, c_hat_P and v_mem are constant under these options and
   are left out. ``to_numba(state)``, ``derivative_by_name(dz)`` and ``to_ctrljax_flat(Z)`` are the
   only places that know both layouts; they go through ``ctrljax_leaf_indices(w)``, which finds each
   leaf's positions in ctrljax's raveled state by unravelling ``arange`` -- a change of ctrljax's
@@ -100,12 +100,12 @@ __all__ = [
 ]
 
 #: ctrljax State leaves, in the order the numba state stores those it integrates
-LEAF_ORDER = ("x", "z", "x_hat", "W", "c_filter", "c_hat", "xi", "zeta", "v_lp", "hf_energy", "u", "cost")
+LEAF_ORDER = ("x", "z", "x_hat", "W", "c_filter", "c_hat", "xi", "zeta", "v_lp", "hf_energy", "c_hat_floor", "u", "cost")
 #: leaves that are constant under every option the peer supports (zero derivative in ctrljax)
 CONSTANT_LEAVES = ("d_hat", "c_hat_P", "v_mem")
 
 EXAMPLE_CODES = {"ex1": 0, "ex1-feasible": 0, "ex2": 1}
-LAW_CODES = {"fixed": 0, "hf-energy": 1, "funnel-balance": 2}
+LAW_CODES = {"fixed": 0, "hf-energy": 1, "funnel-balance": 2, "funnel-floor": 3}
 
 
 def available() -> bool:
@@ -115,8 +115,8 @@ def available() -> bool:
 # index constants of the parameter arrays (module-level ints are compile-time constants in numba)
 S_MU0, S_MUINF, S_A, S_K, S_LNO, S_MBAR, S_TAU, S_W2, S_REFSCALE = range(9)
 N_PS = 9
-M_CMIN, M_CMAX, M_GAMMAC, M_OMEGAC, M_KAPPAC, M_RHO, M_C, M_D, M_E0SIGN, M_GAMMAE, M_EPSE = range(11)
-N_PM = 11
+M_CMIN, M_CMAX, M_GAMMAC, M_OMEGAC, M_KAPPAC, M_RHO, M_C, M_D, M_E0SIGN, M_GAMMAE, M_EPSE, M_GAMMAF = range(12)
+N_PM = 12
 J_GAMMA, J_M, J_DELTA, J_R, J_VARPI, J_L, J_DAMP = range(7)
 N_PJ = 7
 # plant constants of ex2: inertia, m g l_c, then per axis sigma0, sigma1, sigma2, T_c, T_s, omega_s
@@ -124,8 +124,8 @@ P_I, P_MGLC = 0, 1
 P_AXIS0 = 2  # + 6 * axis + (0..5)
 # flags / layout (int64 array)
 (F_EX, F_LAW, F_FILT, F_FROZEN, F_NSTATE, F_OX, F_OZ, F_OXH, F_OW, F_OC, F_OCH, F_OXI, F_OZE, F_OVLP, F_OHF,
- F_OU, F_OCOST) = range(17)
-N_FL = 17
+ F_OU, F_OCOST, F_OCF) = range(18)
+N_FL = 18
 
 
 # ------------------------------------------------------------------------------------------------
@@ -190,7 +190,7 @@ def rhs_impl(t, z, out, PS, PM, PJ, CENT, PP, ORD, FL):
     P = CENT.shape[0]
     ex, law, filt = FL[F_EX], FL[F_LAW], FL[F_FILT]
     OX, OZ, OXH, OW, OC, OCH = FL[F_OX], FL[F_OZ], FL[F_OXH], FL[F_OW], FL[F_OC], FL[F_OCH]
-    OXI, OZE, OVLP, OHF, OU, OCOST = FL[F_OXI], FL[F_OZE], FL[F_OVLP], FL[F_OHF], FL[F_OU], FL[F_OCOST]
+    OXI, OZE, OVLP, OHF, OU, OCOST, OCF = FL[F_OXI], FL[F_OZE], FL[F_OVLP], FL[F_OHF], FL[F_OU], FL[F_OCOST], FL[F_OCF]
     mu0, mu_inf, a, k = PS[S_MU0], PS[S_MUINF], PS[S_A], PS[S_K]
     lno, m_bar, tau, w2 = PS[S_LNO], PS[S_MBAR], PS[S_TAU], PS[S_W2]
     ref_scale = PS[S_REFSCALE]
@@ -267,15 +267,21 @@ def rhs_impl(t, z, out, PS, PM, PJ, CENT, PP, ORD, FL):
         # c_hat law and c_eff = max(c_hat, c_hat_min)
         ch = z[OCH + m]
         cmin = PM[M_CMIN, m]
-        if law == 1 or law == 2:
+        if law >= 1:
             en, kap = z[OHF + m], PM[M_KAPPAC, m]
-            rel = PM[M_GAMMAC, m] * (en - kap if en > kap else 0.0)
-            if law == 2:  # funnel-balance: while v is smooth, balance the funnel use e/mu around eps_e
+            chatter = en - kap if en > kap else 0.0
+            rel = PM[M_GAMMAC, m] * chatter
+            if law >= 2:  # funnel-balance / funnel-floor: while v is smooth, balance the funnel use e/mu around eps_e
                 gate = 1.0 - en / kap
                 fu2, eps2 = (e / mu) * (e / mu), PM[M_EPSE, m] * PM[M_EPSE, m]
                 rel += PM[M_GAMMAE, m] * (gate if gate > 0.0 else 0.0) * (eps2 - fu2) / (eps2 + fu2)
             raw = ch * rel
-            blocked = (ch >= PM[M_CMAX, m] and raw > 0.0) or (ch <= cmin and raw < 0.0)
+            lo = cmin
+            if law == 3:  # funnel-floor: the floor c_f follows c_hat up while v chatters and bounds it below
+                cf = z[OCF + m]
+                out[OCF + m] = PM[M_GAMMAF, m] * chatter * (ch - cf if ch > cf else 0.0)
+                lo = cf if cf > cmin else cmin
+            blocked = (ch >= PM[M_CMAX, m] and raw > 0.0) or (ch <= lo and raw < 0.0)
             dch = 0.0 if blocked else raw
         else:
             dch = 0.0
@@ -395,7 +401,7 @@ def rhs_impl(t, z, out, PS, PM, PJ, CENT, PP, ORD, FL):
         u = z[OU + m]
         out[OU + m] = PM[M_RHO, m] * abs(dv) * (PM[M_C, m] * v - u) + PM[M_D, m] * dv
         # hf-energy / funnel-balance laws' filters
-        if law == 1 or law == 2:
+        if law >= 1:
             vh = v - z[OVLP + m]
             vh2 = vh * vh
             out[OVLP + m] = PM[M_OMEGAC, m] * vh
@@ -667,8 +673,10 @@ class NumbaPeer:
         }
         if self.filters:
             keep["xi"] = keep["zeta"] = np.arange(N * NM)
-        if law in (1, 2):
+        if law >= 1:
             keep["v_lp"] = keep["hf_energy"] = np.arange(N)
+        if law == 3:
+            keep["c_hat_floor"] = np.arange(N)
         self.layout, off = [], 0
         offsets = {}
         for name in LEAF_ORDER:
@@ -692,7 +700,7 @@ class NumbaPeer:
         PM = np.zeros((N_PM, N))
         for i, k in ((M_CMIN, "c_hat_min"), (M_CMAX, "c_hat_max"), (M_GAMMAC, "gamma_c"), (M_OMEGAC, "omega_c"),
                      (M_KAPPAC, "kappa_c"), (M_RHO, "rho"), (M_C, "c"), (M_D, "D"), (M_GAMMAE, "gamma_e"),
-                     (M_EPSE, "eps_e")):
+                     (M_EPSE, "eps_e"), (M_GAMMAF, "gamma_f")):
             PM[i] = p[k]
         PM[M_E0SIGN] = e0_sign
         PJ = np.zeros((N_PJ, N, NM))
@@ -712,7 +720,8 @@ class NumbaPeer:
         FL = np.full(N_FL, -1, dtype=np.int64)
         FL[F_EX], FL[F_LAW], FL[F_FILT], FL[F_FROZEN], FL[F_NSTATE] = EXAMPLE_CODES[w.name], law, int(self.filters), int(self.frozen), self.n
         for f, name in ((F_OX, "x"), (F_OZ, "z"), (F_OXH, "x_hat"), (F_OW, "W"), (F_OC, "c_filter"), (F_OCH, "c_hat"),
-                        (F_OXI, "xi"), (F_OZE, "zeta"), (F_OVLP, "v_lp"), (F_OHF, "hf_energy"), (F_OU, "u"), (F_OCOST, "cost")):
+                        (F_OXI, "xi"), (F_OZE, "zeta"), (F_OVLP, "v_lp"), (F_OHF, "hf_energy"), (F_OU, "u"), (F_OCOST, "cost"),
+                        (F_OCF, "c_hat_floor")):
             FL[f] = offsets.get(name, -1)
         self.args = (PS, PM, PJ, np.ascontiguousarray(p["rbf_centres"]), PP, np.asarray(orders, dtype=np.int64), FL)
         self.z0 = self.from_ctrljax_flat(np.asarray(w.z0))
@@ -878,6 +887,12 @@ def check_states(w, peer: NumbaPeer | None = None, solve_times=(0.05, 0.3)):
             # below it (E = kappa_c/2) the funnel-balance law's funnel-use term acts, half-gated
             z[idx["hf_energy"].ravel()] = 0.5 * p["kappa_c"] if chat == "smooth" else p["kappa_c"] + 0.2
         states.append((label, base_t, z))
+        if chat == "smooth" and "c_hat_floor" in idx:  # funnel-floor: the funnel term would lower c_hat, the floor holds it
+            z = z.copy()
+            x[:, 0] = yd + np.array([0.3, -0.3])[:N] * mu * np.array([1.0, float(p["k"])])[:N]
+            z[idx["x"].ravel()] = x.ravel()
+            z[idx["c_hat_floor"].ravel()] = ch
+            states.append(("e at +-0.3 mu, v smooth, c_hat at its floor c_f (its fall blocked)", base_t, z))
     # a surface inside the linear part of the gain: s_2 = x_hat_2 - c_2 within m_bar
     z = np.array(states[1][2] if len(states) > 1 else w.z0, dtype=np.float64)
     xh = z[idx["x_hat"]].copy()

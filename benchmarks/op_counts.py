@@ -11,7 +11,10 @@ integrates (parameters baked in as constants, as ``benchmarks.common.flat_vector
 
 On trees with the stage guard of ``ClosedLoop.flat_vector_field`` also ``stage_guard``: the same
 counts for ex1-feasible's closed form without the guard, with its input or output ``where`` alone,
-and with both.
+and with both; and, with ``--time``, what each costs in wall time: µs per evaluation in a chain of
+evaluations that each feed the next (one state, best of ``REPEATS``), and µs per lane of the chain
+vmapped over ``LANES`` states. The four variants are timed interleaved, round by round, so that a
+change in the machine's load reaches all of them alike.
 
 Works on this tree and on the tree before the vectorisation (commit be35277, where the state was a
 raveled PyTree): ``git worktree add /tmp/old be35277 && PYTHONPATH=/tmp/old python
@@ -66,7 +69,40 @@ def flat_field(example: str, hysteresis: str):
     return (lambda t, z: ravel_pytree(loop.vector_field(t, unravel(z), params))[0]), z0
 
 
-def guard_variants(example: str = "ex1-feasible", hysteresis: str = "closed-form") -> dict:
+CHAIN, LANES, LANE_CHAIN, REPEATS = 4000, 256, 200, 7
+
+
+def guard_wall(fields: dict, z0) -> dict:
+    """µs per evaluation of each field of ``fields`` (name -> f(t, z)) in a chain of CHAIN
+    evaluations, z <- z + 1e-9 f(t, z) (nothing can be hoisted or skipped), and µs per lane of a
+    LANE_CHAIN-long chain vmapped over LANES states; the minimum over REPEATS interleaved rounds."""
+    import time
+
+    import jax
+    import jax.numpy as jnp
+
+    def chain(f, n):
+        return lambda z: jax.lax.fori_loop(0, n, lambda i, zz: zz + 1e-9 * f(i * 1e-6, zz), z)
+
+    zb = z0[None, :] * (1.0 + 1e-6 * jnp.arange(LANES, dtype=z0.dtype)[:, None])
+    jobs = {}
+    for name, f in fields.items():
+        one = jax.jit(chain(f, CHAIN))
+        lanes = jax.jit(chain(jax.vmap(f, in_axes=(None, 0)), LANE_CHAIN))
+        jax.block_until_ready(one(z0)), jax.block_until_ready(lanes(zb))  # compile
+        jobs[name] = ((one, z0, CHAIN), (lanes, zb, LANES * LANE_CHAIN))
+    best = {name: [float("inf"), float("inf")] for name in fields}
+    for _ in range(REPEATS):
+        for name, pair in jobs.items():
+            for k, (fn, arg, n) in enumerate(pair):
+                t0 = time.perf_counter()
+                jax.block_until_ready(fn(arg))
+                best[name][k] = min(best[name][k], (time.perf_counter() - t0) / n * 1e6)
+    return {"chain": CHAIN, "lanes": LANES, "lane_chain": LANE_CHAIN, "repeats": REPEATS,
+            **{name: {"us_per_eval": b[0], "us_per_lane_eval": b[1]} for name, b in best.items()}}
+
+
+def guard_variants(example: str = "ex1-feasible", hysteresis: str = "closed-form", time_them: bool = False) -> dict:
     """Counts of the flat field without the stage guard of ``ClosedLoop.flat_vector_field``, with
     only its input ``where`` (a stage beyond STAGE_LIMIT replaced by y0), only its output ``where``
     (nan derivative there), and with both (the field itself)."""
@@ -85,6 +121,11 @@ def guard_variants(example: str = "ex1-feasible", hysteresis: str = "closed-form
         "both": lambda t, z: loop.flat_vector_field(t, z, (params, y0, layout)),
     }
     out = {name: {k: v for k, v in counts(f, layout.pack(y0)).items() if k != "most_common"} for name, f in fields.items()}
+    if time_them:
+        wall = guard_wall(fields, layout.pack(y0))
+        for name in fields:
+            out[name].update(wall.pop(name))
+        out["timing"] = wall
     return {"workload": f"{example} / {hysteresis}", **out}
 
 
@@ -118,6 +159,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.op_counts", description=__doc__)
     ap.add_argument("--label", default="after")
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--time", action="store_true", help="also time the stage guard's variants (a quiet machine, ~1 min)")
     a = ap.parse_args(argv)
     import ctrljax
 
@@ -134,7 +176,7 @@ def main(argv=None) -> int:
     import ctrljax.closed_loop as cl
 
     if hasattr(cl, "STAGE_LIMIT"):  # the trees since the stage guard
-        doc[a.label]["stage_guard"] = guard_variants()
+        doc[a.label]["stage_guard"] = guard_variants(time_them=a.time)
         print(a.label, "stage guard", doc[a.label]["stage_guard"], flush=True)
     from ctrljax.io import atomic_write_text
 

@@ -143,14 +143,35 @@ def burst_table(doc) -> str:
               f"{max_real:.3g} 1/s" + (" (no growing mode)" if max_real <= 0 else "")
               + f". ĉ of output {m} goes "
               f"{before[-1]['c_hat'][m - 1]:.3g} → {after[-1]['c_hat'][m - 1]:.3g} across it (the chatter term)."]
-    for name, v in doc.get("variants", {}).items():
+    if "max_energy_per_second" in doc:
+        E = doc["max_energy_per_second"]
+        quiet = [max(x) for x, r in zip(E, doc["tv_rate_per_second"]) if max(r["default"]) <= 50 and r["t"] >= 1.0]
+        noisy = [max(x) for x, r in zip(E, doc["tv_rate_per_second"]) if max(r["default"]) > 50 and r["t"] >= 1.0]
+        lines += ["", "The chatter term's input, the normalised energy E of v above ω_c (dead zone κ_c = 0.3 at the default), "
+                  f"peaks per second after 1 s at {_g(min(quiet), 2)}–{_g(max(quiet), 2)} in the seconds with TV/s ≤ 50"
+                  + (f" and at {_g(min(noisy), 2)}–{_g(max(noisy), 2)} in the loud ones" if noisy else "")
+                  + ": the dead zone sits between the two, the chattering is caught only after E has risen through it."]
+
+    def variant_line(label, v, horizon):
         loud_v = [f"{i}–{i + 1} s" for i, x in enumerate(v["max_tv_rate_per_second"]) if x > 50]
         dv = v["default_vs_ref_rate"]
-        lines += ["", f"`--set {name}` over {doc['horizon_s']:g} s: {v['num_steps'][0]:,} steps (its rate-form reference "
-                  f"{v['num_steps'][1]:,}), TV/s of v above 50 in {len(loud_v)} seconds ({', '.join(loud_v) or 'none'}), differs from its reference by v {dv['v']:.1e}, "
-                  f"u {dv['u']:.1e}, x̂ {dv['x_hat']:.1e}, y {dv['y']:.1e} (" + (_windows(v["windows_vs_ref_rate"]) if v["windows_vs_ref_rate"]
-                  else "nowhere beyond the threshold") + f" for v); ISE_normalised {_pair(v['ISE_normalised'])} against the default's "
-                  f"{_pair(v['ISE_normalised_default'])}."]
+        line = (f"{label} over {horizon:g} s: {v['num_steps'][0]:,} steps (its rate-form reference "
+                f"{v['num_steps'][1]:,}), TV/s of v above 50 in {len(loud_v)} second{'' if len(loud_v) == 1 else 's'} ({', '.join(loud_v) or 'none'}), differs from its reference by v {dv['v']:.1e}, "
+                f"u {dv['u']:.1e}, x̂ {dv['x_hat']:.1e}, y {dv['y']:.1e} (" + (_windows(v["windows_vs_ref_rate"]) if v["windows_vs_ref_rate"]
+                else "nowhere beyond the threshold") + f" for v); ISE_normalised {_pair(v['ISE_normalised'])} against the default's "
+                f"{_pair(v['ISE_normalised_default'])}")
+        if "c_hat_range" in v:
+            top = [hi >= 0.999 * cap for hi, cap in zip(v["c_hat_range"][1], v["c_hat_max_param"])]
+            line += f"; max ĉ {_pair(v['c_hat_range'][1])}" + (" (at the ceiling c_hat_max on output " + ", ".join(str(i + 1) for i, t in enumerate(top) if t) + ")" if any(top) else "")
+            line += f"; E after 1 s peaks at {_g(max(max(x) for x in v['max_energy_per_second'][1:]), 2)}"
+        return line
+
+    for name, v in doc.get("variants", {}).items():
+        lines += ["", variant_line(f"`--set {name}`", v, doc["horizon_s"]) + "."]
+    if "cross_check" in doc:
+        cc = doc["cross_check"]
+        lines += ["", variant_line(f"The same `--set {' '.join(cc['sets'])}` on {cc['example']}", cc, doc["horizon_s"])
+                  + f" ({cc['example']}'s default: {cc['default_num_steps']:,} steps, max ĉ {_pair(cc['default_c_hat_range'][1])})."]
     pr = doc["probe"]
     held, base = pr["c_hat_min = c_hat0"], pr["default c_hat_min"]
     win = held["windows_vs_ref_rate"]
@@ -303,6 +324,13 @@ def op_counts_table(doc) -> str:
         label = {"none": "without it", "input": "its input `where` alone", "output": "its output `where` alone", "both": "both (the field)"}
         lines += ["", f"The stage guard of `ClosedLoop.flat_vector_field`, {g['workload']} (ops / kernels / FLOPs): "
                   + "; ".join(f"{label[k]} {g[k]['stablehlo_ops']} / {g[k]['fusions']} / {_g(g[k]['flops'], 4)}" for k in label) + "."]
+        if "timing" in g:
+            tm = g["timing"]
+            rel = lambda k, q: f"{g[k][q]:.3g} µs ({g[k][q] / g['none'][q] - 1:+.0%})"
+            lines += ["", f"Their wall time (`--time`; a chain of {tm['chain']:,} evaluations each feeding the next, and per lane of "
+                      f"a {tm['lane_chain']}-long chain vmapped over {tm['lanes']} states; best of {tm['repeats']} interleaved rounds): "
+                      + "; ".join(f"{label[k]} {rel(k, 'us_per_eval')} per evaluation, {rel(k, 'us_per_lane_eval')} per lane" for k in label)
+                      + " (in brackets: against the field without the guard)."]
     return "\n".join(lines)
 
 

@@ -132,6 +132,13 @@ def test_rhs_matches_ctrljax_hf_energy_law():
     _check_rhs(w, NP.NumbaPeer(w), solve_times=None)
 
 
+def test_rhs_matches_ctrljax_funnel_floor_law():
+    w = make_workload("ex1-feasible", HORIZON, c_hat_law="funnel-floor")
+    peer = NP.NumbaPeer(w)
+    assert "c_hat_floor" in [n for n, _, _ in peer.layout]
+    _check_rhs(w, peer, solve_times=None)
+
+
 def test_rhs_matches_ctrljax_fixed_law():
     w = make_workload("ex1-feasible", HORIZON, c_hat_law="fixed")
     peer = NP.NumbaPeer(w)
