@@ -2,10 +2,13 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-#: the longest test files (measured: `pytest --durations`), started first so that `make test`'s two
-#: workers (pytest-xdist, --dist loadfile, which hands out files in collection order) finish together
-LONGEST_FIRST = ("test_notebooks.py", "test_tune.py", "test_closed_loop.py", "test_benchmarks.py", "test_numba_peer.py",
-                 "test_sweep_dask.py", "test_vectorised.py")
+#: the longest test files, longest first (measured: `pytest -n 2 --durations=45`, summed per file, stop 27),
+#: started first so that `make test`'s two workers finish together. pytest-xdist's --dist loadfile hands
+#: out files in collection order only with --no-loadscope-reorder (the Makefile passes it); by default
+#: it reorders the files by their number of tests, which put these long files last
+LONGEST_FIRST = ("test_tune.py", "test_notebooks.py", "test_closed_loop.py", "test_fuzz_cli.py", "test_benchmarks.py",
+                 "test_sweep.py", "test_sweep_dask.py", "test_convergence.py", "test_numba_peer.py", "test_float64.py",
+                 "test_hysteresis.py", "test_vectorised.py")
 
 
 def pytest_collection_modifyitems(items):
