@@ -53,6 +53,7 @@ import ctrljax
 from ctrljax.io import atomic_write_text
 from ctrljax.plots import new_figure, save_figure
 
+from .common import machine_info
 from .convergence import REFERENCES, SIGNALS, errors, run
 from .stiffness_bound import field_jacobian
 
@@ -216,7 +217,7 @@ def main(argv=None) -> int:
     ref = runs["ref-closed-form"]
     keep = outside(ref.t, windows)
     diff_v = np.nanmax(np.abs(runs["ref-rate"].v - ref.v), axis=0)
-    doc = {"doc": __doc__, "example": args.example, "horizon_s": args.horizon, "save_dt_s": float(ref.t[1] - ref.t[0]),
+    doc = {"doc": __doc__, "cpu_model": machine_info()["cpu_model"], "example": args.example, "horizon_s": args.horizon, "save_dt_s": float(ref.t[1] - ref.t[0]),
            "threshold": THRESHOLD, "pad_s": args.pad, "window": window, "windows": windows, "unsettled_save_times": n_bad,
            "burst_output": int(np.argmax(diff_v)) + 1,
            "runs": {name: {"status": r.status, "num_steps": r.metrics["num_steps"],

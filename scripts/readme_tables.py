@@ -86,7 +86,9 @@ def convergence_table(doc) -> str:
     head = "| example | run | steps | " + " | ".join(f"{k} max (rms)" for k in sig) + " | costs |"
     lines = [f"Horizon {doc['horizon_s']:g} s, errors on a {doc['save_dt_s'] * 1e3:g} ms grid relative to "
              "`ref-closed-form` (Dopri8, rtol 1e-10); `max` = max_t |a − b| / max_t |b|, `rms` the same in RMS; "
-             "costs = max over the four integrals and outputs of |a/b − 1|.", "", head, "|" + "---|" * (head.count("|") - 1)]
+             "costs = max over the four integrals and outputs of |a/b − 1|."
+             + (f" Measured on {doc['cpu_model']} (step counts move by tenths of a per cent from one CPU to another: XLA's "
+                "code for each rounds differently)." if "cpu_model" in doc else ""), "", head, "|" + "---|" * (head.count("|") - 1)]
     for ex, d in doc["examples"].items():
         agree = d["reference_agreement"]
         ref_rate = d["references"]["ref-rate"]["num_steps"]
@@ -113,7 +115,7 @@ def burst_table(doc) -> str:
     (lo, hi), m = doc["window"], doc["burst_output"]
     d = doc["runs"]["default"]
     lines = [f"{doc['example']} over {doc['horizon_s']:g} s on a {doc['save_dt_s'] * 1e3:g} ms grid (`python -m benchmarks.burst`, "
-             f"{doc['wall_s'] / 60:.0f} min here): the two references' v differ by more than {doc['threshold']:g} of max_t \\|v\\| at "
+             f"{doc['wall_s'] / 60:.0f} min" + (f" on {doc['cpu_model']}" if "cpu_model" in doc else " here") + f"): the two references' v differ by more than {doc['threshold']:g} of max_t \\|v\\| at "
              f"{doc['unsettled_save_times']} save times, " + _windows(doc["windows"]) + f" (widened by {doc['pad_s'] * 1e3:g} ms), "
              f"the first on output {m}: a burst of chattering (the default run's TV/s of v in it {_pair(d['tv_rate_window'])}, against "
              f"{_pair(d['tv_rate_outside'])} from the last window's end to {doc['horizon_s']:g} s). Errors as in the convergence table, "

@@ -74,6 +74,9 @@ def main(argv=None) -> int:
     ap.add_argument("--max-steps", type=int, default=200_000, help="bound per run, so stalling cases end in minutes")
     ap.add_argument("--only", choices=["default", "choices", "errata", "tuning"], help="run one group, keep the others' rows")
     args = ap.parse_args(argv)
+    sys.path.insert(0, str(ROOT))  # benchmarks/ lives at the repository root
+    from benchmarks.common import machine_info
+
     rows = json.loads(args.out.read_text())["rows"] if args.only and args.out.exists() else []
     rows = [r for r in rows if r["group"] != args.only]
     for group, label, ex, ctrl, sets in CASES:
@@ -81,10 +84,11 @@ def main(argv=None) -> int:
             continue
         start = time.perf_counter()
         res = ctrljax.simulate(ex, controller=ctrl, overrides=sets + [f"max_steps={args.max_steps}"])
-        row = row_of(res, group, label, ex, ctrl, sets, time.perf_counter() - start)
+        row = {**row_of(res, group, label, ex, ctrl, sets, time.perf_counter() - start), "max_steps": args.max_steps}
         rows.append(row)
         print(json.dumps(row), flush=True)
-        atomic_write_text(args.out, json.dumps({"doc": __doc__, "max_steps": args.max_steps, "rows": rows}, indent=1) + "\n")
+        atomic_write_text(args.out, json.dumps({"doc": __doc__, "cpu_model": machine_info()["cpu_model"], "max_steps": args.max_steps,
+                                                "rows": rows}, indent=1) + "\n")
     return 0
 
 
