@@ -25,6 +25,13 @@ and records the wall time of each, whether their results agree, and from the one
 for chunks of 8, 16, 32 and ``--chunk`` runs.
 
 Writes ``benchmarks/results/lockstep.json``.
+
+``--steps-from RESULTS.json`` instead models a finished sweep from its recorded per-run step counts
+(no solve): a results file with ``config`` (the sweep's TOML) and ``runs[i].num_steps``, such as
+``benchmarks/results/robustness-unknown-hysteresis.json``. Waste as run, in the best order and under
+re-batching for the config's chunk and 8, 16, 32, to ``benchmarks/results/lockstep-<file>``. (Those
+counts are the sweep's own, with its re-batching: a continued run's count differs a little from one
+pass, which the model does not know.)
 """
 
 from __future__ import annotations
@@ -75,6 +82,23 @@ def rebatched(steps: np.ndarray, chunk: int, budget: float) -> dict:
             "waste": float(1.0 - s.sum() / (first + second))}
 
 
+def model_from_steps(path: Path) -> dict:
+    """The waste of a finished sweep, modelled from the step counts its results file records."""
+    from ctrljax.sweep import first_pass_budget, load_sweep
+
+    rec = json.loads(Path(path).read_text())
+    doc = tomllib.loads((ROOT / rec["config"]).read_text())
+    chunk, budget = int(doc["sweep"].get("chunk", 1)), first_pass_budget(load_sweep(doc))
+    steps = np.array([r["num_steps"] for r in rec["runs"]], dtype=float)
+    full = Path(path).resolve()
+    return {"source": str(full.relative_to(ROOT)) if full.is_relative_to(ROOT) else str(path),
+            "config": rec["config"], "runs": int(steps.size), "chunk": chunk, "first_pass_steps": budget,
+            "steps_quantiles": {q: float(np.quantile(steps, q)) for q in (0.0, 0.5, 0.9, 1.0)},
+            "by_chunk": {str(k): {"as_run": waste(steps, k), "sorted_by_measured_steps": waste(steps, k, np.argsort(steps)),
+                                  "rebatched": rebatched(steps, k, budget) if budget else None}
+                         for k in sorted({8, 16, 32, chunk}) if k <= steps.size}}
+
+
 def _agreement(one, two, ok) -> dict:
     """Largest relative difference of each metric between the two sweeps, over the runs ok in both."""
     out = {}
@@ -92,8 +116,20 @@ def main(argv=None) -> int:
     ap.add_argument("--stall-ratio", type=float, default=None, help="Options.stall_ratio for both sweeps (default: the default; 0: off)")
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--keep", type=Path, default=None, help="keep the sweeps' output folders under here (default: temporary)")
+    ap.add_argument("--steps-from", type=Path, default=None, help="model a finished sweep from its results JSON's step counts")
     ap.add_argument("--from-sweep", type=Path, default=None, help="analyse a finished one-pass sweep folder instead of running")
     a = ap.parse_args(argv)
+    if a.steps_from is not None:
+        from ctrljax.io import atomic_write_text
+
+        res = model_from_steps(a.steps_from)
+        out = OUT.with_name(f"lockstep-{a.steps_from.name}")
+        atomic_write_text(out, json.dumps(res, indent=1) + "\n")
+        for c, r in res["by_chunk"].items():
+            print(f"chunk {c}: as run {r['as_run']['waste']:.1%}, best order {r['sorted_by_measured_steps']['waste']:.1%}"
+                  + (f", re-batched {r['rebatched']['waste']:.1%}" if r["rebatched"] else ""))
+        print(f"wrote {out}")
+        return 0
 
     import ctrljax
     from ctrljax.io import atomic_write_text

@@ -17,6 +17,8 @@ README.md is replaced by the table NAME built from:
 - ``op-counts``: benchmarks/results/op-counts.json (``python -m benchmarks.op_counts``);
 - ``step-overhead``: benchmarks/results/step-overhead.json (``python -m benchmarks.step_overhead``);
 - ``lockstep``: benchmarks/results/lockstep.json (``python -m benchmarks.lockstep``);
+- ``lockstep-robustness``: benchmarks/results/lockstep-robustness-unknown-hysteresis.json
+  (``python -m benchmarks.lockstep --steps-from benchmarks/results/robustness-unknown-hysteresis.json``);
 - ``cpu-threads``: benchmarks/results/cpu-threads.json (``python -m benchmarks.cpu_threads``);
 - ``gradient-validity``: benchmarks/results/gradient-validity.json (``python -m benchmarks.gradient_validity``);
 - ``tuning-budgets-ex1-5s``, ``tuning-budgets-ex1-5s-multistart``, ``tuning-budgets-ex2-5s``,
@@ -350,6 +352,21 @@ def step_overhead_table(doc) -> str:
         f"{doc['us_per_evaluation_in_diffrax']:.2f} µs inside diffrax's stage loop ({doc['in_diffrax_over_bare']:.1f}x)."])
 
 
+def lockstep_model_line(doc) -> str:
+    """``benchmarks.lockstep --steps-from``: a finished sweep's waste, modelled from its step counts."""
+    q = doc["steps_quantiles"]
+    cells = []
+    for c, r in doc["by_chunk"].items():
+        rb = r["rebatched"]
+        cells.append(f"chunk {c}{' (the config' + chr(39) + 's)' if int(c) == doc['chunk'] else ''}: {r['as_run']['waste']:.0%} as run, "
+                     f"{r['sorted_by_measured_steps']['waste']:.0%} in the best order"
+                     + (f", {rb['waste']:.0%} re-batched ({rb['runs_continued']} runs continued)" if rb else ""))
+    return (f"`{doc['config']}` modelled from its {doc['runs']} recorded step counts (`{doc['source']}`; "
+            f"`python -m benchmarks.lockstep --steps-from {doc['source']}`, no solve): steps per run median {q['0.5']:,.0f}, "
+            f"max {q['1.0']:,.0f}; lock-step waste " + "; ".join(cells) + ". (The recorded counts are the sweep's own, "
+            "re-batched where a run outran the first pass, so the model's one-pass counts are approximate for those runs.)")
+
+
 def lockstep_table(doc) -> str:
     q = doc["steps_quantiles"]
     lines = [f"`{doc['config']}`, {doc['samples']} runs of {doc['t1_s']:g} s, chunk {doc['chunk']}, stall_ratio {doc['stall_ratio']:g}"
@@ -661,6 +678,7 @@ BUILDERS = {
     "op-counts": ("op-counts.json", op_counts_table),
     "step-overhead": ("step-overhead.json", step_overhead_table),
     "lockstep": ("lockstep.json", lockstep_table),
+    "lockstep-robustness": ("lockstep-robustness-unknown-hysteresis.json", lockstep_model_line),
     "lockstep-stall-check-off": ("lockstep-stall-check-off.json", lockstep_table),
     "stalls": ("stalls.json", stalls_table),
     "cpu-threads": ("cpu-threads.json", cpu_threads_table),
