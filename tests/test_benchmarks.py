@@ -182,3 +182,30 @@ def test_burst_windows_and_the_masked_convergence_error():
     assert whole["v_max"] == pytest.approx(0.1 / 2.0) and whole["v_argmax_t"] == pytest.approx(0.300)
     assert out["v_max"] == pytest.approx(1e-3 / 2.0) and out["v_argmax_t"] == pytest.approx(0.5)
     assert out["cost_max"] == 0.0
+
+
+def test_lockstep_waste_rebatching_and_the_model_of_a_finished_sweep(tmp_path):
+    """benchmarks/lockstep.py's lane-step accounting on counts small enough to do by hand, and the
+    model of a finished sweep from its recorded counts (no solve)."""
+    from benchmarks.lockstep import model_from_steps, rebatched, waste
+    from ctrljax.sweep import first_pass_budget, load_sweep
+
+    # chunks [1, 3] (cost 2 x 3, useful 4) and [2] padded with its own first run (cost 2 x 2, useful 2)
+    assert waste([1, 3, 2], 2)["waste"] == pytest.approx(1 - 6 / 10, abs=1e-15)
+    assert waste([1, 3, 2], 2, order=np.argsort([1, 3, 2]))["waste"] == pytest.approx(1 - 6 / 10, abs=1e-15)  # [1, 2], [3, 3]
+    assert waste([2, 2], 2)["waste"] == 0.0
+    # first pass: 2 x min(100, 50); the run over the budget continues alone: 2 x 50; as run: 2 x 100
+    rb = rebatched(np.array([10.0, 100.0]), 2, 50)
+    assert (rb["cost_lane_steps"], rb["as_run_lane_steps"], rb["runs_continued"]) == (200.0, 200.0, 1)
+    assert rb["waste"] == pytest.approx(1 - 110 / 200, abs=1e-15)
+    config = "sweeps/robustness_unknown_hysteresis.toml"
+    steps = [40_000, 400_000, 50_000, 60_000, 45_000]
+    src = tmp_path / "results.json"
+    src.write_text(json.dumps({"config": config, "runs": [{"num_steps": s} for s in steps]}))
+    m = model_from_steps(src)
+    import tomllib
+    doc = tomllib.loads((Path(__file__).resolve().parents[1] / config).read_text())
+    assert m["chunk"] == doc["sweep"]["chunk"] and m["first_pass_steps"] == first_pass_budget(load_sweep(doc))
+    assert m["by_chunk"][str(m["chunk"])]["as_run"] == waste(steps, m["chunk"])
+    assert m["by_chunk"][str(m["chunk"])]["rebatched"] == rebatched(np.array(steps, float), m["chunk"], m["first_pass_steps"])
+    assert set(m["by_chunk"]) == {str(m["chunk"])}   # chunks of 8 and more exceed the 5 runs
