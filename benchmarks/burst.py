@@ -31,6 +31,7 @@ and measures what goes with it:
    the agreement with the reference change.
 
     python -m benchmarks.burst [--horizon 20] [--example ex2]
+    python -m benchmarks.burst --variant c_hat_law=funnel-floor kappa_c=0.1 [--horizon 20]   # one variant, printed only
 
 Writes ``benchmarks/results/<example>-burst.json`` and ``<example>-burst.png`` (v, u and c_hat of
 the three runs around the window, and the least damped mode's zeta).
@@ -203,8 +204,15 @@ def main(argv=None) -> int:
     ap.add_argument("--jac-dt", type=float, default=0.01)
     ap.add_argument("--probe-t1", type=float, default=3.0)
     ap.add_argument("--cross-example", default="ex1-feasible", help="where CROSS_CHECK also runs ('' = nowhere)")
+    ap.add_argument("--variant", nargs="+", metavar="NAME=VALUE",
+                    help="only run these --set overrides as one variant (against its own rate-form reference and the "
+                         "default) over --horizon and print the result; writes nothing")
     args = ap.parse_args(argv)
     start = time.perf_counter()
+    if args.variant:
+        v = variant(args.example, list(args.variant), args.horizon, args.pad, run(args.example, [], args.horizon))
+        print(json.dumps({"example": args.example, "horizon_s": args.horizon, "sets": args.variant, **v}, indent=1))
+        return 0
     runs = {"default": run(args.example, [], args.horizon)}
     runs.update({name: run(args.example, sets, args.horizon) for name, sets in REFERENCES.items()})
     for name, res in runs.items():
