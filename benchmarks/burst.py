@@ -125,6 +125,16 @@ def least_damped(example: str, ts) -> list:
     return rows
 
 
+def seconds(horizon: float) -> np.ndarray:
+    """The starts of the whole seconds of [0, horizon] that the per-second figures cover."""
+    return np.arange(0.0, horizon - 0.5, 1.0)
+
+
+def c_hat_range(res) -> list:
+    """[min_t c_hat, max_t c_hat] per output of a run."""
+    return [np.nanmin(res.c_hat, axis=0).tolist(), np.nanmax(res.c_hat, axis=0).tolist()]
+
+
 def energy_per_second(example: str, sets, horizon: float, save_dt: float = 1e-3) -> list:
     """The largest normalised high-frequency energy E of v (state ``hf_energy``, the chatter term's
     input) in each second of a run with ``sets``, per output, on a ``save_dt`` grid."""
@@ -133,17 +143,17 @@ def energy_per_second(example: str, sets, horizon: float, save_dt: float = 1e-3)
     ts = np.arange(0.0, horizon + 0.5 * save_dt, save_dt)
     raw = ctrljax.solve_closed_loop(loop, loop.prepare({k: jnp.asarray(v) for k, v in cfg.params.items()}), jnp.asarray(ts))
     E = np.asarray(raw.ys.hf_energy).reshape(len(ts), -1)
-    return [np.nanmax(E[(ts >= t) & (ts < t + 1.0)], axis=0).tolist() for t in np.arange(0.0, horizon - 0.5, 1.0)]
+    return [np.nanmax(E[(ts >= t) & (ts < t + 1.0)], axis=0).tolist() for t in seconds(horizon)]
 
 
 def variant(example: str, sets, horizon: float, pad: float, default) -> dict:
     """A c_hat-law variant over the whole horizon against its own rate-form reference."""
     d, r = run(example, sets, horizon), run(example, sets + REFERENCES["ref-rate"], horizon)
     return {**against_reference(d, r, pad),
-            "max_tv_rate_per_second": [max(tv_rate(d, t, t + 1.0)) for t in np.arange(0.0, horizon - 0.5, 1.0)],
+            "max_tv_rate_per_second": [max(tv_rate(d, t, t + 1.0)) for t in seconds(horizon)],
             "ISE_normalised": [o["ISE_normalised"] for o in d.metrics["outputs"]],
             "ISE_normalised_default": [o["ISE_normalised"] for o in default.metrics["outputs"]],
-            "c_hat_range": [np.nanmin(d.c_hat, axis=0).tolist(), np.nanmax(d.c_hat, axis=0).tolist()],
+            "c_hat_range": c_hat_range(d),
             "c_hat_max_param": np.asarray(d.params["c_hat_max"]).ravel().tolist(),
             "max_energy_per_second": energy_per_second(example, sets, horizon)}
 
@@ -235,7 +245,7 @@ def main(argv=None) -> int:
            "tv_rate_per_second": [{"t": float(t), "default": tv_rate(runs["default"], t, t + 1.0),
                                    "c_hat": [runs["default"].c_hat[np.searchsorted(ref.t, t)].tolist(),
                                              runs["default"].c_hat[np.searchsorted(ref.t, t + 1.0) - 1].tolist()]}
-                                  for t in np.arange(0.0, args.horizon - 0.5, 1.0)],
+                                  for t in seconds(args.horizon)],
            "errors": {"default vs ref-closed-form": pair_errors(runs["default"], ref, keep),
                       "default vs ref-rate": pair_errors(runs["default"], runs["ref-rate"], keep),
                       "ref-rate vs ref-closed-form": pair_errors(runs["ref-rate"], ref, keep)}}
@@ -263,7 +273,7 @@ def main(argv=None) -> int:
         base = run(args.cross_example, [], args.horizon)
         doc["cross_check"] = {"example": args.cross_example, "sets": CROSS_CHECK,
                               "default_num_steps": base.metrics["num_steps"],
-                              "default_c_hat_range": [np.nanmin(base.c_hat, axis=0).tolist(), np.nanmax(base.c_hat, axis=0).tolist()],
+                              "default_c_hat_range": c_hat_range(base),
                               **variant(args.cross_example, CROSS_CHECK, args.horizon, args.pad, base)}
         print("cross-check", doc["cross_check"], flush=True)
     # the stall check on the closed-form reference (which the references switch off)

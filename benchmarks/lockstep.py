@@ -82,6 +82,17 @@ def rebatched(steps: np.ndarray, chunk: int, budget: float) -> dict:
             "waste": float(1.0 - s.sum() / (first + second))}
 
 
+def chunk_table(steps: np.ndarray, chunk: int, budget: int, orders: dict | None = None) -> dict:
+    """Waste per chunk size (8, 16, 32 and ``chunk``, those not above the number of runs): as run,
+    in each of ``orders`` (name -> permutation of the runs), in the best order (by the counts
+    themselves), and under re-batching with a first pass of ``budget`` steps (None without one)."""
+    return {str(k): {"as_run": waste(steps, k),
+                     **{name: waste(steps, k, order) for name, order in (orders or {}).items()},
+                     "sorted_by_measured_steps": waste(steps, k, np.argsort(steps)),
+                     "rebatched": rebatched(steps, k, budget) if budget else None}
+            for k in sorted({8, 16, 32, chunk}) if k <= len(steps)}
+
+
 def model_from_steps(path: Path) -> dict:
     """The waste of a finished sweep, modelled from the step counts its results file records."""
     from ctrljax.sweep import first_pass_budget, load_sweep
@@ -94,9 +105,7 @@ def model_from_steps(path: Path) -> dict:
     return {"source": str(full.relative_to(ROOT)) if full.is_relative_to(ROOT) else str(path),
             "config": rec["config"], "runs": int(steps.size), "chunk": chunk, "first_pass_steps": budget,
             "steps_quantiles": {q: float(np.quantile(steps, q)) for q in (0.0, 0.5, 0.9, 1.0)},
-            "by_chunk": {str(k): {"as_run": waste(steps, k), "sorted_by_measured_steps": waste(steps, k, np.argsort(steps)),
-                                  "rebatched": rebatched(steps, k, budget) if budget else None}
-                         for k in sorted({8, 16, 32, chunk}) if k <= steps.size}}
+            "by_chunk": chunk_table(steps, chunk, budget)}
 
 
 def _agreement(one, two, ok) -> dict:
@@ -194,16 +203,7 @@ def main(argv=None) -> int:
         "steps_quantiles": {q: float(np.quantile(steps, q)) for q in (0.0, 0.25, 0.5, 0.75, 0.9, 1.0)},
         "spearman_steps_vs_initial_funnel_ratio": spearman,
         "spearman_steps_vs_inputs": per_input,
-        "by_chunk": {
-            str(k): {
-                "as_run": waste(steps, k),
-                "sorted_by_initial_funnel_ratio": waste(steps, k, np.argsort(e0)),
-                "sorted_by_measured_steps": waste(steps, k, np.argsort(steps)),
-                "rebatched": rebatched(steps, k, budget) if budget else None,
-            }
-            for k in sorted({8, 16, 32, chunk})
-            if k <= len(steps)
-        },
+        "by_chunk": chunk_table(steps, chunk, budget, {"sorted_by_initial_funnel_ratio": np.argsort(e0)}),
     }
     a.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(a.out, json.dumps(res, indent=1))
