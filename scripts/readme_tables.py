@@ -32,6 +32,9 @@ README.md is replaced by the table NAME built from:
   against the CMA-ES seeds of tuning-budgets-ex1-5s.json and tuning-budgets-ex2-5s.json;
 - ``tune-ex1-5s``, ``tune-ex1-5s-ise``: benchmarks/results/tune-ex1-5s/metrics.json and
   tune-ex1-5s-ise/metrics.json (``ctrljax tune sweeps/tune_ex1_5s.toml``, ``..._ise.toml``).
+- ``tune-ex1-20s``, ``tune-ex2-20s`` and their ``-cost`` lines: benchmarks/results/tune-ex1-20s/ and
+  tune-ex2-20s/ (metrics.json, history.json, time.txt; ``/usr/bin/time -v ctrljax tune
+  sweeps/tune_ex1_feasible.toml --no-baseline``, ``sweeps/tune_ex2.toml``).
 
 The blocks may sit in README.md, benchmarks/README.md or docs/tuning.md (``DOCUMENTS``).
 ``--check`` exits 1 if a document is not what the result files say (nothing is written).
@@ -518,6 +521,30 @@ def tune_run_table(doc) -> str:
     return "\n".join(lines)
 
 
+def tune_cost_line(folder: str):
+    """The cost of one ``ctrljax tune`` run in ``benchmarks/results/FOLDER``: wall per gradient iteration
+    from its history.json and, where the run was started under ``/usr/bin/time -v`` (its output kept
+    as ``time.txt``), the peak resident memory and the CPU share."""
+    def build(doc) -> str:
+        hist = json.loads((RESULTS / folder / "history.json").read_text())
+        its = [r for r in hist if "objective" in r and "grad_norm" in r]   # the gradient iterations (not the final validation)
+        first, rest = its[0], sorted(r["wall_s"] for r in its[1:])
+        val = sorted(r["wall_s"] for r in its[1:] if "val_objective" in r)
+        plain = sorted(r["wall_s"] for r in its[1:] if "val_objective" not in r)
+        med = lambda xs: xs[len(xs) // 2] if len(xs) % 2 else 0.5 * (xs[len(xs) // 2 - 1] + xs[len(xs) // 2])
+        line = (f"Cost here: {len(its)} gradient iterations in {doc['wall_s_gradient'] / 60:.0f} min; the first (compilation "
+                f"and a validation) {first['wall_s']:.0f} s, then median {med(plain):.0f} s per iteration"
+                + (f" and {med(val):.0f} s with a validation" if val else "") + f" (range {rest[0]:.0f}–{rest[-1]:.0f} s)")
+        timing = RESULTS / folder / "time.txt"
+        if timing.exists():
+            t = dict(l.strip().split(": ", 1) for l in timing.read_text().splitlines() if ": " in l)
+            line += (f"; whole command (loop, before/after, {doc['check']['t1']:g} s check, figures) "
+                     f"{t['Elapsed (wall clock) time (h:mm:ss or m:ss)']}, peak resident memory "
+                     f"{int(t['Maximum resident set size (kbytes)']) / 2**20:.2f} GiB, CPU {t['Percent of CPU this job got']}")
+        return line + "."
+    return build
+
+
 def tuning_budgets_table(doc) -> str:
     """The summary of ``benchmarks/tuning_budgets.py``: best validation objective by budget, per tuner."""
     summ = doc["summary"]
@@ -654,6 +681,10 @@ BUILDERS = {
     "tuning-budgets-ex2-5s": ("tuning-budgets-ex2-5s.json", tuning_budgets_table),
     "tuning-budgets-ex2-5s-starts": ("tuning-budgets-ex2-5s-starts.json", tuning_budgets_table),
     "tune-ex1-5s-ise": ("tune-ex1-5s-ise/metrics.json", tune_run_table),
+    "tune-ex1-20s": ("tune-ex1-20s/metrics.json", tune_run_table),
+    "tune-ex1-20s-cost": ("tune-ex1-20s/metrics.json", tune_cost_line("tune-ex1-20s")),
+    "tune-ex2-20s": ("tune-ex2-20s/metrics.json", tune_run_table),
+    "tune-ex2-20s-cost": ("tune-ex2-20s/metrics.json", tune_cost_line("tune-ex2-20s")),
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
     "tuning-verdict-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_verdict_line),

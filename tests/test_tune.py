@@ -335,21 +335,49 @@ def test_resume_continues_same_trajectory(tmp_path):
     np.testing.assert_allclose(resumed.params["gamma"], full.params["gamma"], rtol=1e-10)
 
 
-def test_nan_gradient_is_caught(tmp_path, monkeypatch):
+def _spoil(at: set, how: str):
+    """A train_step that spoils the calls numbered in ``at`` (1-based): a NaN gradient entry, or one
+    training scenario reported failed."""
     real = T.train_step
     calls = {"n": 0}
 
-    def nan_at_second(prob, z, opt_state, optimizer):
+    def step(prob, z, opt_state, optimizer):
         aux, g, z_new, opt_state = real(prob, z, opt_state, optimizer)
         calls["n"] += 1
-        if calls["n"] == 2:
-            g = g.copy()
-            g[1] = np.nan
+        if calls["n"] in at:
+            if how == "nan":
+                g = g.copy()
+                g[1] = np.nan
+            else:
+                aux = dict(aux, ok=np.zeros_like(aux["ok"]))
         return aux, g, z_new, opt_state
 
-    monkeypatch.setattr(T.run, "train_step", nan_at_second)
+    return step
+
+
+@pytest.mark.parametrize("how", ["nan", "failed"])
+def test_a_rejected_iterate_is_retried_at_half_the_step(tmp_path, monkeypatch, how):
+    """A non-finite gradient, or fewer training scenarios ok than at the last accepted iterate: the
+    step from that iterate is retried half as long (Adam's update from its state before the step,
+    so the retry lies on the segment from the accepted iterate to the rejected one)."""
+    monkeypatch.setattr(T.run, "train_step", _spoil({2}, how))
     res = T.tune(cfg(tune__iterations=3), tmp_path, progress=False, figures=False)
-    assert "non-finite" in res.stop_reason and "iteration 1" in res.stop_reason
+    assert res.stop_reason == "completed 3 iterations"
+    h = [r for r in res.history if "params" in r]
+    assert [bool(r.get("rejected")) for r in h] == [False, True, False]
+    assert ("non-finite" if how == "nan" else "more training scenario(s) failed") in h[1]["event"]
+    assert "val_objective" not in h[1] and "x0.5" in h[1]["event"]
+    rp = T.build_setup(cfg()).reparam
+    z = [rp.to_z(np.asarray(r["params"]["gamma"])) for r in h]
+    np.testing.assert_allclose(z[2], z[0] + 0.5 * (z[1] - z[0]), rtol=1e-11, atol=1e-11)   # logit round trip in float64
+    assert all(np.all(np.isfinite(v)) for v in res.params.values())
+
+
+def test_repeated_rejections_stop_with_the_last_good_parameters(tmp_path, monkeypatch):
+    monkeypatch.setattr(T.run, "train_step", _spoil({2, 3, 4}, "nan"))
+    res = T.tune(cfg(tune__iterations=5, tune__max_backtracks=2), tmp_path, progress=False, figures=False)
+    assert "non-finite" in res.stop_reason and "iteration 3" in res.stop_reason and "after 2 backtracks" in res.stop_reason
+    assert [bool(r.get("rejected")) for r in res.history if "params" in r] == [False, True, True, True]
     assert all(np.all(np.isfinite(v)) for v in res.params.values())
     # the returned parameters are the last good (validated) iterate, and the TOML holds them
     loaded = ctrljax.load_config("ex1-feasible", config_file=tmp_path / "tuned.toml")

@@ -21,16 +21,24 @@ from .objective import Problem
 from .report import _before_after, _compare, _jsonable, long_check, _plot_before_after, _plot_comparison, _progress, _write_history, write_tuned_toml
 from .spec import TERMS, _err, _hurwitz_problem, build_setup
 from .start import explore
-from .step import make_optimizer, train_step
+from .step import make_optimizer, retry_step, train_step
 
 __all__ = ["tune", "TuneResult"]
 
-def _save_checkpoint(path: Path, state: dict, opt_state) -> None:
+_ARRAYS = ("z", "best_z", "norm", "accepted_z", "accepted_g")
+
+
+def _save_checkpoint(path: Path, state: dict, opt_state, accepted_opt=None) -> None:
+    """The loop's state; ``accepted_opt`` is the optimiser state before the step from the last
+    accepted iterate (``state["accepted_z"]``), which a backtrack retries."""
     leaves = jax.tree_util.tree_leaves(opt_state)
     arrays = {f"opt_{i}": np.asarray(a) for i, a in enumerate(leaves)}
-    for key in ("z", "best_z", "norm"):
-        arrays[key] = np.asarray(state[key])
-    meta = {k: v for k, v in state.items() if k not in ("z", "best_z", "norm")}
+    if accepted_opt is not None:
+        arrays.update({f"accepted_opt_{i}": np.asarray(a) for i, a in enumerate(jax.tree_util.tree_leaves(accepted_opt))})
+    for key in _ARRAYS:
+        if state.get(key) is not None:
+            arrays[key] = np.asarray(state[key])
+    meta = {k: v for k, v in state.items() if k not in _ARRAYS}
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     buf = _io.BytesIO()
     np.savez(buf, **arrays)
@@ -38,15 +46,17 @@ def _save_checkpoint(path: Path, state: dict, opt_state) -> None:
 
 
 def _load_checkpoint(path: Path, opt_template):
+    """(state, optimiser state, optimiser state of the accepted iterate or None)."""
     with np.load(path) as data:
         meta = json.loads(bytes(data["meta"]).decode())
         state = dict(meta)
-        for key in ("z", "best_z", "norm"):
-            state[key] = np.array(data[key])
+        for key in _ARRAYS:
+            state[key] = np.array(data[key]) if key in data else None
         treedef = jax.tree_util.tree_structure(opt_template)
         n = treedef.num_leaves
-        leaves = [jnp.asarray(data[f"opt_{i}"]) for i in range(n)]
-    return state, jax.tree_util.tree_unflatten(treedef, leaves)
+        opt = lambda prefix: jax.tree_util.tree_unflatten(treedef, [jnp.asarray(data[f"{prefix}{i}"]) for i in range(n)])
+        accepted_opt = opt("accepted_opt_") if "accepted_opt_0" in data else None
+        return state, opt("opt_"), accepted_opt
 
 
 def _search_sims(state: dict, iteration: int, batch: int) -> int:
@@ -113,8 +123,9 @@ def tune(
     ckpt = out / "checkpoint.npz"
     z0 = reparam.init_z()
     opt_state = opt.init(jnp.asarray(z0))
+    accepted_opt = None
     if resume and ckpt.exists():
-        state, opt_state = _load_checkpoint(ckpt, opt_state)
+        state, opt_state, accepted_opt = _load_checkpoint(ckpt, opt_state)
         if state["z"].shape != z0.shape:
             _err(f"--resume: {ckpt} holds {state['z'].shape[0]} trainable entries but the config has {z0.shape[0]}; use a fresh --out")
         prob.set_norm(state["norm"])
@@ -153,41 +164,57 @@ def tune(
             **{f"term_{k}": float(v) for k, v in zip(TERMS, aux["terms"])},
             params=reparam.value_lists(z),
         )
-        if not (np.isfinite(aux["J"]) and np.all(np.isfinite(g))):
+        n_ok = rec["n_ok"]
+        finite = bool(np.isfinite(aux["J"]) and np.all(np.isfinite(g)))
+        why = None
+        if not finite:
             bad = [f"z[{i}]" for i in np.flatnonzero(~np.isfinite(g))]
-            stop_reason = (
-                f"non-finite objective or gradient at iteration {it} (objective={float(aux['J'])!r}, "
-                f"non-finite entries {bad[:6]}); stopped, kept the last good parameters"
-            )
-            rec["event"] = stop_reason
-            history.append(rec)
-            print(f"ctrljax tune: {stop_reason}")
-            break
-        # validation on the iterate the gradient was taken at
-        if it % s.validate_every == 0 or it == s.iterations - 1:
-            vaux = prob.objective(z, "val")
-            val = float(vaux["J"])
-            rec["val_objective"] = val
-            rec["val_n_ok"] = int(np.sum(vaux["ok"]))
-            if state["best_val"] is None or val < state["best_val"] * (1 - s.min_delta):
-                state["best_val"], state["best_z"], state["best_iteration"] = val, z.copy(), it
-                state["bad_validations"] = 0
-            else:
-                state["bad_validations"] += 1
-        opt_state = opt_state_new
-        msg = _hurwitz_problem(reparam.as_arrays(z_new, base), orders)
-        if msg is not None:
-            stop_reason = f"iteration {it}: the step {msg}; stopped, kept the last good parameters"
-            rec["event"] = stop_reason
+            why = f"non-finite objective or gradient at iteration {it} (objective={float(aux['J'])!r}, non-finite entries {bad[:6]})"
+        elif state.get("accepted_z") is not None and n_ok < state["accepted_n_ok"]:
+            why = (f"iteration {it}: {state['accepted_n_ok'] - n_ok} more training scenario(s) failed than at iteration "
+                   f"{state['accepted_iteration']} (objective {float(aux['J']):.6g})")
+        if why is not None:
+            if state.get("accepted_z") is None or state.get("backtracks", 0) >= s.max_backtracks:
+                stop_reason = why + ("; stopped, kept the last good parameters" if state.get("accepted_z") is None else
+                                     f"; stopped after {state.get('backtracks', 0)} backtracks, kept the last good parameters")
+                rec.update(event=stop_reason, rejected=True)
+                history.append(rec)
+                print(f"ctrljax tune: {stop_reason}")
+                break
+            # reject: the step from the last accepted iterate again, half as long as the last try
+            state["backtracks"] = state.get("backtracks", 0) + 1
+            scale = 0.5 ** state["backtracks"]
+            z, opt_state = retry_step(state["accepted_z"], accepted_opt, state["accepted_g"], opt, scale)
+            rec["event"] = f"rejected, {why}; the step from iteration {state['accepted_iteration']} retried x{scale:g}"
+            rec["rejected"] = True
         else:
-            z = z_new
+            # accept: validation on the iterate the gradient was taken at
+            state.update(accepted_z=z.copy(), accepted_g=np.asarray(g), accepted_n_ok=n_ok, accepted_iteration=it, backtracks=0)
+            accepted_opt = opt_state
+            if it % s.validate_every == 0 or it == s.iterations - 1:
+                vaux = prob.objective(z, "val")
+                val = float(vaux["J"])
+                rec["val_objective"] = val
+                rec["val_n_ok"] = int(np.sum(vaux["ok"]))
+                if state["best_val"] is None or val < state["best_val"] * (1 - s.min_delta):
+                    state["best_val"], state["best_z"], state["best_iteration"] = val, z.copy(), it
+                    state["bad_validations"] = 0
+                else:
+                    state["bad_validations"] += 1
+            opt_state = opt_state_new
+            msg = _hurwitz_problem(reparam.as_arrays(z_new, base), orders)
+            if msg is not None:
+                stop_reason = f"iteration {it}: the step {msg}; stopped, kept the last good parameters"
+                rec["event"] = stop_reason
+            else:
+                z = z_new
         rec["wall_s"] = time.perf_counter() - t0
         state["wall_s"] = state.get("wall_s", 0.0) + rec["wall_s"]
         history.append(rec)
         if stop_reason is None and state["bad_validations"] >= s.patience:
             stop_reason = f"early stop at iteration {it}: no validation improvement in {s.patience} validations"
         state.update(z=z, iteration=it + 1, history=history, stop_reason=stop_reason, n_sims=prob.n_sims)
-        _save_checkpoint(ckpt, state, opt_state)
+        _save_checkpoint(ckpt, state, opt_state, accepted_opt)
         _write_history(out, history)
         if callback is not None:
             callback("gradient", rec)
@@ -196,7 +223,8 @@ def tune(
     if stop_reason is None:
         stop_reason = f"completed {s.iterations} iterations"
     # make sure the final iterate is validated too
-    if history and "val_objective" not in history[-1] and not history[-1].get("event", "").startswith("non-finite"):
+    # (not after a rejected iterate: z is then that iterate or an untried retry, not a candidate)
+    if history and "val_objective" not in history[-1] and not history[-1].get("rejected"):
         vaux = prob.objective(z, "val")
         val = float(vaux["J"])
         if state["best_val"] is None or val < state["best_val"] * (1 - s.min_delta):
@@ -204,7 +232,7 @@ def tune(
         history.append(dict(iteration=int(state["iteration"]), val_objective=val, n_sims=prob.n_sims, final=True,
                             search_sims=_search_sims(state, int(state["iteration"]), prob.batch_size("train"))))
     state.update(stop_reason=stop_reason, history=history, n_sims=prob.n_sims)
-    _save_checkpoint(ckpt, state, opt_state)
+    _save_checkpoint(ckpt, state, opt_state, accepted_opt)
     _write_history(out, history)
     best_z = np.asarray(state["best_z"])
     tuned = reparam.as_arrays(best_z, base)

@@ -54,6 +54,10 @@ class TuneSettings:
     validate_every: int = 5
     patience: int = 3               # validations without improvement before stopping
     min_delta: float = 1e-4         # relative improvement that counts
+    # an iterate where fewer training scenarios end ok than at the last accepted one, or whose
+    # objective or gradient is not finite, is rejected: the step from the accepted iterate is
+    # retried at half its length, up to this many times in a row; 0 = stop at the first such iterate
+    max_backtracks: int = 4
     seed: int = 0
     adjoint: str = "auto"           # forward (diffrax.ForwardMode + jacfwd) | reverse (RecursiveCheckpointAdjoint) | auto
     cma_evaluations: int = 0        # candidate evaluations for the CMA-ES baseline (0: no baseline)
@@ -294,7 +298,7 @@ def _check_settings(s: TuneSettings):
         _number(getattr(s, n), f"[tune] {n}", 1, integer=True, example=f"{n} = 10")
     for n in ("starts", "explore_evaluations"):
         _number(getattr(s, n), f"[tune] {n}", 1, integer=True, example=f"{n} = 16")
-    for n in ("cma_evaluations", "seed", "checkpoints"):
+    for n in ("cma_evaluations", "seed", "checkpoints", "max_backtracks"):
         _number(getattr(s, n), f"[tune] {n}", 0, integer=True, example=f"{n} = 0")
     for n in ("learning_rate", "clip_norm", "cma_sigma0", "start_radius"):
         _number(getattr(s, n), f"[tune] {n}", example=f"{n} = 0.5", positive=True)

@@ -13,7 +13,7 @@ from .._optional import require
 from .objective import Problem, value_and_grad
 from .spec import TuneSettings
 
-__all__ = ["make_optimizer", "train_step"]
+__all__ = ["make_optimizer", "retry_step", "train_step"]
 
 def make_optimizer(settings: TuneSettings):
     """Gradient clipping then Adam, constant or cosine-decayed learning rate. Equal settings give
@@ -46,3 +46,17 @@ def train_step(prob: Problem, z, opt_state, optimizer):
     aux, g, z_new, opt_state = _step_jit(jnp.asarray(z), opt_state, optimizer, *prob.args("train"))
     prob.n_sims += prob.batch_size("train")
     return jax.tree_util.tree_map(np.asarray, aux), np.asarray(g), np.asarray(z_new), opt_state
+
+
+@eqx.filter_jit
+def _retry_jit(z, opt_state, g, optimizer, scale):
+    updates, opt_state = optimizer.update(g, opt_state, z)
+    return z + scale * updates, opt_state
+
+
+def retry_step(z, opt_state, g, optimizer, scale: float):
+    """The optimiser's step from an accepted iterate ``z`` (its state before the step and its gradient
+    ``g``) again, ``scale`` times as long: the backtrack after a rejected iterate (``tune``). No solve;
+    ``scale`` is traced, so every retry reuses one compiled function."""
+    z_new, opt_state = _retry_jit(jnp.asarray(z), opt_state, jnp.asarray(g), optimizer, jnp.asarray(scale, dtype=jnp.float64))
+    return np.asarray(z_new), opt_state
