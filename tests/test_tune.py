@@ -247,6 +247,25 @@ def test_reverse_mode_equals_forward_mode_when_nothing_is_recomputed():
     with pytest.warns(UserWarning, match="recomputes steps between checkpoints"):
         prob._check_recomputation(2 * prob.static.checkpoints)   # what value_and_grad does with the steps it took
 
+def test_the_tuners_reverse_gradient_is_the_forward_gradient(tmp_path):
+    """``tune``'s own step (``train_step``), not only ``Problem.value_and_grad``, sizes reverse mode's
+    checkpoints to one per step: its first gradient is forward mode's (same 1e-3 as above). Before
+    the fix the loop ran with diffrax's default checkpoints, whose recomputed backward pass is wrong
+    here (on ex2 at 20 s the first gradient norm was 4.3e7 against 0.90 checkpointed,
+    benchmarks/results/gradient-horizon.json)."""
+    doc = cfg(tune__iterations=1)
+    doc["tune"]["set"] = ["hysteresis=rate", "gain_joint=smooth"]
+    doc["tune"]["adjoint"] = "forward"
+    prob = T.Problem(T.build_setup(doc))
+    z0 = prob.reparam.init_z()
+    prob.set_norm(prob.initial_norm(z0))
+    _, g_forward = prob.value_and_grad(z0)
+    doc["tune"]["adjoint"] = "reverse"
+    res = T.tune(doc, tmp_path, progress=False, figures=False)
+    g_tuner = res.history[0]["grad_norm"]
+    assert abs(g_tuner - np.linalg.norm(g_forward)) < 1e-3 * np.linalg.norm(g_forward), (g_tuner, g_forward)
+
+
 def test_steps_decrease_objective_and_outputs(tmp_path):
     # check_t1 = t1 on the same model: the final check must reproduce the validation report exactly
     doc = cfg(tune__cma_evaluations=4, tune__cma_popsize=2, tune__check_t1=BASE["tune"]["t1"])

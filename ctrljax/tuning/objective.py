@@ -209,18 +209,37 @@ class Problem:
         return out
 
     def value_and_grad(self, z):
+        while True:
+            self.prepare_gradient(z)
+            aux, g = _value_and_grad_jit(jnp.asarray(z), *self.args("train"))
+            aux = self.gradient_taken(aux)
+            if aux is not None:
+                return aux, np.asarray(g)
+
+    def prepare_gradient(self, z) -> None:
+        """Before a gradient on the training batch (``value_and_grad``, the tuner's ``train_step``):
+        reverse mode with ``checkpoints = 0`` gets one checkpoint per step of the most steps seen
+        (or, before any solve, of a forward run at ``z``), so its backward pass recomputes nothing."""
         if self.auto_checkpoints and self.static.checkpoints <= self.steps_seen:
             self._size_checkpoints(self.steps_seen or self.most_steps(z))
-        aux, g = _value_and_grad_jit(jnp.asarray(z), *self.args("train"))
+
+    def gradient_taken(self, aux):
+        """After a gradient on the training batch: counts its simulations and returns its aux as
+        numpy, or None when a scenario took more steps than there were checkpoints (they are resized
+        then: take the gradient again, ``prepare_gradient`` and all)."""
         self.n_sims += self.batch_size("train")
         aux = jax.tree_util.tree_map(np.asarray, aux)
-        steps = int(np.max(aux["num_steps"]))
+        # sized from the scenarios that end ok: a failed one (e.g. at max_steps) scores the penalty,
+        # whose gradient is zero, and its iterate is rejected (``tune``); sizing from it would
+        # recompile the gradient with checkpoints for max_steps, a memory cost for every later iteration
+        ok = np.asarray(aux["ok"], dtype=bool)
+        steps = int(np.max(aux["num_steps"][ok] if ok.any() else aux["num_steps"]))
         self.steps_seen = max(self.steps_seen, steps)
         if self.auto_checkpoints and steps > self.static.checkpoints:   # the solve grew: redo it without recomputation
             self._size_checkpoints(steps)
-            return self.value_and_grad(z)
+            return None
         self._check_recomputation(steps)
-        return aux, np.asarray(g)
+        return aux
 
     def _size_checkpoints(self, steps: int) -> None:
         """One reverse-mode checkpoint per step (``checkpoints_for``; a new compile of the gradient)."""

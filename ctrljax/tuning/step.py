@@ -42,10 +42,16 @@ def _step_jit(z, opt_state, optimizer, *args):
 
 def train_step(prob: Problem, z, opt_state, optimizer):
     """One iteration on the training batch, one compiled function: objective and gradient at z
-    (value_and_grad), the optimiser's update, z + update. Returns (aux, g, z_new, opt_state)."""
-    aux, g, z_new, opt_state = _step_jit(jnp.asarray(z), opt_state, optimizer, *prob.args("train"))
-    prob.n_sims += prob.batch_size("train")
-    return jax.tree_util.tree_map(np.asarray, aux), np.asarray(g), np.asarray(z_new), opt_state
+    (value_and_grad), the optimiser's update, z + update. Returns (aux, g, z_new, opt_state).
+    Reverse mode's checkpoints are sized as in ``Problem.value_and_grad`` (one per step; the step is
+    taken again if a scenario outgrew them): without it diffrax's default checkpoints recompute
+    steps, and on this loop that gradient is wrong (docs/tuning.md, "Is the gradient right?")."""
+    while True:
+        prob.prepare_gradient(z)
+        aux, g, z_new, opt_state_new = _step_jit(jnp.asarray(z), opt_state, optimizer, *prob.args("train"))
+        aux = prob.gradient_taken(aux)
+        if aux is not None:
+            return aux, np.asarray(g), np.asarray(z_new), opt_state_new
 
 
 @eqx.filter_jit

@@ -1,0 +1,83 @@
+"""Does the gradient of a ready tuning config predict what a step of the tuner's size does, at 5 s
+and at the paper's 20 s? (issue 16)
+
+    python -m benchmarks.gradient_horizon [--configs sweeps/tune_ex2.toml sweeps/tune_ex1_feasible.toml]
+                                          [--horizons 5 20] [--out benchmarks/results/gradient-horizon.json]
+
+Per config and horizon, at the paper's gains (the tuner's first iterate) and on the config's own
+model, trainable entries, training batch and adjoint: the objective J and its gradient g (exactly
+the tuner's first ``value_and_grad``), then J at z0 +- h d along the unit vector d = -g/|g| for
+h = 1e-1 (about the length of the tuner's first clipped Adam steps in z), 1e-2 and 1e-3. Two
+independent estimates of the slope along d follow: -|g| from the AD gradient, and the central
+difference (J(z0 + h d) - J(z0 - h d)) / 2h. Where the objective is smooth at the scale h the two
+agree; where a chaotic stretch of the run (ex2's chatter bursts: README "Convergence") makes J
+vary on scales far below h, the AD slope is huge and says nothing about a step of length h, and the
+one-sided change J(z0 + h d) - J(z0) (the step the tuner would take) need not be negative.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from ctrljax import tuning as T  # noqa: E402
+from ctrljax.io import atomic_write_text  # noqa: E402
+
+from benchmarks.common import machine_info  # noqa: E402
+
+STEPS = (1e-1, 1e-2, 1e-3)
+
+
+def measure(config: str, t1: float) -> dict:
+    doc = T.parse_tune_config(config)
+    doc["tune"].update(t1=t1, cma_evaluations=0)
+    prob = T.Problem(T.build_setup(doc))
+    z0 = prob.reparam.init_z()
+    t0 = time.perf_counter()
+    prob.set_norm(prob.initial_norm(z0))
+    aux, g = prob.value_and_grad(z0)
+    wall_grad = time.perf_counter() - t0
+    gnorm = float(np.linalg.norm(g))
+    d = -g / gnorm
+    J0 = float(aux["J"])
+    rows = []
+    for h in STEPS:
+        jp, jm = (float(prob.objective(z0 + s * h * d)["J"]) for s in (1.0, -1.0))
+        rows.append(dict(h=h, J_plus=jp, J_minus=jm, slope_fd=(jp - jm) / (2 * h), change_of_step=jp - J0))
+    names = [f"{t.name}[{int(np.unravel_index(i, t.shape)[0]) + 1}{''.join(f',{int(k) + 1}' for k in np.unravel_index(i, t.shape)[1:])}]"
+             if t.shape else t.name for t in prob.reparam.trainables for i in t.index]
+    big = int(np.argmax(np.abs(g)))
+    return dict(config=config, t1=t1, J=J0, grad_norm=gnorm, slope_ad=-gnorm, grad=g.tolist(), names=names,
+                largest_entry=dict(name=names[big], value=float(g[big])),
+                num_steps=np.asarray(aux["num_steps"]).tolist(), n_ok=int(np.sum(aux["ok"])),
+                wall_s_gradient=wall_grad, steps=rows)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--configs", nargs="+", default=["sweeps/tune_ex2.toml", "sweeps/tune_ex1_feasible.toml"])
+    ap.add_argument("--horizons", type=float, nargs="+", default=[5.0, 20.0])
+    ap.add_argument("--out", default="benchmarks/results/gradient-horizon.json")
+    a = ap.parse_args(argv)
+    rows, t0 = [], time.perf_counter()
+    for config in a.configs:
+        for t1 in a.horizons:
+            r = measure(config, t1)
+            rows.append(r)
+            fd = ", ".join(f"h={s['h']:g}: {s['slope_fd']:.3g} (step {s['change_of_step']:+.3g})" for s in r["steps"])
+            print(f"{config} t1={t1:g} s: J {r['J']:.4g}, AD slope {r['slope_ad']:.3g}; FD slope {fd}", flush=True)
+            atomic_write_text(Path(a.out), json.dumps(dict(
+                configs=a.configs, horizons=a.horizons, steps=list(STEPS), machine=machine_info(),
+                wall_s=time.perf_counter() - t0, rows=rows), indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
