@@ -32,9 +32,11 @@ README.md is replaced by the table NAME built from:
   against the CMA-ES seeds of tuning-budgets-ex1-5s.json and tuning-budgets-ex2-5s.json;
 - ``tune-ex1-5s``, ``tune-ex1-5s-ise``: benchmarks/results/tune-ex1-5s/metrics.json and
   tune-ex1-5s-ise/metrics.json (``ctrljax tune sweeps/tune_ex1_5s.toml``, ``..._ise.toml``).
-- ``tune-ex1-20s``, ``tune-ex2-20s`` and their ``-cost`` lines: benchmarks/results/tune-ex1-20s/ and
-  tune-ex2-20s/ (metrics.json, history.json, time.txt; ``/usr/bin/time -v ctrljax tune
-  sweeps/tune_ex1_feasible.toml --no-baseline``, ``sweeps/tune_ex2.toml``).
+- ``tune-ex1-20s`` and its ``-cost`` and ``-path`` lines: benchmarks/results/tune-ex1-20s/ (metrics.json,
+  history.json, time.txt; ``/usr/bin/time -v ctrljax tune sweeps/tune_ex1_feasible.toml --no-baseline``);
+  ``tune-ex2-20s-recomputed-path``, ``-cost``: benchmarks/results/tune-ex2-20s-recomputed/ (the same for
+  ``sweeps/tune_ex2.toml``, made before the tuner's loop sized its checkpoints);
+- ``gradient-horizon``: benchmarks/results/gradient-horizon.json (``python -m benchmarks.gradient_horizon``).
 
 The blocks may sit in README.md, benchmarks/README.md or docs/tuning.md (``DOCUMENTS``).
 ``--check`` exits 1 if a document is not what the result files say (nothing is written).
@@ -545,6 +547,42 @@ def tune_cost_line(folder: str):
     return build
 
 
+def tune_path_line(folder: str):
+    """The path of one ``ctrljax tune`` run in ``benchmarks/results/FOLDER`` (its history.json): the
+    training objective, the validations, the gradient norms, the rejected tries."""
+    def build(doc) -> str:
+        hist = [r for r in json.loads((RESULTS / folder / "history.json").read_text()) if "grad_norm" in r]
+        ok = [r for r in hist if not r.get("rejected")]
+        top = max(ok, key=lambda r: r["objective"])
+        low = min(ok, key=lambda r: r["objective"])
+        g = sorted(r["grad_norm"] for r in ok)
+        val = ", ".join(f"{r['val_objective']:.4g} ({r['iteration']})" for r in hist if "val_objective" in r)
+        bad = [r for r in hist if r.get("rejected")]
+        return (f"Training objective {ok[0]['objective']:.4g} at the paper's gains, highest {top['objective']:.4g} (iteration "
+                f"{top['iteration']}), lowest {low['objective']:.4g} (iteration {low['iteration']}), last {ok[-1]['objective']:.4g}; "
+                f"validation objective (iteration) {val}; gradient norm {ok[0]['grad_norm']:.3g} at the paper's gains, "
+                f"median {g[len(g) // 2]:.3g}, range {g[0]:.3g}–{g[-1]:.3g} over the {len(ok)} accepted iterates; "
+                + (f"{len(bad)} rejected tries (iterations {', '.join(str(r['iteration']) for r in bad)}: "
+                   + "; ".join(r["event"].split(";")[0].removeprefix("rejected, ") for r in bad) + ")." if bad else "no rejected tries."))
+    return build
+
+
+def gradient_horizon_table(doc) -> str:
+    """``benchmarks/gradient_horizon.py``: the AD slope along -g against central differences."""
+    hs = doc["steps"]
+    lines = [f"`python -m benchmarks.gradient_horizon` ({doc['wall_s'] / 60:.0f} min here): at the paper's gains, each config's "
+             "training batch, model and adjoint (reverse, one checkpoint per step); slope of J along d = -g/\\|g\\|.", "",
+             "| config | t1 | J | AD slope -\\|g\\| | " + " | ".join(f"FD slope, h = {h:g}" for h in hs)
+             + f" | J(z0 + {hs[0]:g} d) - J(z0) | steps (most) |",
+             "|---|---|---|---|" + "---|" * len(hs) + "---|---|"]
+    for r in doc["rows"]:
+        fd = {s["h"]: s for s in r["steps"]}
+        lines.append(f"| `{Path(r['config']).name}` | {r['t1']:g} s | {r['J']:.4g} | {r['slope_ad']:.4g} | "
+                     + " | ".join(f"{fd[h]['slope_fd']:.4g}" for h in hs)
+                     + f" | {fd[hs[0]]['change_of_step']:+.3g} | {max(r['num_steps']):,} |")
+    return "\n".join(lines)
+
+
 def tuning_budgets_table(doc) -> str:
     """The summary of ``benchmarks/tuning_budgets.py``: best validation objective by budget, per tuner."""
     summ = doc["summary"]
@@ -683,8 +721,10 @@ BUILDERS = {
     "tune-ex1-5s-ise": ("tune-ex1-5s-ise/metrics.json", tune_run_table),
     "tune-ex1-20s": ("tune-ex1-20s/metrics.json", tune_run_table),
     "tune-ex1-20s-cost": ("tune-ex1-20s/metrics.json", tune_cost_line("tune-ex1-20s")),
-    "tune-ex2-20s": ("tune-ex2-20s/metrics.json", tune_run_table),
-    "tune-ex2-20s-cost": ("tune-ex2-20s/metrics.json", tune_cost_line("tune-ex2-20s")),
+    "tune-ex1-20s-path": ("tune-ex1-20s/metrics.json", tune_path_line("tune-ex1-20s")),
+    "tune-ex2-20s-recomputed-path": ("tune-ex2-20s-recomputed/metrics.json", tune_path_line("tune-ex2-20s-recomputed")),
+    "tune-ex2-20s-recomputed-cost": ("tune-ex2-20s-recomputed/metrics.json", tune_cost_line("tune-ex2-20s-recomputed")),
+    "gradient-horizon": ("gradient-horizon.json", gradient_horizon_table),
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
     "tuning-verdict-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_verdict_line),
