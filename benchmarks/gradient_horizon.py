@@ -10,9 +10,9 @@ the tuner's first ``value_and_grad``), then J at z0 +- h d along the unit vector
 h = 1e-1 (about the length of the tuner's first clipped Adam steps in z), 1e-2 and 1e-3. Two
 independent estimates of the slope along d follow: -|g| from the AD gradient, and the central
 difference (J(z0 + h d) - J(z0 - h d)) / 2h. Where the objective is smooth at the scale h the two
-agree; where a chaotic stretch of the run (ex2's chatter bursts: README "Convergence") makes J
-vary on scales far below h, the AD slope is huge and says nothing about a step of length h, and the
-one-sided change J(z0 + h d) - J(z0) (the step the tuner would take) need not be negative.
+agree; the one-sided change J(z0 + h d) - J(z0) is what the tuner's step would do. Written after
+the tuning loop's reverse-mode gradient was found wrong (its checkpoints were not sized): this is
+the checkpointed gradient the loop now takes (docs/tuning.md, "Tuning on 20 s").
 """
 
 from __future__ import annotations

@@ -47,6 +47,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import statistics
 import sys
 from pathlib import Path
 
@@ -523,17 +524,22 @@ def tune_run_table(doc) -> str:
     return "\n".join(lines)
 
 
+def _gradient_iterations(folder: str) -> list:
+    """The gradient iterations of the ``ctrljax tune`` run in ``benchmarks/results/FOLDER`` (its
+    history.json without the exploration and the final validation records)."""
+    return [r for r in json.loads((RESULTS / folder / "history.json").read_text()) if "objective" in r and "grad_norm" in r]
+
+
 def tune_cost_line(folder: str):
     """The cost of one ``ctrljax tune`` run in ``benchmarks/results/FOLDER``: wall per gradient iteration
     from its history.json and, where the run was started under ``/usr/bin/time -v`` (its output kept
     as ``time.txt``), the peak resident memory and the CPU share."""
     def build(doc) -> str:
-        hist = json.loads((RESULTS / folder / "history.json").read_text())
-        its = [r for r in hist if "objective" in r and "grad_norm" in r]   # the gradient iterations (not the final validation)
+        its = _gradient_iterations(folder)
         first, rest = its[0], sorted(r["wall_s"] for r in its[1:])
-        val = sorted(r["wall_s"] for r in its[1:] if "val_objective" in r)
-        plain = sorted(r["wall_s"] for r in its[1:] if "val_objective" not in r)
-        med = lambda xs: xs[len(xs) // 2] if len(xs) % 2 else 0.5 * (xs[len(xs) // 2 - 1] + xs[len(xs) // 2])
+        val = [r["wall_s"] for r in its[1:] if "val_objective" in r]
+        plain = [r["wall_s"] for r in its[1:] if "val_objective" not in r]
+        med = statistics.median
         line = (f"Cost here: {len(its)} gradient iterations in {doc['wall_s_gradient'] / 60:.0f} min; the first (compilation "
                 f"and a validation) {first['wall_s']:.0f} s, then median {med(plain):.0f} s per iteration"
                 + (f" and {med(val):.0f} s with a validation" if val else "") + f" (range {rest[0]:.0f}–{rest[-1]:.0f} s)")
@@ -551,7 +557,7 @@ def tune_path_line(folder: str):
     """The path of one ``ctrljax tune`` run in ``benchmarks/results/FOLDER`` (its history.json): the
     training objective, the validations, the gradient norms, the rejected tries."""
     def build(doc) -> str:
-        hist = [r for r in json.loads((RESULTS / folder / "history.json").read_text()) if "grad_norm" in r]
+        hist = _gradient_iterations(folder)
         ok = [r for r in hist if not r.get("rejected")]
         top = max(ok, key=lambda r: r["objective"])
         low = min(ok, key=lambda r: r["objective"])
@@ -561,7 +567,7 @@ def tune_path_line(folder: str):
         return (f"Training objective {ok[0]['objective']:.4g} at the paper's gains, highest {top['objective']:.4g} (iteration "
                 f"{top['iteration']}), lowest {low['objective']:.4g} (iteration {low['iteration']}), last {ok[-1]['objective']:.4g}; "
                 f"validation objective (iteration) {val}; gradient norm {ok[0]['grad_norm']:.3g} at the paper's gains, "
-                f"median {g[len(g) // 2]:.3g}, range {g[0]:.3g}–{g[-1]:.3g} over the {len(ok)} accepted iterates; "
+                f"median {statistics.median(g):.3g}, range {g[0]:.3g}–{g[-1]:.3g} over the {len(ok)} accepted iterates; "
                 + (f"{len(bad)} rejected tries (iterations {', '.join(str(r['iteration']) for r in bad)}: "
                    + "; ".join(r["event"].split(";")[0].removeprefix("rejected, ") for r in bad) + ")." if bad else "no rejected tries."))
     return build
