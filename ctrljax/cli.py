@@ -179,7 +179,7 @@ def cmd_tune(args) -> int:
     from .tuning import tune
 
     res = tune(args.config, args.out, resume=args.resume, progress=not args.no_progress,
-               baseline=False if args.no_baseline else None)
+               baseline=False if args.no_baseline else None, finish=args.finish)
     v = res.metrics["validation"]
     print(f"ctrljax tune: {res.stop_reason}")
     print(
@@ -235,6 +235,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("config", help="tuning config TOML (see sweeps/tune_ex1_feasible.toml)")
     p.add_argument("--out", required=True, help="output folder (checkpoint, history, tuned.toml, figures)")
     p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
+    p.add_argument("--finish", action="store_true",
+                   help="no more iterations: end the run in --out from its checkpoint (best validated iterate so far) and write "
+                        "tuned.toml, metrics.json and figures, e.g. after stopping a long run")
     p.add_argument("--no-baseline", action="store_true", help="skip the CMA-ES baseline even if the config asks for it")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_tune)

@@ -48,6 +48,8 @@ def main(argv=None) -> int:
         failed = re.findall(r"(\d+) failed", test["tail"])
         test["failed"] = int(failed[-1]) if failed else 0
         test["failures"] = re.findall(r"^(?:FAILED|ERROR) .*$", test["tail"], flags=re.M)
+        test["slowest"] = [{"s": float(s), "phase": ph, "test": name}      # make test's --durations table
+                           for s, ph, name in re.findall(r"^(\d+\.\d+)s (call|setup|teardown) +(\S+)$", test["tail"], flags=re.M)]
         for line in test["failures"]:
             print(line, file=sys.stderr)
         demo = None if args.no_demo else _timed(["make", "demo"], clone, Path(tmp) / "demo.log")

@@ -8,6 +8,8 @@ compile once for the whole module (compilation, not solving, dominates the run t
 
 import json
 import math
+import re
+import shutil
 import signal
 import time
 
@@ -220,7 +222,7 @@ def test_gradient_agrees_across_hysteresis_formulations():
 
 
 
-def test_reverse_mode_equals_forward_mode_when_nothing_is_recomputed():
+def test_reverse_mode_equals_forward_mode_when_nothing_is_recomputed(tmp_path, capsys):
     """Reverse mode differentiates the same discretised solve as forward mode; with one checkpoint
     per step (the tuner's reverse mode: ``checkpoints = 0`` sizes them from the steps taken) the
     backward pass recomputes nothing and the two gradients agree. They are two compiled programs,
@@ -228,31 +230,13 @@ def test_reverse_mode_equals_forward_mode_when_nothing_is_recomputed():
     differ at ~1e-5 relative (measured 7.8e-6 at 1 s, 15 entries, benchmarks/tuning_gradients.py);
     1e-3 allows that, while recomputation makes the error O(1) at 0.3 s (docs/tuning.md). Rate form
     (2) with the smooth joint, the model whose forward gradient matches central differences; before
-    the stage guard of ``ClosedLoop.flat_vector_field`` its reverse gradient was nan. With explicit
-    checkpoints below the steps the tuner warns."""
-    doc = cfg()
-    doc["tune"]["set"] = ["hysteresis=rate", "gain_joint=smooth"]
-    g = {}
-    for adjoint in ("forward", "reverse"):
-        doc["tune"]["adjoint"] = adjoint
-        prob = T.Problem(T.build_setup(doc))
-        z = prob.reparam.init_z()
-        aux, g[adjoint] = prob.value_and_grad(z)
-        assert np.all(np.isfinite(g[adjoint]))
-    steps = int(np.max(aux["num_steps"]))
-    assert prob.static.checkpoints > steps > 100
-    rel = np.linalg.norm(g["reverse"] - g["forward"]) / np.linalg.norm(g["forward"])
-    assert rel < 1e-3, (rel, g)
-    prob.auto_checkpoints = False   # as with an explicit [tune] checkpoints
-    with pytest.warns(UserWarning, match="recomputes steps between checkpoints"):
-        prob._check_recomputation(2 * prob.static.checkpoints)   # what value_and_grad does with the steps it took
+    the stage guard of ``ClosedLoop.flat_vector_field`` its reverse gradient was nan.
 
-def test_the_tuners_reverse_gradient_is_the_forward_gradient(tmp_path):
-    """``tune``'s own step (``train_step``), not only ``Problem.value_and_grad``, sizes reverse mode's
-    checkpoints to one per step: its first gradient is forward mode's (same 1e-3 as above). Before
-    the fix the loop ran with diffrax's default checkpoints, whose recomputed backward pass is wrong
-    here (on ex2 at 20 s the first gradient norm was 4.3e7 against 0.90 checkpointed,
-    benchmarks/results/gradient-horizon.json)."""
+    The reverse gradient is the one ``tune``'s own step (``train_step``) takes, not only
+    ``Problem.value_and_grad``'s (both size the checkpoints through ``Problem.prepare_gradient``):
+    before that fix the loop ran with diffrax's default checkpoints, whose recomputed backward pass
+    is wrong here (on ex2 at 20 s the first gradient norm was 4.3e7 against 0.90 checkpointed,
+    benchmarks/results/gradient-horizon.json). With explicit checkpoints below the steps the tuner warns."""
     doc = cfg(tune__iterations=1)
     doc["tune"]["set"] = ["hysteresis=rate", "gain_joint=smooth"]
     doc["tune"]["adjoint"] = "forward"
@@ -260,10 +244,22 @@ def test_the_tuners_reverse_gradient_is_the_forward_gradient(tmp_path):
     z0 = prob.reparam.init_z()
     prob.set_norm(prob.initial_norm(z0))
     _, g_forward = prob.value_and_grad(z0)
+    assert np.all(np.isfinite(g_forward))
     doc["tune"]["adjoint"] = "reverse"
-    res = T.tune(doc, tmp_path, progress=False, figures=False)
-    g_tuner = res.history[0]["grad_norm"]
-    assert abs(g_tuner - np.linalg.norm(g_forward)) < 1e-3 * np.linalg.norm(g_forward), (g_tuner, g_forward)
+    capsys.readouterr()
+    T.tune(doc, tmp_path, progress=False, figures=False)
+    sized = re.search(r"keeps ([\d,]+) checkpoints per scenario \(one per solver step, ([\d,]+) steps seen\)", capsys.readouterr().out)
+    checkpoints, steps = (int(v.replace(",", "")) for v in sized.groups())
+    assert checkpoints > steps > 100
+    with np.load(tmp_path / "checkpoint.npz") as ck:
+        g_tuner = ck["accepted_g"]   # the gradient at iteration 0, i.e. at z0
+    rel = np.linalg.norm(g_tuner - g_forward) / np.linalg.norm(g_forward)
+    assert rel < 1e-3, (rel, g_tuner, g_forward)
+    prob = T.Problem(T.build_setup(doc))
+    prob.auto_checkpoints = False   # as with an explicit [tune] checkpoints
+    prob._size_checkpoints(steps)
+    with pytest.warns(UserWarning, match="recomputes steps between checkpoints"):
+        prob._check_recomputation(2 * prob.static.checkpoints)   # what value_and_grad does with the steps it took
 
 
 def test_steps_decrease_objective_and_outputs(tmp_path):
@@ -346,12 +342,21 @@ def test_resume_continues_same_trajectory(tmp_path):
 
     with pytest.raises(KeyboardInterrupt):
         T.tune(doc, tmp_path / "part", progress=False, figures=False, callback=crash_after_two)
+    shutil.copytree(tmp_path / "part", tmp_path / "finished")
     resumed = T.tune(doc, tmp_path / "part", resume=True, progress=False, figures=False)
     a = [h["params"]["gamma"] for h in full.history if "params" in h]
     b = [h["params"]["gamma"] for h in resumed.history if "params" in h]
     assert len(a) == len(b) == 4
     np.testing.assert_allclose(np.array(b), np.array(a), rtol=1e-10)
     np.testing.assert_allclose(resumed.params["gamma"], full.params["gamma"], rtol=1e-10)
+    # --finish ends the interrupted run where it stood: no further gradient, the best validated iterate
+    fin = T.tune(doc, tmp_path / "finished", finish=True, progress=False, figures=False)
+    assert fin.stop_reason == "finished on request (--finish) after 2 of 4 iterations"
+    assert [h["iteration"] for h in fin.history if "params" in h] == [0, 1]
+    np.testing.assert_allclose(np.array([h["params"]["gamma"] for h in fin.history if "params" in h]), np.array(a[:2]), rtol=1e-10)
+    assert (tmp_path / "finished" / "tuned.toml").is_file() and fin.metrics["stop_reason"] == fin.stop_reason
+    with pytest.raises(ParameterError, match="--finish: .* holds no checkpoint.npz"):
+        T.tune(doc, tmp_path / "empty", finish=True, progress=False, figures=False)
 
 
 def _spoil(at: set, how: str):
@@ -402,6 +407,39 @@ def test_repeated_rejections_stop_with_the_last_good_parameters(tmp_path, monkey
     loaded = ctrljax.load_config("ex1-feasible", config_file=tmp_path / "tuned.toml")
     np.testing.assert_allclose(loaded.params["gamma"], res.params["gamma"])
     assert math.isfinite(res.metrics["validation"]["after"]["objective"])
+
+
+@pytest.mark.parametrize("outside", [2, 99])
+def test_a_step_out_of_the_hurwitz_set_is_halved(tmp_path, monkeypatch, outside):
+    """n_m > 2: a step whose l leaves the Hurwitz set is halved without a solve until it is back in
+    (here the check reports the first ``outside`` proposals of iteration 0 as outside); if every
+    halving is outside, the run stops with the last good parameters."""
+    proposals, calls = [], []
+    real = T.run.train_step
+
+    def step(prob, z, opt_state, opt):
+        out = real(prob, z, opt_state, opt)
+        proposals.append(np.asarray(out[2]))
+        return out
+
+    def check(arrays, orders):
+        calls.append(1)
+        return "l[1,:]=[...] makes the observer non-Hurwitz" if len(calls) <= outside else None
+
+    monkeypatch.setattr(T.run, "train_step", step)
+    monkeypatch.setattr(T.run, "_hurwitz_problem", check)
+    res = T.tune(cfg(tune__iterations=2, tune__max_backtracks=3), tmp_path, progress=False, figures=False)
+    h = [r for r in res.history if "params" in r]
+    rp = T.build_setup(cfg()).reparam
+    z0 = rp.to_z(np.asarray(h[0]["params"]["gamma"]))
+    if outside == 2:
+        assert res.stop_reason == "completed 2 iterations" and "taken x0.25" in h[0]["event"]
+        z1 = rp.to_z(np.asarray(h[1]["params"]["gamma"]))
+        np.testing.assert_allclose(z1, z0 + 0.25 * (proposals[0] - z0), rtol=1e-11, atol=1e-11)
+    else:
+        assert len(calls) == 1 + 3 and "after 3 halvings" in res.stop_reason and "iteration 0" in res.stop_reason
+        assert len(h) == 1
+        np.testing.assert_allclose(res.z, z0, rtol=1e-12)   # the last good = the validated start
 
 
 def test_sigterm_mid_tuning_then_resume(tmp_path):

@@ -95,7 +95,7 @@ class TuneResult:
 @float64
 def tune(
     config, out_dir, resume: bool = False, progress: bool = True, baseline: Optional[bool] = None, figures: bool = True,
-    callback: Optional[Callable[[str, dict], None]] = None,
+    callback: Optional[Callable[[str, dict], None]] = None, finish: bool = False,
 ) -> TuneResult:
     """Tune the trainable parameters by optax on the gradient through diffrax.
 
@@ -103,7 +103,9 @@ def tune(
     ``tuned.toml``, ``metrics.json``, figures (``figures=False``: no figures, and the validation
     metrics on the objective's save grid instead of a fine uniform grid); with ``cma_evaluations > 0`` also the CMA-ES
     baseline (``cma_history.json``, ``comparison.png``). ``resume=True`` continues from the
-    checkpoint along the same iterate trajectory.
+    checkpoint along the same iterate trajectory. ``finish=True`` (implies ``resume``) takes no further
+    iteration: it ends a run stopped part way (killed, or out of time) from its checkpoint, with the
+    best validated iterate so far, and writes everything a completed run writes.
 
     ``callback(stage, record)`` is called after every gradient iteration (``stage="gradient"``,
     the history record) and every CMA-ES generation (``stage="cma"``); e.g.
@@ -115,6 +117,9 @@ def tune(
     run_cma = (setup.settings.cma_evaluations > 0) if baseline is None else baseline
     if run_cma:
         require("cma", "tune", "the CMA-ES baseline")
+    resume = resume or finish
+    if finish and not (Path(out_dir) / "checkpoint.npz").is_file():
+        _err(f"--finish: {str(out_dir)!r} holds no checkpoint.npz; give the --out folder of a started `ctrljax tune` run")
     out = _prepare_out(Path(out_dir), resume)
     s = setup.settings
     prob = Problem(setup)
@@ -151,6 +156,8 @@ def tune(
     orders = setup.cfg.example.plant.orders
     stop_reason = state.get("stop_reason")
     start_it = int(state["iteration"])
+    if finish and stop_reason is None:
+        stop_reason = f"finished on request (--finish) after {start_it} of {s.iterations} iterations"
     bar = _progress(range(start_it, s.iterations), s.iterations - start_it, progress and stop_reason is None, "tune")
     for it in bar:
         if stop_reason is not None:
@@ -201,13 +208,21 @@ def tune(
                     state["bad_validations"] = 0
                 else:
                     state["bad_validations"] += 1
-            opt_state = opt_state_new
+            # the next iterate must keep the observer Hurwitz (n_m > 2): else the step is halved, no solve
             msg = _hurwitz_problem(reparam.as_arrays(z_new, base), orders)
+            k = 0
+            while msg is not None and k < s.max_backtracks:
+                k += 1
+                z_new, opt_state_new = retry_step(z, accepted_opt, g, opt, 0.5 ** k)
+                msg = _hurwitz_problem(reparam.as_arrays(z_new, base), orders)
             if msg is not None:
-                stop_reason = f"iteration {it}: the step {msg}; stopped, kept the last good parameters"
+                stop_reason = (f"iteration {it}: the step {msg}" + (f" after {k} halvings" if k else "")
+                               + "; stopped, kept the last good parameters")
                 rec["event"] = stop_reason
             else:
-                z = z_new
+                if k:
+                    rec["event"] = f"the full step left the observer's Hurwitz set; taken x{0.5 ** k:g}"
+                z, opt_state = z_new, opt_state_new
         rec["wall_s"] = time.perf_counter() - t0
         state["wall_s"] = state.get("wall_s", 0.0) + rec["wall_s"]
         history.append(rec)
