@@ -603,6 +603,10 @@ def run_sweep(
     return ds
 
 
+#: how often a Dask sweep submits its unfinished chunks again after the cluster lost the scattered spec
+DASK_LOST_SPEC_RETRIES = 2
+
+
 def _solved_chunks(pending, chunk_rows, loop, spec, ts_np, devs, client, stop_after):
     """Yield ``(k, host arrays, wall s)`` for every pending chunk: in process, in order, or as Dask
     tasks, as they finish (the rest are cancelled if the caller stops early)."""
@@ -612,21 +616,40 @@ def _solved_chunks(pending, chunk_rows, loop, spec, ts_np, devs, client, stop_af
     import uuid
 
     from distributed import as_completed
+    from distributed.client import FutureCancelledError
 
     from .cluster import solve_chunk_task
 
-    spec_future = client.scatter(spec, broadcast=True)
-    tag = uuid.uuid4().hex[:8]
-    futures = {client.submit(solve_chunk_task, spec_future, chunk_rows[k], ts_np, len(devs), key=f"ctrljax-chunk-{k:06d}-{tag}"): k
-               for k in pending}
-    try:
-        for n, fut in enumerate(as_completed(futures)):
-            if stop_after is not None and n >= stop_after:
-                raise SweepInterrupted(f"stopped after {n} chunk(s) (test hook)")
-            res, wall = fut.result()
-            yield futures[fut], res, wall
-    finally:
-        client.cancel(list(futures))
+    left, n = list(pending), 0
+    for attempt in range(1 + DASK_LOST_SPEC_RETRIES):
+        # the spec goes to every worker once; a task that needs it after the last worker holding it
+        # died is cancelled by the scheduler ("lost scattered data": seen with a worker killed on a
+        # loaded machine, broadcast or not), so the unfinished chunks are submitted again with it
+        spec_future = client.scatter(spec, broadcast=True, hash=False)
+        tag = uuid.uuid4().hex[:8]
+        futures = {client.submit(solve_chunk_task, spec_future, chunk_rows[k], ts_np, len(devs), key=f"ctrljax-chunk-{k:06d}-{tag}"): k
+                   for k in left}
+        lost = None
+        try:
+            for fut in as_completed(futures):
+                if stop_after is not None and n >= stop_after:
+                    raise SweepInterrupted(f"stopped after {n} chunk(s) (test hook)")
+                try:
+                    res, wall = fut.result()
+                except FutureCancelledError as err:
+                    if attempt == DASK_LOST_SPEC_RETRIES:
+                        raise
+                    lost = err
+                    break
+                n += 1
+                left.remove(futures[fut])
+                yield futures[fut], res, wall
+        finally:
+            client.cancel(list(futures))
+        if lost is None:
+            return
+        print(f"ctrljax sweep: {lost}; submitting the {len(left)} unfinished chunk(s) again with the spec scattered anew "
+              f"(try {attempt + 2} of {1 + DASK_LOST_SPEC_RETRIES})", file=sys.stderr, flush=True)
 
 
 def _rebatched_chunks(pending, chunk_rows, loop, spec, ts_np, devs, stop_after):

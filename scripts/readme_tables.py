@@ -36,7 +36,10 @@ README.md is replaced by the table NAME built from:
   history.json, time.txt; ``/usr/bin/time -v ctrljax tune sweeps/tune_ex1_feasible.toml --no-baseline``);
   ``tune-ex2-20s-recomputed-path``, ``-cost``: benchmarks/results/tune-ex2-20s-recomputed/ (the same for
   ``sweeps/tune_ex2.toml``, made before the tuner's loop sized its checkpoints);
-- ``gradient-horizon``: benchmarks/results/gradient-horizon.json (``python -m benchmarks.gradient_horizon``).
+- ``tune-ex2-20s`` and its ``-cost`` and ``-path`` lines: benchmarks/results/tune-ex2-20s/ (the same for
+  ``sweeps/tune_ex2.toml`` with the fixed tuner, run in forward mode: docs/tuning.md "Tuning on 20 s");
+- ``gradient-horizon``: benchmarks/results/gradient-horizon.json (``python -m benchmarks.gradient_horizon``);
+- ``checkpoint-memory``: benchmarks/results/checkpoint-memory.json (``python -m benchmarks.checkpoint_memory``).
 
 The blocks may sit in README.md, benchmarks/README.md or docs/tuning.md (``DOCUMENTS``).
 ``--check`` exits 1 if a document is not what the result files say (nothing is written).
@@ -524,6 +527,22 @@ def tune_run_table(doc) -> str:
     return "\n".join(lines)
 
 
+def tune_summary_line(label: str):
+    """One ``ctrljax tune`` run's metrics.json in a sentence, after ``label``: how it stopped, the
+    validation objective before/after and the final check's changes."""
+    return lambda doc: f"{label}: " + _tune_summary(doc)
+
+
+def _tune_summary(doc) -> str:
+    v, c = doc["validation"], doc.get("check", doc["validation"])
+    ch = c["change"]
+    where = f"{c['t1']:g} s check on the {'default model' if not c.get('set') else ', '.join(c['set'])}" if "check" in doc else "validation"
+    return (f"{doc['stop_reason'][0].upper() + doc['stop_reason'][1:]} (adjoint {doc['adjoint']}): validation objective "
+            f"{v['before']['objective']:.4g} -> {v['after']['objective']:.4g}; {where}, tuned against the paper's gains: "
+            f"ISE_normalised {ch['ISE_normalised_pct']:+.1f} %, max \\|u\\| {ch['max_abs_u_pct']:+.1f} %, control energy "
+            f"{ch['control_energy_pct']:+.1f} %, every scenario ok: {c['after']['all_ok']}.")
+
+
 def _gradient_iterations(folder: str) -> list:
     """The gradient iterations of the ``ctrljax tune`` run in ``benchmarks/results/FOLDER`` (its
     history.json without the exploration and the final validation records)."""
@@ -543,12 +562,20 @@ def tune_cost_line(folder: str):
         line = (f"Cost here: {len(its)} gradient iterations in {doc['wall_s_gradient'] / 60:.0f} min; the first (compilation "
                 f"and a validation) {first['wall_s']:.0f} s, then median {med(plain):.0f} s per iteration"
                 + (f" and {med(val):.0f} s with a validation" if val else "") + f" (range {rest[0]:.0f}–{rest[-1]:.0f} s)")
-        timing = RESULTS / folder / "time.txt"
-        if timing.exists():
-            t = dict(l.strip().split(": ", 1) for l in timing.read_text().splitlines() if ": " in l)
-            line += (f"; whole command (loop, before/after, {doc['check']['t1']:g} s check, figures) "
-                     f"{t['Elapsed (wall clock) time (h:mm:ss or m:ss)']}, peak resident memory "
-                     f"{int(t['Maximum resident set size (kbytes)']) / 2**20:.2f} GiB, CPU {t['Percent of CPU this job got']}")
+        def timing(name):
+            path = RESULTS / folder / name
+            if not path.exists():
+                return None
+            t = dict(l.strip().split(": ", 1) for l in path.read_text().splitlines() if ": " in l)
+            return (f"{t['Elapsed (wall clock) time (h:mm:ss or m:ss)']}, peak resident memory "
+                    f"{int(t['Maximum resident set size (kbytes)']) / 2**20:.2f} GiB, CPU {t['Percent of CPU this job got']}")
+        whole, loop, finish = timing("time.txt"), timing("time-loop.txt"), timing("time-finish.txt")
+        if whole:
+            line += f"; whole command (loop, before/after, {doc['check']['t1']:g} s check, figures) {whole}"
+        if loop:   # a run stopped part way: the loop's process (ended by a signal), then `--finish`
+            line += f"; the loop's last process (stopped with SIGTERM) {loop}"
+        if finish:
+            line += f"; `--finish` (before/after, {doc['check']['t1']:g} s check, figures) {finish}"
         return line + "."
     return build
 
@@ -562,7 +589,9 @@ def tune_path_line(folder: str):
         top = max(ok, key=lambda r: r["objective"])
         low = min(ok, key=lambda r: r["objective"])
         g = sorted(r["grad_norm"] for r in ok)
-        val = ", ".join(f"{r['val_objective']:.4g} ({r['iteration']})" for r in hist if "val_objective" in r)
+        full = json.loads((RESULTS / folder / "history.json").read_text())   # with the final iterate's validation
+        val = ", ".join(f"{r['val_objective']:.4g} ({r['iteration']}{', final' if r.get('final') else ''})"
+                        for r in full if "val_objective" in r)
         bad = [r for r in hist if r.get("rejected")]
         return (f"Training objective {ok[0]['objective']:.4g} at the paper's gains, highest {top['objective']:.4g} (iteration "
                 f"{top['iteration']}), lowest {low['objective']:.4g} (iteration {low['iteration']}), last {ok[-1]['objective']:.4g}; "
@@ -570,6 +599,45 @@ def tune_path_line(folder: str):
                 f"median {statistics.median(g):.3g}, range {g[0]:.3g}–{g[-1]:.3g} over the {len(ok)} accepted iterates; "
                 + (f"{len(bad)} rejected tries (iterations {', '.join(str(r['iteration']) for r in bad)}: "
                    + "; ".join(r["event"].split(";")[0].removeprefix("rejected, ") for r in bad) + ")." if bad else "no rejected tries."))
+    return build
+
+
+def checkpoint_memory_line(doc) -> str:
+    """``benchmarks/checkpoint_memory.py``: reverse mode's memory per checkpoint, and what the 20 s
+    gradients of benchmarks/results/gradient-horizon.json need at that rate."""
+    horizon = json.loads((RESULTS / "gradient-horizon.json").read_text())["rows"]
+    parts, seen = [], set()
+    for r in doc["rows"]:
+        name = Path(r["config"]).name
+        per = r["bytes_per_checkpoint_per_scenario"]
+        # the 20 s step counts are the example's solver's: projected for the config's first row only
+        at20 = [h for h in horizon if Path(h["config"]).name == name and h["t1"] == 20.0 and name not in seen]
+        seen.add(name)
+        need = "".join(f"; at 20 s and the paper's gains (the most steps of its training batch, {max(h['num_steps']):,}, "
+                       f"x 1.25 headroom x {r['batch']} scenarios) {per * int(1.25 * max(h['num_steps'])) * r['batch'] / 2**30:.1f} GiB"
+                       for h in at20)
+        parts.append(f"`{name}` with {r['solver']}: {per / 1e3:.1f} kB per checkpoint per scenario, {per / r['state_bytes']:.0f}x the solver's flat "
+                     f"state ({r['state_floats']} floats){need}; forward mode's temp buffers {r['forward']['temp_bytes'] / 2**20:.1f} MiB "
+                     f"whatever the steps")
+    return (f"`python -m benchmarks.checkpoint_memory` (XLA's temp buffers of the compiled training gradient at "
+            f"{doc['checkpoints'][0]:,} and {doc['checkpoints'][1]:,} checkpoints; the slope): " + "; ".join(parts) + ".")
+
+
+def tune_checkpoints_line(folder: str, config: str):
+    """The checkpoint sizings of a reverse-mode ``ctrljax tune`` run of ``config``, from its log
+    (``tune.log`` in ``benchmarks/results/FOLDER``: the lines "reverse mode keeps N checkpoints ... S
+    steps seen"), at the memory per checkpoint of benchmarks/results/checkpoint-memory.json (the
+    config's row with the example's solver)."""
+    def build(doc) -> str:
+        log = (RESULTS / folder / "tune.log").read_text()
+        found = re.findall(r"keeps ([\d,]+) checkpoints per scenario \(one per solver step, ([\d,]+) steps seen\)", log)
+        mem = json.loads((RESULTS / "checkpoint-memory.json").read_text())["rows"]
+        row = next(r for r in mem if Path(r["config"]).name == config)   # the first row: the example's solver
+        per, batch = row["bytes_per_checkpoint_per_scenario"], row["batch"]
+        sizes = [(int(c.replace(",", "")), int(s.replace(",", ""))) for c, s in found]
+        return ("Checkpoints per scenario as the run resized them (in the order of its log): "
+                + ", ".join(f"{c:,} ({s:,} steps seen; x {per / 1e3:.1f} kB x {batch} scenarios = {c * per * batch / 2**30:.1f} GiB)"
+                            for c, s in sizes) + ".")
     return build
 
 
@@ -731,6 +799,13 @@ BUILDERS = {
     "tune-ex2-20s-recomputed-path": ("tune-ex2-20s-recomputed/metrics.json", tune_path_line("tune-ex2-20s-recomputed")),
     "tune-ex2-20s-recomputed-cost": ("tune-ex2-20s-recomputed/metrics.json", tune_cost_line("tune-ex2-20s-recomputed")),
     "gradient-horizon": ("gradient-horizon.json", gradient_horizon_table),
+    "checkpoint-memory": ("checkpoint-memory.json", checkpoint_memory_line),
+    "tune-ex1-20s-checkpoints": ("tune-ex1-20s/metrics.json", tune_checkpoints_line("tune-ex1-20s", "tune_ex1_feasible.toml")),
+    "tune-ex2-20s": ("tune-ex2-20s/metrics.json", tune_run_table),
+    "tune-ex1-20s-summary": ("tune-ex1-20s/metrics.json", tune_summary_line("`tune_ex1_feasible.toml` (20 s)")),
+    "tune-ex2-20s-summary": ("tune-ex2-20s/metrics.json", tune_summary_line("`tune_ex2.toml` (20 s)")),
+    "tune-ex2-20s-cost": ("tune-ex2-20s/metrics.json", tune_cost_line("tune-ex2-20s")),
+    "tune-ex2-20s-path": ("tune-ex2-20s/metrics.json", tune_path_line("tune-ex2-20s")),
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
     "tuning-verdict-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_verdict_line),

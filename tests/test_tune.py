@@ -269,6 +269,9 @@ def test_steps_decrease_objective_and_outputs(tmp_path):
     res = T.tune(doc, tmp_path, progress=False, figures=False, callback=lambda stage, rec: calls.append((stage, rec)))
     objs = [h["objective"] for h in res.history if "objective" in h]
     assert len(objs) == 3
+    # each iteration records the most solver steps of its training batch (the cost of its gradient)
+    assert all(isinstance(h["most_steps"], int) and h["most_steps"] > 100 for h in res.history if "objective" in h)
+    assert "most_steps" in (tmp_path / "history.csv").read_text().splitlines()[0].split(",")
     assert objs[-1] < objs[0]
     # the callback saw every gradient iteration's record, then every CMA-ES generation
     assert [r["objective"] for st, r in calls if st == "gradient"] == objs

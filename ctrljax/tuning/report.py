@@ -47,7 +47,7 @@ def _jsonable(x):
 
 def _write_history(out: Path, history: list):
     atomic_write_text(out / "history.json", json.dumps(_jsonable(history), indent=1) + "\n")
-    cols = ["iteration", "objective", "val_objective", "grad_norm", "n_ok", "rejected", "n_sims", "search_sims", "wall_s"] + [f"term_{k}" for k in TERMS]
+    cols = ["iteration", "objective", "val_objective", "grad_norm", "n_ok", "most_steps", "rejected", "n_sims", "search_sims", "wall_s"] + [f"term_{k}" for k in TERMS]
     buf = _io.StringIO()
     w = csv.writer(buf)
     w.writerow(cols)

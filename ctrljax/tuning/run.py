@@ -166,7 +166,8 @@ def tune(
         aux, g, z_new, opt_state_new = train_step(prob, z, opt_state, opt)
         rec = dict(
             iteration=it, objective=float(aux["J"]), grad_norm=float(np.linalg.norm(g)),
-            n_ok=int(np.sum(aux["ok"])), n_sims=prob.n_sims, train_sims=(it + 1) * prob.batch_size("train"),
+            n_ok=int(np.sum(aux["ok"])), most_steps=int(np.max(aux["num_steps"])), n_sims=prob.n_sims,
+            train_sims=(it + 1) * prob.batch_size("train"),
             search_sims=_search_sims(state, it, prob.batch_size("train")),
             **{f"term_{k}": float(v) for k, v in zip(TERMS, aux["terms"])},
             params=reparam.value_lists(z),
