@@ -52,6 +52,8 @@ import json
 import re
 import statistics
 import sys
+
+import numpy as np
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -593,10 +595,16 @@ def tune_path_line(folder: str):
         val = ", ".join(f"{r['val_objective']:.4g} ({r['iteration']}{', final' if r.get('final') else ''})"
                         for r in full if "val_objective" in r)
         bad = [r for r in hist if r.get("rejected")]
+        moves = []   # the entries that moved most (relative), first -> last accepted iterate
+        for name, first in ok[0]["params"].items():
+            a, b = np.ravel(first), np.ravel(ok[-1]["params"][name])
+            moves += [(abs(np.log(y / x)), f"{name}[{i + 1}] {x:.3g} → {y:.3g}") for i, (x, y) in enumerate(zip(a, b)) if x > 0 and y > 0]
+        moved = ", ".join(m for _, m in sorted(moves, reverse=True)[:3])
         return (f"Training objective {ok[0]['objective']:.4g} at the paper's gains, highest {top['objective']:.4g} (iteration "
                 f"{top['iteration']}), lowest {low['objective']:.4g} (iteration {low['iteration']}), last {ok[-1]['objective']:.4g}; "
                 f"validation objective (iteration) {val}; gradient norm {ok[0]['grad_norm']:.3g} at the paper's gains, "
                 f"median {statistics.median(g):.3g}, range {g[0]:.3g}–{g[-1]:.3g} over the {len(ok)} accepted iterates; "
+                f"largest moves of the iterate (flat index within each parameter, first → last accepted): {moved}; "
                 + (f"{len(bad)} rejected tries (iterations {', '.join(str(r['iteration']) for r in bad)}: "
                    + "; ".join(r["event"].split(";")[0].removeprefix("rejected, ") for r in bad) + ")." if bad else "no rejected tries."))
     return build
@@ -802,8 +810,8 @@ BUILDERS = {
     "checkpoint-memory": ("checkpoint-memory.json", checkpoint_memory_line),
     "tune-ex1-20s-checkpoints": ("tune-ex1-20s/metrics.json", tune_checkpoints_line("tune-ex1-20s", "tune_ex1_feasible.toml")),
     "tune-ex2-20s": ("tune-ex2-20s/metrics.json", tune_run_table),
-    "tune-ex1-20s-summary": ("tune-ex1-20s/metrics.json", tune_summary_line("`tune_ex1_feasible.toml` (20 s)")),
-    "tune-ex2-20s-summary": ("tune-ex2-20s/metrics.json", tune_summary_line("`tune_ex2.toml` (20 s)")),
+    "tune-ex1-20s-summary": ("tune-ex1-20s/metrics.json", tune_summary_line("- `tune_ex1_feasible.toml` (20 s)")),
+    "tune-ex2-20s-summary": ("tune-ex2-20s/metrics.json", tune_summary_line("- `tune_ex2.toml` (20 s)")),
     "tune-ex2-20s-cost": ("tune-ex2-20s/metrics.json", tune_cost_line("tune-ex2-20s")),
     "tune-ex2-20s-path": ("tune-ex2-20s/metrics.json", tune_path_line("tune-ex2-20s")),
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
