@@ -237,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
     p.add_argument("--finish", action="store_true",
                    help="no more iterations: end the run in --out from its checkpoint (best validated iterate so far) and write "
-                        "tuned.toml, metrics.json and figures, e.g. after stopping a long run")
+                        "tuned.toml, metrics.json and figures, e.g. after stopping a long run (--resume continues it later)")
     p.add_argument("--no-baseline", action="store_true", help="skip the CMA-ES baseline even if the config asks for it")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_tune)

@@ -358,6 +358,11 @@ def test_resume_continues_same_trajectory(tmp_path):
     assert [h["iteration"] for h in fin.history if "params" in h] == [0, 1]
     np.testing.assert_allclose(np.array([h["params"]["gamma"] for h in fin.history if "params" in h]), np.array(a[:2]), rtol=1e-10)
     assert (tmp_path / "finished" / "tuned.toml").is_file() and fin.metrics["stop_reason"] == fin.stop_reason
+    # ... and --resume goes on from there along the same trajectory
+    more = T.tune(doc, tmp_path / "finished", resume=True, progress=False, figures=False)
+    assert more.stop_reason == "completed 4 iterations"
+    np.testing.assert_allclose(np.array([h["params"]["gamma"] for h in more.history if "params" in h]), np.array(a), rtol=1e-10)
+    np.testing.assert_allclose(more.params["gamma"], full.params["gamma"], rtol=1e-10)
     with pytest.raises(ParameterError, match="--finish: .* holds no checkpoint.npz"):
         T.tune(doc, tmp_path / "empty", finish=True, progress=False, figures=False)
 

@@ -26,6 +26,8 @@ from .step import make_optimizer, retry_step, train_step
 __all__ = ["tune", "TuneResult"]
 
 _ARRAYS = ("z", "best_z", "norm", "accepted_z", "accepted_g")
+#: the stop reason ``finish=True`` gives; ``resume=True`` continues a run that ended so
+FINISHED = "finished on request (--finish)"
 
 
 def _save_checkpoint(path: Path, state: dict, opt_state, accepted_opt=None) -> None:
@@ -105,7 +107,8 @@ def tune(
     baseline (``cma_history.json``, ``comparison.png``). ``resume=True`` continues from the
     checkpoint along the same iterate trajectory. ``finish=True`` (implies ``resume``) takes no further
     iteration: it ends a run stopped part way (killed, or out of time) from its checkpoint, with the
-    best validated iterate so far, and writes everything a completed run writes.
+    best validated iterate so far, and writes everything a completed run writes; a later
+    ``resume=True`` continues it from there.
 
     ``callback(stage, record)`` is called after every gradient iteration (``stage="gradient"``,
     the history record) and every CMA-ES generation (``stage="cma"``); e.g.
@@ -157,7 +160,11 @@ def tune(
     stop_reason = state.get("stop_reason")
     start_it = int(state["iteration"])
     if finish and stop_reason is None:
-        stop_reason = f"finished on request (--finish) after {start_it} of {s.iterations} iterations"
+        stop_reason = f"{FINISHED} after {start_it} of {s.iterations} iterations"
+    elif not finish and stop_reason is not None and stop_reason.startswith(FINISHED):
+        stop_reason = None   # --resume after --finish: the run goes on where --finish ended it
+        if history and history[-1].get("final"):
+            history.pop()    # --finish's validation of the last iterate; the loop validates on its own schedule
     bar = _progress(range(start_it, s.iterations), s.iterations - start_it, progress and stop_reason is None, "tune")
     for it in bar:
         if stop_reason is not None:
