@@ -35,13 +35,15 @@ from ctrljax.io import atomic_write_text  # noqa: E402
 from ctrljax.tuning import objective as O  # noqa: E402
 
 from benchmarks.common import machine_info  # noqa: E402
+from benchmarks.tuning_gradients import _timed_compile  # noqa: E402
 
 
 def _temp_bytes(prob, z) -> tuple[int, float]:
-    """XLA's temp buffer of the compiled gradient, and the compile time."""
-    t0 = time.perf_counter()
-    compiled = O._value_and_grad_jit.lower(z, *prob.args("train")).compile()
-    return int(compiled.compiled.memory_analysis().temp_size_in_bytes), time.perf_counter() - t0
+    """XLA's temp buffer of the tuner's compiled gradient (``objective.value_and_grad`` on the
+    training batch), and the trace + compile time."""
+    *data, static = prob.args("train")
+    _, trace_s, compile_s, temp = _timed_compile(lambda zz, *a: O.value_and_grad(zz, *a, static), z, *data)
+    return int(temp), trace_s + compile_s
 
 
 def measure(config: str, checkpoints: list[int], t1: float, solver: str | None = None) -> dict:

@@ -52,9 +52,9 @@ import json
 import re
 import statistics
 import sys
+from pathlib import Path
 
 import numpy as np
-from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
@@ -545,10 +545,14 @@ def _tune_summary(doc) -> str:
             f"{ch['control_energy_pct']:+.1f} %, every scenario ok: {c['after']['all_ok']}.")
 
 
-def _gradient_iterations(folder: str) -> list:
-    """The gradient iterations of the ``ctrljax tune`` run in ``benchmarks/results/FOLDER`` (its
-    history.json without the exploration and the final validation records)."""
-    return [r for r in json.loads((RESULTS / folder / "history.json").read_text()) if "objective" in r and "grad_norm" in r]
+def _history(folder: str) -> list:
+    """The history.json of the ``ctrljax tune`` run in ``benchmarks/results/FOLDER``."""
+    return json.loads((RESULTS / folder / "history.json").read_text())
+
+
+def _gradient_iterations(history: list) -> list:
+    """The gradient iterations of a tune history (without the exploration and the final validation records)."""
+    return [r for r in history if "objective" in r and "grad_norm" in r]
 
 
 def tune_cost_line(folder: str):
@@ -556,7 +560,7 @@ def tune_cost_line(folder: str):
     from its history.json and, where the run was started under ``/usr/bin/time -v`` (its output kept
     as ``time.txt``), the peak resident memory and the CPU share."""
     def build(doc) -> str:
-        its = _gradient_iterations(folder)
+        its = _gradient_iterations(_history(folder))
         first, rest = its[0], sorted(r["wall_s"] for r in its[1:])
         val = [r["wall_s"] for r in its[1:] if "val_objective" in r]
         plain = [r["wall_s"] for r in its[1:] if "val_objective" not in r]
@@ -586,12 +590,12 @@ def tune_path_line(folder: str):
     """The path of one ``ctrljax tune`` run in ``benchmarks/results/FOLDER`` (its history.json): the
     training objective, the validations, the gradient norms, the rejected tries."""
     def build(doc) -> str:
-        hist = _gradient_iterations(folder)
+        full = _history(folder)   # with the final iterate's validation
+        hist = _gradient_iterations(full)
         ok = [r for r in hist if not r.get("rejected")]
         top = max(ok, key=lambda r: r["objective"])
         low = min(ok, key=lambda r: r["objective"])
         g = sorted(r["grad_norm"] for r in ok)
-        full = json.loads((RESULTS / folder / "history.json").read_text())   # with the final iterate's validation
         val = ", ".join(f"{r['val_objective']:.4g} ({r['iteration']}{', final' if r.get('final') else ''})"
                         for r in full if "val_objective" in r)
         bad = [r for r in hist if r.get("rejected")]
