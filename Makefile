@@ -22,7 +22,7 @@ demo: $(STAMP)
 	@echo "figures and metrics: out/ex1-feasible (three controllers), out/ex2, out/feasibility-ex1"
 
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadfile --durations=15
+	$(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder --durations=15
 
 bench: $(STAMP)
 	$(PY) -m benchmarks.run

@@ -93,11 +93,14 @@ def make_loop(cfg: Config) -> ClosedLoop:
     return ClosedLoop(plant=cfg.example.plant, options=cfg.options.replace(t1=canonical.t1, n_save=canonical.n_save))
 
 
+@eqx.filter_jit
 def solve_closed_loop(
     loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=None, *, max_steps: Optional[int] = None,
     resume: Optional[RawSolution] = None,
 ) -> RawSolution:
-    """Integrate the closed loop over [0, ts[-1]] and classify the outcome. Pure and jittable;
+    """Integrate the closed loop over [0, ts[-1]] and classify the outcome. Pure, vmappable and
+    compiled (``eqx.filter_jit``: a call from Python runs as one program rather than op by op, whose
+    dispatch cost more than twice the compile; inside a user's jit, vmap or grad it is inlined);
     needs JAX's x64 mode (on by default, README "Float64").
 
     ``max_steps`` (static) overrides ``loop.options.max_steps``. ``resume``, the RawSolution of an

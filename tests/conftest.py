@@ -1,17 +1,29 @@
 import jax
+import pytest
 
 jax.config.update("jax_enable_x64", True)
 
-#: the longest test files, longest first (measured: `pytest -n 2 --durations=45`, summed per file, stop 27).
-#: pytest-xdist's --dist loadfile hands out the files sorted by their number of tests (its default
-#: --loadscope-reorder; the sort is stable, so this order breaks its ties). Handing them out in this
-#: order instead (--no-loadscope-reorder) was measured on fresh clones in stop 27 and is slower:
-#: `.ci/run` 1,221 s against 974 s with the default, so the Makefile keeps the default
-LONGEST_FIRST = ("test_tune.py", "test_notebooks.py", "test_closed_loop.py", "test_fuzz_cli.py", "test_benchmarks.py",
-                 "test_sweep.py", "test_sweep_dask.py", "test_convergence.py", "test_numba_peer.py", "test_float64.py",
-                 "test_hysteresis.py", "test_vectorised.py")
+#: The units pytest-xdist hands out (`make test`: ``--dist loadgroup --no-loadscope-reorder``), longest
+#: first. A unit is a test file, except that each notebook's smoke run is a unit of its own: the four
+#: notebooks together are a third of the suite (675 s of 2,039 s summed over tests, stop 30,
+#: `pytest -n 2 --durations=0`), and as one file they kept one worker busy while the other ran out of
+#: work. Tests of one file stay on one worker, where they share the file's module fixtures and the
+#: compiled solves of its earlier tests. Each worker takes the next unit in this order when it runs
+#: short, which is the longest-first rule for two machines. A unit not listed goes after these.
+LONGEST_FIRST = ("test_tune.py", "notebook-01_paper_reproduction", "notebook-03_gain_tuning", "notebook-04_your_own_plant",
+                 "test_closed_loop.py", "test_sweep_dask.py", "test_fuzz_cli.py", "test_convergence.py", "test_float64.py",
+                 "test_benchmarks.py", "test_sweep.py", "test_vectorised.py", "notebook-02_monte_carlo",
+                 "test_c_hat_laws.py", "test_numba_peer.py", "test_status.py", "test_faults.py", "test_cli.py")
+
+
+def _unit(item) -> str:
+    if item.path.name == "test_notebooks.py" and item.originalname == "test_notebook_executes_in_smoke_mode":
+        return f"notebook-{item.callspec.id}"
+    return item.path.name
 
 
 def pytest_collection_modifyitems(items):
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(_unit(item)))
     rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))   # stable: the order inside a file is kept
+    items.sort(key=lambda item: rank.get(_unit(item), len(rank)))   # stable: the order inside a file is kept

@@ -24,11 +24,13 @@ def test_dv_dt_matches_finite_difference_along_trajectory():
     raw = ctrljax.solve_closed_loop(loop, params, ts)
     assert ctrljax.STATUS_NAMES[int(raw.status)] == "ok"
     at = lambda i: jax.tree_util.tree_map(lambda a: a[i], raw.ys)
+    law = jax.jit(lambda t, y: loop.control(t, y, params).v)          # compiled once, not op by op
+    law_rate = jax.jit(lambda t, y: loop.control_rate(t, y, params)[1])
     for k in range(len(centres)):
         i_minus, i_0, i_plus = 3 * k, 3 * k + 1, 3 * k + 2
-        v = lambda i: loop.control(ts[i], at(i), params).v
+        v = lambda i: law(ts[i], at(i))
         fd = (v(i_plus) - v(i_minus)) / (2 * h)
-        _, v_dot, _ = loop.control_rate(ts[i_0], at(i_0), params)
+        v_dot = law_rate(ts[i_0], at(i_0))
         # central difference: truncation O(h^2 v''') plus interpolation noise ~ (dv/dy) atol / h;
         # both are below 1e-4 of |dv/dt| here, so a 1e-3 relative bound has margin
         np.testing.assert_allclose(np.asarray(v_dot), np.asarray(fd), rtol=1e-3, atol=1e-3 * float(jnp.max(jnp.abs(v_dot))))
@@ -45,10 +47,10 @@ def test_a_stage_state_no_step_can_use_fails_the_step_with_finite_partials(hyste
     cfg = load_config("ex1-feasible", overrides=[f"hysteresis={hysteresis}"])
     loop = make_loop(cfg)
     params = loop.prepare(_params(cfg))
-    y0 = loop.initial_state(params)
+    y0 = jax.jit(loop.initial_state)(params)
     layout = loop.layout(y0)
     z0 = layout.pack(y0)
-    field = lambda z, gamma: loop.flat_vector_field(0.0, z, (dict(params, gamma=gamma), y0, layout))
+    field = jax.jit(lambda z, gamma: loop.flat_vector_field(0.0, z, (dict(params, gamma=gamma), y0, layout)))
     reference = field(z0, params["gamma"])
     assert np.all(np.isfinite(np.asarray(reference)))
     i = layout.span("x").start

@@ -1,6 +1,7 @@
 """Backlash-like hysteresis (2) against its closed-form solution (3) on monotone input segments."""
 
 import diffrax
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -63,13 +64,12 @@ def test_memory_refreshed_along_a_reversing_path_converges_to_the_rate_form():
     # the rate form has kinks where v_dot = 0: a tight tolerance resolves them
     ref = diffrax.diffeqsolve(term, diffrax.Dopri8(), 0.0, t_end, 1e-4, jnp.asarray(0.0),
                               stepsize_controller=diffrax.PIDController(rtol=1e-12, atol=1e-14), max_steps=200_000).ys[-1]
-    errors = []
-    for n in (300, 3000, 30000):
-        ts = np.linspace(0.0, t_end, n + 1)
-        u_mem, v_mem = 0.0, float(v(0.0))
-        for t in ts[1:]:
-            vt = float(v(t))
-            u_mem, v_mem = float(backlash_from_memory(jnp.asarray(vt), v_mem, u_mem, RHO, C, D)), vt
-        errors.append(abs(u_mem - float(ref)))
+    def refresh(memory, t):   # move the memory point to (v(t), H(v(t); memory))
+        u_mem, v_mem = memory
+        vt = v(t)
+        return (backlash_from_memory(vt, v_mem, u_mem, RHO, C, D), vt), None
+
+    along = jax.jit(lambda ts: jax.lax.scan(refresh, (jnp.asarray(0.0), v(ts[0])), ts[1:])[0][0])
+    errors = [abs(float(along(jnp.linspace(0.0, t_end, n + 1))) - float(ref)) for n in (300, 3000, 30000)]
     assert errors[1] < errors[0] / 5 and errors[2] < errors[1] / 5, errors
     assert errors[2] < 1e-4, errors
