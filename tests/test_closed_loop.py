@@ -128,6 +128,24 @@ def test_a_plant_escaping_in_finite_time_ends_as_a_stall_instead_of_creeping_to_
     assert float(fast.y_end.x[1, 1]) > 30.0
 
 
+def test_solve_closed_loop_from_python_is_one_compiled_program():
+    """``solve_closed_loop`` called from Python compiles once per loop and shape (eqx.filter_jit),
+    instead of dispatching its ops one by one: new parameter values run without a compile."""
+    compiles = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, secs, **kw: compiles.append(name) if name == "/jax/core/compile/backend_compile_duration" else None)
+    cfg = load_config("ex1-feasible")
+    loop, params, ts = make_loop(cfg), _params(cfg), jnp.linspace(0.0, 0.01, 3)
+    other = dict(params, gamma=jnp.asarray(1.1 * cfg.params["gamma"]))
+    first = ctrljax.solve_closed_loop(loop, params, ts)
+    before = len(compiles)
+    assert before > 0
+    second = ctrljax.solve_closed_loop(loop, other, ts)
+    assert len(compiles) == before, "new parameter values recompiled the solve"
+    assert ctrljax.STATUS_NAMES[int(first.status)] == ctrljax.STATUS_NAMES[int(second.status)] == "ok"
+    assert not np.array_equal(np.asarray(first.ys.x), np.asarray(second.ys.x))
+
+
 def test_controller_with_third_order_subsystem():
     # Exercises steps 1..3 of the design (X_3 = C_f(s_2)/C_h+(s_3), two DSC filters) on a plant the
     # controller knows nothing about. With these untuned gains the loop stays in the funnel and cuts
