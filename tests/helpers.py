@@ -1,7 +1,9 @@
 """Helpers shared by several test modules (imported as ``tests.helpers``; conftest.py holds fixtures only)."""
 
+import contextlib
 import copy
 
+import jax
 import jax.numpy as jnp
 
 
@@ -95,3 +97,20 @@ def register_third_order_example() -> str:
         )
     )
     return "test-third-order"
+
+
+@contextlib.contextmanager
+def counted_compiles():
+    """A list that collects one entry per XLA compile (JAX's backend-compile event) inside the block;
+    the listener is removed on exit."""
+    compiles = []
+
+    def listener(name, secs, **kw):
+        if name == "/jax/core/compile/backend_compile_duration":
+            compiles.append(name)
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        yield compiles
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)

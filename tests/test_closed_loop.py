@@ -7,7 +7,7 @@ import pytest
 
 import ctrljax
 from ctrljax import load_config, make_loop, simulate
-from tests.helpers import register_third_order_example
+from tests.helpers import counted_compiles, register_third_order_example
 
 
 def _params(cfg):
@@ -131,17 +131,15 @@ def test_a_plant_escaping_in_finite_time_ends_as_a_stall_instead_of_creeping_to_
 def test_solve_closed_loop_from_python_is_one_compiled_program():
     """``solve_closed_loop`` called from Python compiles once per loop and shape (eqx.filter_jit),
     instead of dispatching its ops one by one: new parameter values run without a compile."""
-    compiles = []
-    jax.monitoring.register_event_duration_secs_listener(
-        lambda name, secs, **kw: compiles.append(name) if name == "/jax/core/compile/backend_compile_duration" else None)
     cfg = load_config("ex1-feasible")
     loop, params, ts = make_loop(cfg), _params(cfg), jnp.linspace(0.0, 0.01, 3)
     other = dict(params, gamma=jnp.asarray(1.1 * cfg.params["gamma"]))
-    first = ctrljax.solve_closed_loop(loop, params, ts)
-    before = len(compiles)
-    assert before > 0
-    second = ctrljax.solve_closed_loop(loop, other, ts)
-    assert len(compiles) == before, "new parameter values recompiled the solve"
+    with counted_compiles() as compiles:
+        first = ctrljax.solve_closed_loop(loop, params, ts)
+        before = len(compiles)
+        assert before > 0
+        second = ctrljax.solve_closed_loop(loop, other, ts)
+        assert len(compiles) == before, "new parameter values recompiled the solve"
     assert ctrljax.STATUS_NAMES[int(first.status)] == ctrljax.STATUS_NAMES[int(second.status)] == "ok"
     assert not np.array_equal(np.asarray(first.ys.x), np.asarray(second.ys.x))
 

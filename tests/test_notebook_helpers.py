@@ -1,6 +1,5 @@
 """The helpers behind the notebooks: sweep sensitivities, gain sliders, tune's callback."""
 
-import jax
 import numpy as np
 import pytest
 import xarray as xr
@@ -9,6 +8,7 @@ import ctrljax
 from ctrljax import analysis
 from ctrljax.notebook import Explorer, LiveObjective, smoke_mode
 from ctrljax.params import ParameterError
+from tests.helpers import counted_compiles
 
 
 def _dataset(n=400, seed=0):
@@ -85,17 +85,14 @@ def test_smoke_mode_reads_the_environment(monkeypatch):
 
 
 def test_explorer_reruns_without_recompiling():
-    compiles = []
-    jax.monitoring.register_event_duration_secs_listener(
-        lambda name, secs, **kw: compiles.append(name) if name == "/jax/core/compile/backend_compile_duration" else None
-    )
-    ex = Explorer("ex1-feasible", sliders={"o": (2.0, 50.0), "gamma[1,1]": (0.5, 5.0)}, t1=0.05, n_save=11)
-    assert ex.values == {"o": 10.0, "gamma[1,1]": 1.5}   # the config's values
-    ex.update()
-    first = len(compiles)
-    fig = ex.update(o=20.0)
-    ex.update({"gamma[1,1]": 3.0})
-    assert len(compiles) == first, "a slider change recompiled the solve"
+    with counted_compiles() as compiles:
+        ex = Explorer("ex1-feasible", sliders={"o": (2.0, 50.0), "gamma[1,1]": (0.5, 5.0)}, t1=0.05, n_save=11)
+        assert ex.values == {"o": 10.0, "gamma[1,1]": 1.5}   # the config's values
+        ex.update()
+        first = len(compiles)
+        fig = ex.update(o=20.0)
+        ex.update({"gamma[1,1]": 3.0})
+        assert len(compiles) == first, "a slider change recompiled the solve"
     assert ex.runs == 3 and ex.values == {"o": 20.0, "gamma[1,1]": 3.0}
     assert ex.result.status == "ok"
     # the slider values reached the simulation
