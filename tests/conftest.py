@@ -1,3 +1,24 @@
+import atexit
+import os
+import shutil
+import tempfile
+
+#: One JAX persistent compilation cache per test run, shared by the two xdist workers, the notebook
+#: kernels and the CLI subprocesses (they inherit the environment): the same solve is compiled in
+#: many test files and every notebook, ~8 s each time on 2 cores. The controller process makes the
+#: folder before the workers start and removes it at exit, so every run starts cold, as CI does.
+#: JAX does not cache a program with host callbacks, and the only ones in ctrljax's solve are
+#: diffrax's three input checks on traced t0/t1/dt0/saveat.ts (``eqx.error_if``: dt0's sign, ts
+#: increasing, ts inside [t0, t1]), which ctrljax's Python-side validation already guarantees.
+#: ``EQX_ON_ERROR=nan`` compiles them as a select that turns the output into NaN instead of a
+#: callback, so these programs can be cached; a check that did fire would give NaN, which every
+#: test of a trajectory rejects. Users keep equinox's default (``raise``).
+if "PYTEST_XDIST_WORKER" not in os.environ and "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _cache_dir = tempfile.mkdtemp(prefix="ctrljax-test-jax-cache-")
+    atexit.register(shutil.rmtree, _cache_dir, ignore_errors=True)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache_dir
+os.environ.setdefault("EQX_ON_ERROR", "nan")
+
 import jax
 import pytest
 
