@@ -41,7 +41,7 @@ from benchmarks.tuning_gradients import _timed_compile  # noqa: E402
 def _temp_bytes(prob, z) -> tuple[int, float]:
     """XLA's temp buffer of the tuner's compiled gradient (``objective.value_and_grad`` on the
     training batch), and the trace + compile time."""
-    *data, static = prob.args("train")
+    *data, static = prob.args("train", gradient=True)
     _, trace_s, compile_s, temp = _timed_compile(lambda zz, *a: O.value_and_grad(zz, *a, static), z, *data)
     return int(temp), trace_s + compile_s
 

@@ -19,7 +19,7 @@ import pytest
 import ctrljax
 from ctrljax import tuning as T
 from ctrljax.params import ParameterError
-from tests.helpers import edited_config, register_third_order_example
+from tests.helpers import counted_compiles, edited_config, register_third_order_example
 
 BASE = {
     "tune": {
@@ -182,6 +182,35 @@ def test_max_u_limit_replaces_the_linear_max_u_term_by_the_hinge():
     np.testing.assert_allclose(b["per_scenario"], a["per_scenario"] + w * (float(max_u_hinge(1.0, 0.8)) - x), rtol=1e-12)
     with pytest.raises(ParameterError, match="max_u_limit"):
         T.build_setup(cfg(objective__max_u_limit=-1.0))
+
+
+def test_sizing_reverse_checkpoints_does_not_recompile_the_objective():
+    """An objective without gradient runs with checkpoints = 0 (``Problem._evaluation_static``):
+    reverse mode's checkpoints shape only the backward pass, so the forward solve with the sized
+    checkpoints is the same to the bit, and sizing them compiles the gradient anew, not the objective."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    from ctrljax.tuning.objective import _objective_jit
+
+    doc = cfg()
+    doc["tune"]["adjoint"] = "reverse"
+    prob = T.Problem(T.build_setup(doc))
+    z0 = prob.reparam.init_z()
+    before = prob.objective(z0)
+    prob._size_checkpoints(int(np.max(before["num_steps"])))
+    assert prob.static.checkpoints > int(np.max(before["num_steps"]))
+    with counted_compiles() as compiles:
+        after = prob.objective(z0)
+    assert not compiles, "sizing the checkpoints recompiled the objective"
+    sized = prob._args("train", prob.norm)[:-1] + (dataclasses.replace(prob.static),)
+    assert sized[-1].checkpoints == prob.static.checkpoints > 0
+    with_checkpoints = jax.tree_util.tree_map(np.asarray, _objective_jit(jnp.asarray(z0), *sized)[1])
+    for name in ("J", "terms", "per_scenario", "num_steps", "scenario_terms"):
+        np.testing.assert_array_equal(after[name], before[name], err_msg=name)
+        np.testing.assert_array_equal(with_checkpoints[name], before[name], err_msg=name)
 
 
 def test_gradient_matches_central_differences():

@@ -169,12 +169,22 @@ class Problem:
     def set_norm(self, norm):
         self.norm = jnp.asarray(norm)
 
-    def args(self, which: str) -> tuple:
-        """The arguments after z of the objective functions, for the ``which`` batch."""
-        return self._args(which, self._norm(which))
+    def args(self, which: str, gradient: bool = False) -> tuple:
+        """The arguments after z of the objective functions, for the ``which`` batch; ``gradient``:
+        for a gradient (``value_and_grad``, the tuner's step), with reverse mode's sized checkpoints."""
+        return self._args(which, self._norm(which), gradient)
 
-    def _args(self, which: str, norm) -> tuple:
-        return (self.lower, self.upper_safe, self.box, self.batches[which], self.ts, self.weights, norm, self.static)
+    def _args(self, which: str, norm, gradient: bool = False) -> tuple:
+        return (self.lower, self.upper_safe, self.box, self.batches[which], self.ts, self.weights, norm,
+                self.static if gradient else self._evaluation_static())
+
+    def _evaluation_static(self) -> _Static:
+        """``static`` for an objective without gradient: reverse mode's checkpoints only shape the
+        backward pass, so an evaluation runs with 0 (diffrax's default) and sizing them for the
+        gradient does not compile the objective again. The forward solve is the same to the bit
+        whatever the checkpoints (tests/test_tune.py); the adjoint's kind stays, since forward
+        mode's while loop is compiled otherwise and the chaotic loop's steps then differ by rounding."""
+        return dataclasses.replace(self.static, checkpoints=0)
 
     def _norm(self, which: str):
         """The normalisers of the ``which`` batch: ``self.norm`` for every scenario, except that under
@@ -211,7 +221,7 @@ class Problem:
     def value_and_grad(self, z):
         while True:
             self.prepare_gradient(z)
-            aux, g = _value_and_grad_jit(jnp.asarray(z), *self.args("train"))
+            aux, g = _value_and_grad_jit(jnp.asarray(z), *self.args("train", gradient=True))
             aux = self.gradient_taken(aux)
             if aux is not None:
                 return aux, np.asarray(g)

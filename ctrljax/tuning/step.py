@@ -47,7 +47,7 @@ def train_step(prob: Problem, z, opt_state, optimizer):
     steps, and on this loop that gradient is wrong (docs/tuning.md, "Is the gradient right?")."""
     while True:
         prob.prepare_gradient(z)
-        aux, g, z_new, opt_state_new = _step_jit(jnp.asarray(z), opt_state, optimizer, *prob.args("train"))
+        aux, g, z_new, opt_state_new = _step_jit(jnp.asarray(z), opt_state, optimizer, *prob.args("train", gradient=True))
         aux = prob.gradient_taken(aux)
         if aux is not None:
             return aux, np.asarray(g), np.asarray(z_new), opt_state_new
