@@ -287,6 +287,17 @@ def ci_timing_line(doc) -> str:
     return line + "."
 
 
+def compile_cache_line(doc) -> str:
+    """``benchmarks/compile_cache.py``: a fresh process's first simulate with and without JAX's cache."""
+    b = doc["best_first_simulate_s"]
+    return (f"Measured (`python -m benchmarks.compile_cache`, commit `{doc['commit']}`, {doc['cpu_cores']} cores, best of "
+            f"{doc['repeats']} fresh processes each): the first `ctrljax.simulate({doc['example']!r}, t1={doc['t1']})` of a process "
+            f"takes {b['default']:.1f} s by default and {b['nan, cache warm']:.1f} s from a warm cache "
+            f"({doc['warm_over_default']:.2f}x); the run that writes the cache {b['nan, cache cold']:.1f} s, "
+            f"`EQX_ON_ERROR=nan` without a cache {b['nan, no cache']:.1f} s; the same steps and ISE in every run: "
+            f"{doc['same_result_in_every_row']}.")
+
+
 def dask_scale_table(doc) -> str:
     a, b, o, e = doc["in_process"], doc["dask_local"], doc["noop_tasks"], doc["estimate_1e6_runs_20s"]
     lines = [f"`{doc['config']}`, its first {doc['samples']} samples, horizon {doc['t1']:g} s, chunks of {doc['chunk']}, "
@@ -826,6 +837,7 @@ BUILDERS = {
     "tuning-verdict-ex2-5s-starts": ("tuning-budgets-ex2-5s-starts.json", _starts_against("tuning-budgets-ex2-5s.json")),
     "ci-timing": ("ci-timing.json", ci_timing_line),
     "dask-scale": ("dask-scale.json", dask_scale_table),
+    "compile-cache": ("compile-cache.json", compile_cache_line),
     "results-default": ("results-table.json", lambda d: results_table(d, "default")),
     "results-choices": ("results-table.json", lambda d: results_table(d, "choices")),
     "results-errata": ("results-table.json", lambda d: results_table(d, "errata")),
