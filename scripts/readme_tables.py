@@ -294,8 +294,9 @@ def compile_cache_line(doc) -> str:
             f"{doc['repeats']} fresh processes each): the first `ctrljax.simulate({doc['example']!r}, t1={doc['t1']})` of a process "
             f"takes {b['default']:.1f} s by default and {b['nan, cache warm']:.1f} s from a warm cache "
             f"({doc['warm_over_default']:.2f}x); the run that writes the cache {b['nan, cache cold']:.1f} s, "
-            f"`EQX_ON_ERROR=nan` without a cache {b['nan, no cache']:.1f} s; the same steps and ISE in every run: "
-            f"{doc['same_result_in_every_row']}.")
+            f"`EQX_ON_ERROR=nan` without a cache {b['nan, no cache']:.1f} s; "
+            + ("every run took the same steps to the same ISE" if doc["same_result_in_every_row"] else "the runs differ in steps or ISE")
+            + f" (load average {doc['load_average_at_start'][0]:.1f} at the start).")
 
 
 def dask_scale_table(doc) -> str:
