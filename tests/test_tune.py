@@ -188,8 +188,6 @@ def test_sizing_reverse_checkpoints_does_not_recompile_the_objective():
     """An objective without gradient runs with checkpoints = 0 (``Problem._evaluation_static``):
     reverse mode's checkpoints shape only the backward pass, so the forward solve with the sized
     checkpoints is the same to the bit, and sizing them compiles the gradient anew, not the objective."""
-    import dataclasses
-
     import jax
     import jax.numpy as jnp
 
@@ -205,7 +203,7 @@ def test_sizing_reverse_checkpoints_does_not_recompile_the_objective():
     with counted_compiles() as compiles:
         after = prob.objective(z0)
     assert not compiles, "sizing the checkpoints recompiled the objective"
-    sized = prob._args("train", prob.norm)[:-1] + (dataclasses.replace(prob.static),)
+    sized = prob.args("train", gradient=True)
     assert sized[-1].checkpoints == prob.static.checkpoints > 0
     with_checkpoints = jax.tree_util.tree_map(np.asarray, _objective_jit(jnp.asarray(z0), *sized)[1])
     for name in ("J", "terms", "per_scenario", "num_steps", "scenario_terms"):
