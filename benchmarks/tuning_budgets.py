@@ -4,7 +4,8 @@
         --budget 1000 --gradient-budget 200 --starts init multistart cma
 
 For each seed it runs CMA-ES (the baseline of ``ctrljax tune``) up to ``--budget`` simulations and
-the gradient tuner (``ctrljax.tune``, Adam) with each ``[tune] start`` of ``--starts`` up to
+the gradient tuner (``ctrljax.tune``) with each ``[tune] start`` of ``--starts`` and each
+``[tune] optimizer`` of ``--optimizers`` (Adam; L-BFGS, whose every line-search trial is counted) up to
 ``--gradient-budget`` search simulations (exploration included), all on the config's objective,
 parametrisation, training and validation batches; the seed sets the tuners' randomness (Sobol
 scramble, CMA-ES sampling), not the scenarios, so every run optimises the same function. A
@@ -48,7 +49,12 @@ from benchmarks.common import machine_info  # noqa: E402
 
 
 #: tuners whose run does not depend on the seed (``[tune] start = "init"``: Adam from the paper's gains)
-SEED_FREE = ("gradient (init)",)
+SEED_FREE = ("gradient (init)", "gradient (init, lbfgs)")
+
+
+def method_name(start: str, optimizer: str = "adam") -> str:
+    """The tuner's name in the results: ``gradient (START)`` for Adam, ``gradient (START, lbfgs)``."""
+    return f"gradient ({start})" if optimizer == "adam" else f"gradient ({start}, {optimizer})"
 
 
 def anytime(points, budget):
@@ -86,10 +92,10 @@ def run_cma(doc: dict, seed: int, budget: int) -> dict:
                 validation=_validation(val["validation"]))
 
 
-def run_gradient(doc: dict, seed: int, start: str, budget: int) -> dict:
+def run_gradient(doc: dict, seed: int, start: str, budget: int, optimizer: str = "adam") -> dict:
     d = copy.deepcopy(doc)
     t = d["tune"]
-    t.update(seed=seed, start=start, cma_evaluations=0)
+    t.update(seed=seed, start=start, cma_evaluations=0, optimizer=optimizer)
     setup = T.build_setup(d)
     b = len(setup.train_labels)
     s = setup.settings
@@ -97,13 +103,15 @@ def run_gradient(doc: dict, seed: int, start: str, budget: int) -> dict:
     if explore >= budget:
         raise SystemExit(f"--gradient-budget {budget}: the {start} exploration alone costs {explore} simulations; "
                          f"raise the budget or lower starts / explore_evaluations in the config")
+    # one gradient per Adam iteration; an L-BFGS iteration costs at least one (its line-search trials),
+    # so it may spend more than the budget: the curve counts only the iterates found within it
     t["iterations"] = int((budget - explore) // b)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         res = ctrljax.tune(d, Path(tmp) / "run", progress=False, figures=False, baseline=False)
     wall = time.perf_counter() - t0
     _, val_curve = gradient_curves(res.history)
-    return dict(method=f"gradient ({start})", seed=seed, curve=val_curve, wall_s=wall, stop_reason=res.stop_reason,
+    return dict(method=method_name(start, optimizer), seed=seed, curve=val_curve, wall_s=wall, stop_reason=res.stop_reason,
                 sims=max(s for s, _ in val_curve), params={k: np.asarray(v).tolist() for k, v in res.params.items()},
                 validation=_validation(res.metrics["validation"]), iterations=t["iterations"])
 
@@ -181,6 +189,8 @@ def main(argv=None) -> int:
     ap.add_argument("--budgets", type=int, nargs="+", default=[100, 200, 500, 1000], help="rows of the summary")
     ap.add_argument("--starts", nargs="*", default=["init", "multistart", "cma"], choices=T.START_METHODS,
                     help="gradient starts to run (none: CMA-ES only)")
+    ap.add_argument("--optimizers", nargs="+", default=["adam"], choices=T.OPTIMIZERS,
+                    help="[tune] optimizer of the gradient runs (each with every start)")
     ap.add_argument("--t1", type=float, default=None)
     ap.add_argument("--out", required=True)
     ap.add_argument("--merge", action="store_true",
@@ -206,7 +216,7 @@ def main(argv=None) -> int:
             wall0 += float(old.get("wall_s") or 0.0)
     elif a.merge and out.exists():
         old = _compatible(out, "--merge", a, doc)
-        redo = {(f"gradient ({st})", sd) for sd in a.seeds for st in a.starts} | ({("cma-es", sd) for sd in a.seeds} if a.budget > 0 else set())
+        redo = {(method_name(st, op), sd) for sd in a.seeds for st in a.starts for op in a.optimizers} | ({("cma-es", sd) for sd in a.seeds} if a.budget > 0 else set())
         runs = [r for r in old["runs"] if (r["method"], r["seed"]) not in redo]
         seeds, wall0 = sorted(set(old["seeds"]) | set(a.seeds)), float(old.get("wall_s") or 0.0)
 
@@ -218,8 +228,8 @@ def main(argv=None) -> int:
         return res
 
     for seed in ([] if a.combine else a.seeds):
-        for start in a.starts:
-            runs.append(run_gradient(doc, seed, start, a.gradient_budget))
+        for start, optimizer in [(st, op) for st in a.starts for op in a.optimizers]:
+            runs.append(run_gradient(doc, seed, start, a.gradient_budget, optimizer))
             r = runs[-1]
             print(f"seed {seed} {r['method']}: best val {anytime(r['curve'], a.gradient_budget):.5g} "
                   f"({r['wall_s']:.0f} s)", flush=True)

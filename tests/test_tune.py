@@ -92,6 +92,9 @@ def test_config_trainables_and_layout():
         (dict(tune__learning_rate=0), ["learning_rate"]),
         (dict(tune__adjoint="magic"), ["adjoint", "forward"]),
         (dict(tune__start="random"), ["start", "'random'", "multistart"]),
+        (dict(tune__optimizer="newton"), ["optimizer", "'newton'", "lbfgs"]),
+        (dict(tune__linesearch_steps=0), ["linesearch_steps", "0"]),
+        (dict(tune__lbfgs_memory=1.5), ["lbfgs_memory", "integer"]),
         (dict(tune__starts=0), ["starts", "0"]),
         (dict(tune__start_radius=-1.0), ["start_radius", "> 0"]),
         (dict(tune__check_t1=-1.0), ["check_t1", "-1.0", ">= 0"]),
@@ -392,6 +395,55 @@ def test_resume_continues_same_trajectory(tmp_path):
     np.testing.assert_allclose(more.params["gamma"], full.params["gamma"], rtol=1e-10)
     with pytest.raises(ParameterError, match="--finish: .* holds no checkpoint.npz"):
         T.tune(doc, tmp_path / "empty", finish=True, progress=False, figures=False)
+
+
+def test_lbfgs_descends_counts_every_line_search_trial_and_resumes(tmp_path):
+    doc = cfg(tune__optimizer="lbfgs", tune__iterations=3)
+    full = T.tune(doc, tmp_path / "full", progress=False, figures=False)
+    recs = [h for h in full.history if "objective" in h]
+    assert full.stop_reason == "completed 3 iterations" and len(recs) == 3
+    # every accepted line-search trial decreased the training objective (Armijo), and was the next iterate
+    objs = [h["objective"] for h in recs]
+    assert all(b < a for a, b in zip(objs, objs[1:])), objs
+    assert all(h["accepted"] and 0 < h["step_length"] <= 1 for h in recs)
+    assert [h["gradient_reused"] for h in recs] == [False, True, True]   # the trial's gradient is the next iteration's
+    # one training scenario: each trial and each fresh gradient is one simulation, and every one is counted
+    spent = np.cumsum([h["linesearch_trials"] + (0 if h["gradient_reused"] else 1) for h in recs])
+    assert [h["train_sims"] for h in recs] == spent.tolist()
+    assert [h["search_sims"] for h in recs] == [0] + spent[:-1].tolist()
+    assert [h["objective_sims"] for h in recs] == [1] + spent[:-1].tolist()
+    assert "linesearch_trials" in (tmp_path / "full" / "history.csv").read_text().splitlines()[0]
+
+    # a resume recomputes the gradient the interrupted process held, and goes on along the same iterates
+    def crash_after_one(stage, rec):
+        if rec["iteration"] == 0:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        T.tune(doc, tmp_path / "part", progress=False, figures=False, callback=crash_after_one)
+    resumed = T.tune(doc, tmp_path / "part", resume=True, progress=False, figures=False)
+    again = [h for h in resumed.history if "objective" in h]
+    assert [h["gradient_reused"] for h in again] == [False, False, True]
+    np.testing.assert_allclose(np.array([h["params"]["gamma"] for h in again]), np.array([h["params"]["gamma"] for h in recs]), rtol=1e-10)
+    np.testing.assert_allclose(resumed.params["gamma"], full.params["gamma"], rtol=1e-10)
+    assert again[-1]["train_sims"] == recs[-1]["train_sims"] + 1   # the recomputed gradient is counted too
+
+
+def test_lbfgs_stops_when_the_line_search_finds_no_decrease(tmp_path, monkeypatch):
+    real = T.Problem.value_and_grad
+    calls = {"n": 0}
+
+    def worse_after_the_first(self, z):   # every trial scores worse than the iterate it starts from
+        aux, g = real(self, z)
+        calls["n"] += 1
+        return (aux if calls["n"] == 1 else dict(aux, J=aux["J"] + 1.0)), g
+
+    monkeypatch.setattr(T.Problem, "value_and_grad", worse_after_the_first)
+    res = T.tune(cfg(tune__optimizer="lbfgs", tune__linesearch_steps=2), tmp_path, progress=False, figures=False)
+    rec = [h for h in res.history if "objective" in h]
+    assert len(rec) == 1 and rec[0]["linesearch_trials"] == 2 and not rec[0]["accepted"] and calls["n"] == 3
+    assert res.stop_reason.startswith("iteration 0: the line search found no decrease") and "0.5" in res.stop_reason
+    np.testing.assert_allclose(res.params["gamma"], ctrljax.load_config("ex1-feasible").params["gamma"], rtol=1e-12)
 
 
 def _spoil(at: set, how: str):

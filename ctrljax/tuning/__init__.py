@@ -31,6 +31,7 @@ from .reparam import Reparam as Reparam
 from .report import write_tuned_toml as write_tuned_toml
 from .run import TuneResult as TuneResult
 from .run import tune as tune
+from .spec import OPTIMIZERS as OPTIMIZERS
 from .spec import START_METHODS as START_METHODS
 from .spec import TERMS as TERMS
 from .spec import TRAINABLE as TRAINABLE

@@ -48,6 +48,8 @@ def _jsonable(x):
 def _write_history(out: Path, history: list):
     atomic_write_text(out / "history.json", json.dumps(_jsonable(history), indent=1) + "\n")
     cols = ["iteration", "objective", "val_objective", "grad_norm", "n_ok", "most_steps", "rejected", "n_sims", "search_sims", "wall_s"] + [f"term_{k}" for k in TERMS]
+    if any("linesearch_trials" in rec for rec in history):   # an L-BFGS run
+        cols += ["linesearch_trials", "step_length", "gradient_reused"]
     buf = _io.StringIO()
     w = csv.writer(buf)
     w.writerow(cols)
@@ -210,9 +212,11 @@ def _compare(history: list, cma_res: dict) -> dict:
 # ----------------------------------------------------------------------------- figures
 def gradient_curves(history) -> tuple[list, list]:
     """(train, validation) points (search simulations, objective) of a gradient tuner's history:
-    the validated iterate costs its ``search_sims``; the train objective at iteration ``it`` is known
-    once its own gradient (one training batch more) is spent."""
-    g = [(r["search_sims"] + r["train_sims"] // (r["iteration"] + 1), r["objective"]) for r in history if "objective" in r]
+    the validated iterate costs its ``search_sims``; the train objective at an iterate is known at its
+    ``objective_sims`` (Adam: once its own gradient, one training batch more, is spent; L-BFGS: at the
+    line-search trial that found it). Histories written before ``objective_sims`` are Adam's."""
+    g = [(r.get("objective_sims", r["search_sims"] + r["train_sims"] // (r["iteration"] + 1)), r["objective"])
+         for r in history if "objective" in r]
     gv = [(r["search_sims"], r["val_objective"]) for r in history if "val_objective" in r]
     return g, gv
 

@@ -21,7 +21,7 @@ from .objective import Problem
 from .report import _before_after, _compare, _jsonable, long_check, _plot_before_after, _plot_comparison, _progress, _write_history, write_tuned_toml
 from .spec import TERMS, _err, _hurwitz_problem, build_setup
 from .start import explore
-from .step import make_optimizer, retry_step, train_step
+from .step import lbfgs_step, make_optimizer, retry_step, train_step
 
 __all__ = ["tune", "TuneResult"]
 
@@ -62,8 +62,11 @@ def _load_checkpoint(path: Path, opt_template):
 
 
 def _search_sims(state: dict, iteration: int, batch: int) -> int:
-    """The search cost of iterate ``iteration``: the exploration plus the gradients taken before it."""
-    return state.get("explore_sims", 0) + iteration * batch
+    """The search cost of iterate ``iteration``: the exploration plus the training gradients taken
+    before its own iteration (Adam: one batch per iteration; L-BFGS: every line-search trial, which
+    includes the one that found this iterate). Checkpoints written before the count was kept (no
+    ``train_sims``) were Adam runs."""
+    return state.get("explore_sims", 0) + state.get("train_sims", iteration * batch)
 
 
 def _prepare_out(out: Path, resume: bool) -> Path:
@@ -166,18 +169,32 @@ def tune(
         if history and history[-1].get("final"):
             history.pop()    # --finish's validation of the last iterate; the loop validates on its own schedule
     bar = _progress(range(start_it, s.iterations), s.iterations - start_it, progress and stop_reason is None, "tune")
+    batch = prob.batch_size("train")
+    hurwitz = lambda zz: _hurwitz_problem(reparam.as_arrays(zz, base), orders) is None
+    carry = {}   # L-BFGS: the objective and gradient where the last line search ended
     for it in bar:
         if stop_reason is not None:
             break
         t0 = time.perf_counter()
-        aux, g, z_new, opt_state_new = train_step(prob, z, opt_state, opt)
+        search = _search_sims(state, it, batch)
+        sims_before = prob.n_sims
+        if s.optimizer == "lbfgs":
+            aux, g, z_new, opt_state_new, ls = lbfgs_step(prob, z, opt_state, opt, s, carry, feasible=hurwitz)
+            spent = prob.n_sims - sims_before
+        else:
+            aux, g, z_new, opt_state_new = train_step(prob, z, opt_state, opt)
+            ls, spent = None, batch
+        state["train_sims"] = search - state.get("explore_sims", 0) + spent
         rec = dict(
             iteration=it, objective=float(aux["J"]), grad_norm=float(np.linalg.norm(g)),
             n_ok=int(np.sum(aux["ok"])), most_steps=int(np.max(aux["num_steps"])), n_sims=prob.n_sims,
-            train_sims=(it + 1) * prob.batch_size("train"),
-            search_sims=_search_sims(state, it, prob.batch_size("train")),
+            train_sims=state["train_sims"], search_sims=search,
+            # when the training objective at this iterate was known: after its own gradient (Adam), or
+            # at the line-search trial that found it (L-BFGS)
+            objective_sims=search + (0 if ls is not None and ls["gradient_reused"] else batch),
             **{f"term_{k}": float(v) for k, v in zip(TERMS, aux["terms"])},
             params=reparam.value_lists(z),
+            **({} if ls is None else ls),
         )
         n_ok = rec["n_ok"]
         finite = bool(np.isfinite(aux["J"]) and np.all(np.isfinite(g)))
@@ -231,6 +248,11 @@ def tune(
                 if k:
                     rec["event"] = f"the full step left the observer's Hurwitz set; taken x{0.5 ** k:g}"
                 z, opt_state = z_new, opt_state_new
+                if ls is not None and not ls["accepted"]:
+                    stop_reason = (f"iteration {it}: the line search found no decrease along the {ls['direction']} direction "
+                                   f"in {ls['linesearch_trials']} trials (steps 1 down to {0.5 ** (s.linesearch_steps - 1):g}); "
+                                   "stopped, kept the best validated parameters")
+                    rec["event"] = stop_reason
         rec["wall_s"] = time.perf_counter() - t0
         state["wall_s"] = state.get("wall_s", 0.0) + rec["wall_s"]
         history.append(rec)

@@ -24,7 +24,7 @@ from ..simulate import make_loop
 from .reparam import Reparam
 
 __all__ = [
-    "TERMS", "TRAINABLE", "START_METHODS", "TUNE_KEYS", "SOLVER_KEYS", "WEIGHT_DEFAULTS", "OBJECTIVE_DEFAULTS", "SCENARIO_KEYS",
+    "TERMS", "TRAINABLE", "START_METHODS", "OPTIMIZERS", "TUNE_KEYS", "SOLVER_KEYS", "WEIGHT_DEFAULTS", "OBJECTIVE_DEFAULTS", "SCENARIO_KEYS",
     "TuneSettings", "Trainable", "TuneSetup", "parse_tune_config", "build_setup",
 ]
 
@@ -44,9 +44,17 @@ TRAINABLE = (
 #: Sobol multi-start, or from the best point of a short CMA-ES exploration
 START_METHODS = ("init", "multistart", "cma")
 
+#: ``[tune] optimizer`` (ctrljax.tuning.step): Adam (clipped, constant or cosine step), or L-BFGS
+#: with a backtracking (Armijo) line search whose every trial is a counted gradient on the training batch
+OPTIMIZERS = ("adam", "lbfgs")
+
+
 @dataclass
 class TuneSettings:
     iterations: int = 30
+    optimizer: str = "adam"         # adam | lbfgs (learning_rate, lr_schedule, lr_final_fraction, clip_norm: Adam's)
+    lbfgs_memory: int = 10          # lbfgs: (step, gradient change) pairs kept for the inverse-Hessian estimate
+    linesearch_steps: int = 6       # lbfgs: trials per iteration, step 1, 1/2, 1/4, ... along the L-BFGS direction
     learning_rate: float = 0.05
     lr_schedule: str = "cosine"     # constant | cosine
     lr_final_fraction: float = 0.1
@@ -296,7 +304,7 @@ def build_setup(source) -> TuneSetup:
 def _check_settings(s: TuneSettings):
     for n in ("iterations", "validate_every", "patience", "cma_popsize"):
         _number(getattr(s, n), f"[tune] {n}", 1, integer=True, example=f"{n} = 10")
-    for n in ("starts", "explore_evaluations"):
+    for n in ("starts", "explore_evaluations", "lbfgs_memory", "linesearch_steps"):
         _number(getattr(s, n), f"[tune] {n}", 1, integer=True, example=f"{n} = 16")
     for n in ("cma_evaluations", "seed", "checkpoints", "max_backtracks"):
         _number(getattr(s, n), f"[tune] {n}", 0, integer=True, example=f"{n} = 0")
@@ -308,6 +316,9 @@ def _check_settings(s: TuneSettings):
         _err(f"[tune] lr_final_fraction={s.lr_final_fraction!r}: must lie in (0, 1]")
     if s.lr_schedule not in ("constant", "cosine"):
         _err(f"[tune] lr_schedule={s.lr_schedule!r}: choose constant or cosine")
+    if s.optimizer not in OPTIMIZERS:
+        _err(f"[tune] optimizer={s.optimizer!r}: choose adam (clipped Adam, learning_rate and lr_schedule) or lbfgs "
+             f"(L-BFGS with a backtracking line search, linesearch_steps trials per iteration)")
     if s.start not in START_METHODS:
         _err(f"[tune] start={s.start!r}: choose init (Adam from the initial parameters), multistart (best of `starts` "
              f"Sobol points) or cma (best of `explore_evaluations` CMA-ES candidates)")
