@@ -111,7 +111,9 @@ def run_gradient(doc: dict, seed: int, start: str, budget: int, optimizer: str =
         res = ctrljax.tune(d, Path(tmp) / "run", progress=False, figures=False, baseline=False)
     wall = time.perf_counter() - t0
     _, val_curve = gradient_curves(res.history)
-    return dict(method=method_name(start, optimizer), seed=seed, curve=val_curve, wall_s=wall, stop_reason=res.stop_reason,
+    keep = ("iteration", "objective", "val_objective", "grad_norm", "search_sims", "linesearch_trials", "step_length", "direction", "event")
+    steps = [{k: r[k] for k in keep if k in r} for r in res.history if "objective" in r]   # the path, for reading the run
+    return dict(method=method_name(start, optimizer), seed=seed, curve=val_curve, steps=steps, wall_s=wall, stop_reason=res.stop_reason,
                 sims=max(s for s, _ in val_curve), params={k: np.asarray(v).tolist() for k, v in res.params.items()},
                 validation=_validation(res.metrics["validation"]), iterations=t["iterations"])
 
@@ -143,7 +145,7 @@ def summarise(runs: list, budgets: list, gradient_budget: int, budget: int) -> d
             note = "seed-independent: one run, compared with every CMA-ES seed"
         beats = {s: (g is not None and cma.get(s) is not None and g <= cma[s]) for s, g in per_seed.items()}
         verdicts[m] = dict(per_seed=per_seed, cma_at_budget=cma, beats_cma_per_seed=beats, all_seeds=all(beats.values()), note=note)
-    return dict(table=table, target=verdicts)
+    return dict(table=table, target=verdicts, seed_free=[m for m in methods if m in SEED_FREE])
 
 
 def plot(runs: list, path: Path, title: str) -> None:

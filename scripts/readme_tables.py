@@ -30,6 +30,8 @@ README.md is replaced by the table NAME built from:
   tuning-budgets-ex2-5s.json, one line each; ``tuning-verdict-ex1-5s-starts``, ``tuning-verdict-ex2-5s-starts``:
   the exploring starts of tuning-budgets-ex1-5s-multistart.json and tuning-budgets-ex2-5s-starts.json
   against the CMA-ES seeds of tuning-budgets-ex1-5s.json and tuning-budgets-ex2-5s.json;
+  ``tuning-budgets-ex2-5s-lbfgs``, ``tuning-verdict-ex2-5s-lbfgs``: the L-BFGS runs of
+  tuning-budgets-ex2-5s-lbfgs.json (``--optimizers lbfgs --budget 0``), the verdict against the same CMA-ES seeds;
 - ``tune-ex1-5s``, ``tune-ex1-5s-ise``: benchmarks/results/tune-ex1-5s/metrics.json and
   tune-ex1-5s-ise/metrics.json (``ctrljax tune sweeps/tune_ex1_5s.toml``, ``..._ise.toml``).
 - ``tune-ex1-20s`` and its ``-cost`` and ``-path`` lines: benchmarks/results/tune-ex1-20s/ (metrics.json,
@@ -728,9 +730,10 @@ def tuning_verdict_line(doc) -> str:
     return " ".join(out)
 
 
-def starts_verdict_line(doc, cma_doc) -> str:
-    """The exploring starts (a file run with ``--budget 0``) at their budget, seed by seed, against
-    CMA-ES at its budget in ``cma_doc`` (same config and horizon): same seed and the CMA-ES median."""
+def starts_verdict_line(doc, cma_doc, label: str = "exploring starts") -> str:
+    """The gradient runs of a file run with ``--budget 0`` (exploring starts, another optimizer) at
+    their budget, seed by seed, against CMA-ES at its budget in ``cma_doc`` (same config and horizon):
+    same seed and the CMA-ES median. A seed-free run (``start = "init"``) is compared with every seed."""
     if (Path(doc["config"]).name, doc["t1"]) != (Path(cma_doc["config"]).name, cma_doc["t1"]):
         raise ValueError(f"the starts file ({doc['config']}, {doc['t1']} s) and the CMA-ES file ({cma_doc['config']}, "
                          f"{cma_doc['t1']} s) are not the same comparison")
@@ -740,6 +743,8 @@ def starts_verdict_line(doc, cma_doc) -> str:
     out = []
     for m, v in doc["summary"]["target"].items():
         per = v["per_seed"]
+        if m in doc["summary"].get("seed_free", ()) and len(per) == 1:   # one run stands for every seed
+            per = {s: next(iter(per.values())) for s in cma}
         same = [s for s, x in per.items() if s in cma and x <= cma[s]]
         below = [s for s, x in per.items() if x <= cma_median]
         best = [s for s, x in per.items() if x <= cma_best]
@@ -748,12 +753,12 @@ def starts_verdict_line(doc, cma_doc) -> str:
                    + f"; at or below CMA-ES at {cma_doc['budget']} of the same seed on {len(same)} of {len(per)}, "
                    f"at or below the CMA-ES median {cma_median:.4f} on {len(below)} of {len(per)}, at or below its best seed "
                    f"{cma_best:.4f} on {len(best)} of {len(per)}")
-    return f"`{Path(doc['config']).name}` ({doc['t1']:g} s), exploring starts: " + "; ".join(out) + "."
+    return f"`{Path(doc['config']).name}` ({doc['t1']:g} s), {label}: " + "; ".join(out) + "."
 
 
-def _starts_against(cma_file: str):
+def _starts_against(cma_file: str, label: str = "exploring starts"):
     """A builder: ``starts_verdict_line`` of a starts file against the CMA-ES seeds of ``cma_file``."""
-    return lambda doc: starts_verdict_line(doc, json.loads((RESULTS / cma_file).read_text()))
+    return lambda doc: starts_verdict_line(doc, json.loads((RESULTS / cma_file).read_text()), label)
 
 
 def _ise_extremes(doc):
@@ -816,6 +821,7 @@ BUILDERS = {
     "tuning-budgets-ex1-5s-multistart": ("tuning-budgets-ex1-5s-multistart.json", tuning_budgets_table),
     "tuning-budgets-ex2-5s": ("tuning-budgets-ex2-5s.json", tuning_budgets_table),
     "tuning-budgets-ex2-5s-starts": ("tuning-budgets-ex2-5s-starts.json", tuning_budgets_table),
+    "tuning-budgets-ex2-5s-lbfgs": ("tuning-budgets-ex2-5s-lbfgs.json", tuning_budgets_table),
     "tune-ex1-5s-ise": ("tune-ex1-5s-ise/metrics.json", tune_run_table),
     "tune-ex1-20s": ("tune-ex1-20s/metrics.json", tune_run_table),
     "tune-ex1-20s-cost": ("tune-ex1-20s/metrics.json", tune_cost_line("tune-ex1-20s")),
@@ -836,6 +842,7 @@ BUILDERS = {
     "tuning-verdict-ex2-5s": ("tuning-budgets-ex2-5s.json", tuning_verdict_line),
     "tuning-verdict-ex1-5s-starts": ("tuning-budgets-ex1-5s-multistart.json", _starts_against("tuning-budgets-ex1-5s.json")),
     "tuning-verdict-ex2-5s-starts": ("tuning-budgets-ex2-5s-starts.json", _starts_against("tuning-budgets-ex2-5s.json")),
+    "tuning-verdict-ex2-5s-lbfgs": ("tuning-budgets-ex2-5s-lbfgs.json", _starts_against("tuning-budgets-ex2-5s.json", "L-BFGS")),
     "ci-timing": ("ci-timing.json", ci_timing_line),
     "dask-scale": ("dask-scale.json", dask_scale_table),
     "compile-cache": ("compile-cache.json", compile_cache_line),

@@ -42,5 +42,6 @@ from .spec import build_setup as build_setup
 from .spec import parse_tune_config as parse_tune_config
 from .start import explore as explore
 from .start import sobol_points as sobol_points
+from .step import lbfgs_step as lbfgs_step
 from .step import make_optimizer as make_optimizer
 from .step import train_step as train_step
