@@ -32,6 +32,7 @@ README.md is replaced by the table NAME built from:
   against the CMA-ES seeds of tuning-budgets-ex1-5s.json and tuning-budgets-ex2-5s.json;
   ``tuning-budgets-ex2-5s-lbfgs``, ``tuning-verdict-ex2-5s-lbfgs``: the L-BFGS runs of
   tuning-budgets-ex2-5s-lbfgs.json (``--optimizers lbfgs --budget 0``), the verdict against the same CMA-ES seeds;
+  ``tuning-paths-ex2-5s-lbfgs``: how each of those runs went (training objective, line-search trials);
 - ``tune-ex1-5s``, ``tune-ex1-5s-ise``: benchmarks/results/tune-ex1-5s/metrics.json and
   tune-ex1-5s-ise/metrics.json (``ctrljax tune sweeps/tune_ex1_5s.toml``, ``..._ise.toml``).
 - ``tune-ex1-20s`` and its ``-cost`` and ``-path`` lines: benchmarks/results/tune-ex1-20s/ (metrics.json,
@@ -756,6 +757,27 @@ def starts_verdict_line(doc, cma_doc, label: str = "exploring starts") -> str:
     return f"`{Path(doc['config']).name}` ({doc['t1']:g} s), {label}: " + "; ".join(out) + "."
 
 
+def tuning_paths_line(doc) -> str:
+    """How each gradient run of a ``benchmarks/tuning_budgets.py`` file went (its ``steps``): the
+    training objective from the first to the last iteration and how little the last iterations moved
+    it, the line-search trials and restarts (L-BFGS), the best validation objective and the stop."""
+    out = []
+    for r in doc["runs"]:
+        steps = r.get("steps")
+        if not steps:
+            continue
+        J = [x["objective"] for x in steps]
+        tail = J[-4:]
+        trials = sum(x.get("linesearch_trials", 0) for x in steps)
+        restarts = sum("restart" in x.get("direction", "") for x in steps)
+        best = min(v for _, v in r["curve"])
+        out.append(f"{r['method']} seed {r['seed']}: training objective {J[0]:.4f} → {J[-1]:.4f} in {len(J)} iterations, "
+                   f"the last {len(tail)} within {100 * (max(tail) - min(tail)) / min(tail):.2g} % of each other"
+                   + (f", {trials} line-search trials, {restarts} restart{'' if restarts == 1 else 's'} of the L-BFGS memory" if trials else "")
+                   + f"; best validation {best:.4f} ({r['stop_reason']})")
+    return "; ".join(out) + "."
+
+
 def _starts_against(cma_file: str, label: str = "exploring starts"):
     """A builder: ``starts_verdict_line`` of a starts file against the CMA-ES seeds of ``cma_file``."""
     return lambda doc: starts_verdict_line(doc, json.loads((RESULTS / cma_file).read_text()), label)
@@ -842,6 +864,7 @@ BUILDERS = {
     "tuning-verdict-ex2-5s": ("tuning-budgets-ex2-5s.json", tuning_verdict_line),
     "tuning-verdict-ex1-5s-starts": ("tuning-budgets-ex1-5s-multistart.json", _starts_against("tuning-budgets-ex1-5s.json")),
     "tuning-verdict-ex2-5s-starts": ("tuning-budgets-ex2-5s-starts.json", _starts_against("tuning-budgets-ex2-5s.json")),
+    "tuning-paths-ex2-5s-lbfgs": ("tuning-budgets-ex2-5s-lbfgs.json", tuning_paths_line),
     "tuning-verdict-ex2-5s-lbfgs": ("tuning-budgets-ex2-5s-lbfgs.json", _starts_against("tuning-budgets-ex2-5s.json", "L-BFGS")),
     "ci-timing": ("ci-timing.json", ci_timing_line),
     "dask-scale": ("dask-scale.json", dask_scale_table),
