@@ -30,12 +30,9 @@ jax.config.update("jax_enable_x64", True)
 #: `pytest -n 2 --durations=0`), and as one file they kept one worker busy while the other ran out of
 #: work. Tests of one file stay on one worker, where they share the file's module fixtures and the
 #: compiled solves of its earlier tests. Each worker takes the next unit in this order when it runs
-#: short, which is the longest-first rule for two machines, with one exception: test_closed_loop.py
-#: goes before notebook 01, whose default runs are the same programs as its tests' (ex1-feasible's
-#: three controllers, ex2, the printed ex1 at 3 s), so the notebook loads them from the run's
-#: compilation cache instead of compiling them again. A unit not listed goes after these.
-LONGEST_FIRST = ("test_tune.py", "test_closed_loop.py", "notebook-01_paper_reproduction", "notebook-03_gain_tuning",
-                 "notebook-04_your_own_plant", "test_sweep_dask.py", "test_fuzz_cli.py", "test_convergence.py", "test_float64.py",
+#: short, which is the longest-first rule for two machines. A unit not listed goes after these.
+LONGEST_FIRST = ("test_tune.py", "notebook-01_paper_reproduction", "notebook-03_gain_tuning", "notebook-04_your_own_plant",
+                 "test_closed_loop.py", "test_sweep_dask.py", "test_fuzz_cli.py", "test_convergence.py", "test_float64.py",
                  "test_benchmarks.py", "test_sweep.py", "test_vectorised.py", "notebook-02_monte_carlo",
                  "test_c_hat_laws.py", "test_numba_peer.py", "test_status.py", "test_faults.py", "test_cli.py")
 
