@@ -48,13 +48,13 @@ from ctrljax.tuning.report import _before_after, _jsonable, gradient_curves  # n
 from benchmarks.common import machine_info  # noqa: E402
 
 
-#: tuners whose run does not depend on the seed (``[tune] start = "init"``: Adam from the paper's gains)
-SEED_FREE = ("gradient (init)", "gradient (init, lbfgs)")
-
-
 def method_name(start: str, optimizer: str = "adam") -> str:
     """The tuner's name in the results: ``gradient (START)`` for Adam, ``gradient (START, lbfgs)``."""
     return f"gradient ({start})" if optimizer == "adam" else f"gradient ({start}, {optimizer})"
+
+
+#: tuners whose run does not depend on the seed (``[tune] start = "init"``: any optimizer from the paper's gains)
+SEED_FREE = tuple(method_name("init", op) for op in T.OPTIMIZERS)
 
 
 def anytime(points, budget):

@@ -170,7 +170,7 @@ def tune(
             history.pop()    # --finish's validation of the last iterate; the loop validates on its own schedule
     bar = _progress(range(start_it, s.iterations), s.iterations - start_it, progress and stop_reason is None, "tune")
     batch = prob.batch_size("train")
-    hurwitz = lambda zz: _hurwitz_problem(reparam.as_arrays(zz, base), orders) is None
+    hurwitz_problem = lambda zz: _hurwitz_problem(reparam.as_arrays(zz, base), orders)
     carry = {}   # L-BFGS: the objective and gradient where the last line search ended
     for it in bar:
         if stop_reason is not None:
@@ -179,7 +179,7 @@ def tune(
         search = _search_sims(state, it, batch)
         sims_before = prob.n_sims
         if s.optimizer == "lbfgs":
-            aux, g, z_new, opt_state_new, ls = lbfgs_step(prob, z, opt_state, opt, s, carry, feasible=hurwitz)
+            aux, g, z_new, opt_state_new, ls = lbfgs_step(prob, z, opt_state, opt, s, carry, feasible=lambda zz: hurwitz_problem(zz) is None)
             spent = prob.n_sims - sims_before
         else:
             aux, g, z_new, opt_state_new = train_step(prob, z, opt_state, opt)
@@ -234,12 +234,12 @@ def tune(
                 else:
                     state["bad_validations"] += 1
             # the next iterate must keep the observer Hurwitz (n_m > 2): else the step is halved, no solve
-            msg = _hurwitz_problem(reparam.as_arrays(z_new, base), orders)
+            msg = hurwitz_problem(z_new)
             k = 0
             while msg is not None and k < s.max_backtracks:
                 k += 1
                 z_new, opt_state_new = retry_step(z, accepted_opt, g, opt, 0.5 ** k)
-                msg = _hurwitz_problem(reparam.as_arrays(z_new, base), orders)
+                msg = hurwitz_problem(z_new)
             if msg is not None:
                 stop_reason = (f"iteration {it}: the step {msg}" + (f" after {k} halvings" if k else "")
                                + "; stopped, kept the last good parameters")
