@@ -323,11 +323,13 @@ class ClosedLoop(eqx.Module):
         e = y.x[:, 0] - self.reference(t, params)[0]
         return jnp.any(jnp.abs(e) > self.options.e_max)
 
-    def blown_up(self, t, y: State, params):
-        # every integrated leaf but the cost integrals (which may grow large in a long, poor run)
-        leaves = [getattr(y, n) for n in self.active_leaves() if n != "cost"]
-        bad = [jnp.any(~jnp.isfinite(a)) | jnp.any(jnp.abs(a) > BLOWUP_THRESHOLD) for a in leaves]
-        return jnp.any(jnp.stack(bad))
+    @staticmethod
+    def flat_blown_up(z, layout: "StateLayout"):
+        """On the solver's flat state: a non-finite or huge entry in any integrated leaf but the cost
+        integrals (which may grow large in a long, poor run; they are the layout's last leaf). One
+        reduction over the flat array instead of one per State leaf, inside every step's event check."""
+        a = z[: layout.span("cost").start]
+        return jnp.any(~jnp.isfinite(a) | (jnp.abs(a) > BLOWUP_THRESHOLD))
 
 
 class StateLayout(eqx.Module):

@@ -121,7 +121,7 @@ def solve_closed_loop(
     event = diffrax.Event(
         (
             lambda t, z, args, **kw: loop.funnel_margin(t, unpack(z, args), args[0]),
-            lambda t, z, args, **kw: loop.blown_up(t, unpack(z, args), args[0]),
+            lambda t, z, args, **kw: loop.flat_blown_up(z, layout),
             lambda t, z, args, **kw: loop.diverged(t, unpack(z, args), args[0]),
         )
     )
