@@ -3,7 +3,9 @@
 Clones the committed HEAD into a temporary folder, runs ``bash .ci/run`` there (what CI runs: the
 venv install from the package index or pip's cache, then ``make test``), then ``make demo`` in the
 same clone (venv installed), and writes ``benchmarks/results/ci-timing.json``; the README's
-``ci-timing`` block is rendered from it by ``scripts/readme_tables.py``.
+``ci-timing`` block is rendered from it by ``scripts/readme_tables.py``. The tests run with the plugin
+``tests/compile_report.py``, so the JSON also says how much of the suite was JAX tracing, lowering and
+XLA compiling (``compile_report``).
 """
 
 from __future__ import annotations
@@ -23,10 +25,10 @@ ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "ci-timing.json"
 
 
-def _timed(cmd: list[str], cwd: Path, log: Path) -> dict:
+def _timed(cmd: list[str], cwd: Path, log: Path, env=None) -> dict:
     start = time.perf_counter()
     with open(log, "wb") as fh:
-        rc = subprocess.run(cmd, cwd=cwd, stdout=fh, stderr=subprocess.STDOUT).returncode
+        rc = subprocess.run(cmd, cwd=cwd, stdout=fh, stderr=subprocess.STDOUT, env=env).returncode
     wall = time.perf_counter() - start
     tail = log.read_text(errors="replace")[-4000:]
     print(f"{' '.join(cmd)}: rc={rc}, {wall:.0f} s", file=sys.stderr)
@@ -42,7 +44,14 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="ctrljax-ci-") as tmp:
         clone = Path(tmp) / "clone"
         subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
-        test = _timed(["bash", ".ci/run"], clone, Path(tmp) / "test.log")
+        report = Path(tmp) / "compile-report"
+        report.mkdir()
+        env = dict(os.environ, PYTEST_ADDOPTS="-p tests.compile_report", CTRLJAX_COMPILE_REPORT=str(report))
+        test = _timed(["bash", ".ci/run"], clone, Path(tmp) / "test.log", env=env)
+        sys.path.insert(0, str(ROOT))
+        from tests.compile_report import pooled
+
+        test["compile_report"] = pooled(report)
         found = re.findall(r"(\d+) passed", test["tail"])
         test["passed"] = int(found[-1]) if found else None
         failed = re.findall(r"(\d+) failed", test["tail"])
@@ -61,7 +70,6 @@ def main(argv=None) -> int:
         "make_test": {k: v for k, v in test.items() if k != "tail"},
         "make_demo": None if demo is None else {k: v for k, v in demo.items() if k != "tail"},
     }
-    sys.path.insert(0, str(ROOT))
     from ctrljax.io import atomic_write_text
 
     atomic_write_text(OUT, json.dumps(doc, indent=2) + "\n")

@@ -287,7 +287,19 @@ def ci_timing_line(doc) -> str:
             f"{t['passed']} tests passed" + (f", {t['failed']} failed" if t["failed"] else ""))
     if d is not None:
         line += f"; `make demo` after it (venv installed) {_minutes(d['wall_s'])}" + ("" if d["rc"] == 0 else f" (exit {d['rc']})")
-    return line + "."
+    line += "."
+    report = t.get("compile_report")
+    if report:   # tests/compile_report.py: JAX's compile events per test, summed over both workers
+        tot = report["total"]
+        books = sum(c["wall_s"] for unit, c in report["per_file"].items() if "test_notebook_executes_in_smoke_mode" in unit)
+        inproc = tot["wall_s"] - books
+        share = lambda key: f"{tot.get(key, 0.0):,.0f} s ({100 * tot.get(key, 0.0) / inproc:.0f} %)"
+        line += (f" Summed over both workers the tests took {tot['wall_s']:,.0f} s: the four notebook smoke runs "
+                 f"{books:,.0f} s (in their own kernels, not broken down), the rest {inproc:,.0f} s, of which XLA's backend "
+                 f"compile {share('backend_compile_s')} for {tot.get('backend_compile_n', 0):,} programs, tracing "
+                 f"{share('trace_s')}, lowering {share('lower_s')}; the persistent cache's hits saved "
+                 f"{tot.get('cache_saved_s', 0.0):,.0f} s ({tot.get('cache_saved_n', 0)} programs; `tests/compile_report.py`).")
+    return line
 
 
 def compile_cache_line(doc) -> str:
