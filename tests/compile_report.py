@@ -32,7 +32,7 @@ def _listener(event, duration, **kwargs):
     name = EVENTS.get(event)
     if name is not None and _current["test"] is not None:
         _per_test[_current["test"]][name] += duration
-        _per_test[_current["test"]][name.replace("_s", "_n")] += 1
+        _per_test[_current["test"]][name[: -len("_s")] + "_n"] += 1
 
 
 def pytest_configure(config):
