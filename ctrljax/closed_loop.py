@@ -241,7 +241,7 @@ class ClosedLoop(eqx.Module):
         derivative is not that: an inf candidate makes the error scale inf/inf = nan, and the next
         step size nan, which stalled a Tsit5 run at max_steps, measured.)"""
         params, template, layout = args
-        usable = jnp.all(jnp.abs(z[: layout.span("cost").start]) < STAGE_LIMIT)  # False for nan / inf
+        usable = jnp.all(jnp.abs(layout.without_cost(z)) < STAGE_LIMIT)  # False for nan / inf
         y = layout.unpack(jnp.where(usable, z, layout.pack(template)), template)
         dz = jnp.where(usable, layout.pack(self._rates(t, y, params)), jnp.nan)
         return jnp.where(self.infeasible_start(params), 0.0, dz)
@@ -326,9 +326,9 @@ class ClosedLoop(eqx.Module):
     @staticmethod
     def flat_blown_up(z, layout: "StateLayout"):
         """On the solver's flat state: a non-finite or huge entry in any integrated leaf but the cost
-        integrals (which may grow large in a long, poor run; they are the layout's last leaf). One
-        reduction over the flat array instead of one per State leaf, inside every step's event check."""
-        a = z[: layout.span("cost").start]
+        integrals (which may grow large in a long, poor run). One reduction over the flat array
+        instead of one per State leaf, inside every step's event check."""
+        a = layout.without_cost(z)
         return jnp.any(~jnp.isfinite(a) | (jnp.abs(a) > BLOWUP_THRESHOLD))
 
 
@@ -350,6 +350,11 @@ class StateLayout(eqx.Module):
 
     def pack(self, y: State) -> jax.Array:
         return jnp.concatenate([jnp.ravel(getattr(y, n)) for n in self.names])
+
+    def without_cost(self, z) -> jax.Array:
+        """The entries of ``z`` the control law reads: every active leaf but the cost integrals,
+        which ``ClosedLoop.active_leaves`` puts last."""
+        return z[: self.span("cost").start]
 
     def unpack(self, z, template: State) -> State:
         """``template`` (the initial state) with the active leaves read from ``z``."""
