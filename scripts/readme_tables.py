@@ -6,6 +6,8 @@ README.md is replaced by the table NAME built from:
 - ``results``: benchmarks/results/results-table.json (``scripts/results_table.py``);
 - ``convergence``: benchmarks/results/convergence.json (``python -m benchmarks.convergence``);
 - ``burst``: benchmarks/results/ex2-burst.json (``python -m benchmarks.burst``);
+- ``perturbations-ex2``, ``perturbations-ex1``: benchmarks/results/ex2-perturbations.json and
+  ex1-feasible-perturbations.json (``python -m benchmarks.perturbations --example EX [--label L]``);
 - ``smoothness``: benchmarks/results/smoothness-map.json (``python -m benchmarks.smoothness_map``);
 - ``stiffness``: benchmarks/results/stiffness-bound.json (``python -m benchmarks.stiffness_bound``);
 - ``robustness-unknown-hysteresis``, ``robustness-previous-default``, ``robustness-eps-half``:
@@ -349,6 +351,35 @@ def bench_targets_table(doc) -> str:
         note = f"; {t['note']}" if t.get("note") else ""
         lines.append(f"| {t['target']} | {_g(t['value'])} {t.get('unit', '')}{where}{vs}{note} | {'met' if t['met'] else '**missed**'} |")
     return "\n".join(lines)
+
+
+def perturbations_line(doc) -> str:
+    """One sentence per label of ``benchmarks/perturbations.py``'s JSON: how many of the default run and
+    its rounding-level perturbations end ok, their step range and ISE_normalised spread, and the others."""
+    first = next(iter(doc["labels"].values()))
+    n = len(first["rows"])
+    parts = []
+    for label, entry in doc["labels"].items():
+        rows = entry["rows"]
+        ok = [r for r in rows if r["status"] == "ok"]
+        text = f"{label} (commit {entry['commit']}): {len(ok)} of {len(rows)} end ok"
+        if ok:
+            steps = [r["num_steps"] for r in ok]
+            ise = np.array([r["ISE_normalised"] for r in ok])
+            spread = (ise.max(0) - ise.min(0)) / ise.mean(0)
+            text += (f", in {min(steps):,}–{max(steps):,} steps, ISE_normalised {_pair(ise.mean(0), 4)} "
+                     f"with a spread (max − min)/mean of {_pair(spread, 2)}")
+        for r in rows:
+            if r["status"] != "ok":
+                text += f"; its {r['run']} run ends {r['status']} at t = {r['t_end']:.4g} s after {r['num_steps']:,} steps"
+                for q in r.get("stall_ratio_probe", []):
+                    setting = f"stall_ratio {q['stall_ratio']:g}" if q["stall_ratio"] else "the stall check off"
+                    text += (f", with {setting} {q['status']} at t = {q['t_end']:.4g} s after {q['num_steps']:,} steps")
+        parts.append(text)
+    return (f"{doc['example']} over {_g(first['horizon'])} s, the default run and {n - 1} perturbations of it at the "
+            f"level of its rounding (x_1,1(0) times 1 ± 1e-13, 1e-11, 1e-9, and rtol times 0.99, 1.01; "
+            f"`python -m benchmarks.perturbations --example {doc['example']}`, {first['machine']['cpu_model']}): "
+            + "; ".join(parts) + ".")
 
 
 def op_counts_table(doc) -> str:
@@ -887,6 +918,8 @@ BUILDERS = {
     "results-tuning": ("results-table.json", lambda d: results_table(d, "tuning")),
     "convergence": ("convergence.json", convergence_table),
     "burst": ("ex2-burst.json", burst_table),
+    "perturbations-ex2": ("ex2-perturbations.json", perturbations_line),
+    "perturbations-ex1": ("ex1-feasible-perturbations.json", perturbations_line),
     "peak-u": ("convergence.json", peak_u_line),
     "smoothness": ("smoothness-map.json", smoothness_table),
     "stiffness": ("stiffness-bound.json", stiffness_table),
