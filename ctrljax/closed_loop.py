@@ -366,6 +366,16 @@ class StateLayout(eqx.Module):
         return State(**leaves)
 
 
+def _ulp(z):
+    """The spacing of float64 at each entry of z."""
+    return jnp.abs(jnp.nextafter(z, jnp.inf) - z)
+
+
+def _ALTERNATING(shape):
+    """+1, -1, +1, ... : a tangent of rounding-sized entries with mixed signs, as rounding errors have."""
+    return jnp.where(jnp.arange(int(np.prod(shape))).reshape(shape) % 2 == 0, 1.0, -1.0)
+
+
 class MemoryRefresh(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
     """Wraps a diffrax solver; after each step, moves the hysteresis memory point of the
     closed form (3) to the step's end (``ClosedLoop.refresh_memory``).
@@ -384,6 +394,16 @@ class MemoryRefresh(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolve
     and reports 2 rho |h| delta as the error of u, so the step-size controller shrinks the steps
     that contain a turning point until that error is within tolerance, as it would for any
     other local error.
+
+    Rounding. v is far more sensitive to the state than the state is to its last bits (near e = 0,
+    dv/dy ~ 6e6 in ex2's first burst), so v evaluated at the probe states jitters by
+    sum_i |dv/dz_i| ulp(z_i) (~6e-10 there), whatever the step. An overshoot at that level is not a
+    turning point that a shorter step would resolve: counted, it rejected every step down to a few
+    ulps of t, and a run ended ``solver_failed`` by the stall check (tests/test_closed_loop.py,
+    ``benchmarks/perturbations.py``). So the overshoot counts only where it exceeds twice that noise,
+    estimated at the step's end by one forward-mode derivative of v along the state's ulps with
+    alternating signs (rounding errors have mixed signs; where one state dominates, as y does, the
+    sign pattern does not matter).
     """
 
     solver: diffrax.AbstractSolver
@@ -440,6 +460,13 @@ class MemoryRefresh(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolve
         v_probe = jax.vmap(lambda t: self.loop.control(t, unpack(interp.evaluate(t)), params).v)(t_probe)
         lo, hi = jnp.minimum(s0.v_mem, s1.v_mem), jnp.maximum(s0.v_mem, s1.v_mem)
         overshoot = jnp.max(jnp.maximum(jnp.maximum(v_probe - hi, lo - v_probe), 0.0), axis=0)
+        # an overshoot within the rounding noise of v is not a turning point: v's sensitivity to the
+        # state (~1e6 to y near e = 0) turns the last bits of the probe states into a jitter of v that
+        # does not shrink with the step, so counting it traps the step size at a few ulps of t
+        v_at = lambda zz: self.loop.control(t1, unpack(zz), params).v
+        _, noise = jax.jvp(v_at, (y1,), (_ALTERNATING(y1.shape) * _ulp(y1),))
+        noise = jax.lax.stop_gradient(jnp.abs(noise))   # a threshold, not a quantity to differentiate
+        overshoot = jnp.where(overshoot > 2.0 * noise, overshoot, 0.0)
         h_mem = s0.u - params["c"] * s0.v_mem
         u_error = 2.0 * params["rho"] * jnp.abs(h_mem) * overshoot
         y_error = y_error.at[layout.span("u")].set(u_error)

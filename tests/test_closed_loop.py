@@ -155,6 +155,18 @@ def test_controller_with_third_order_subsystem():
     assert res.metrics["outputs"][0]["final_abs_e"] < 0.1 * abs(float(res.e[0, 0]))
 
 
+def test_turning_point_estimate_is_not_trapped_by_the_rounding_noise_of_v():
+    # In ex2's first burst v is ~6e6 times as sensitive to y as y is to its last bit, so at steps below
+    # ~1e-10 s the probes of MemoryRefresh saw a jitter of v of ~6e-10 that does not shrink with the step.
+    # Read as a turning point it rejected every step down to a few ulps of t, and this run (the convergence
+    # study's closed-form reference with the default stall check) ended solver_failed at t = 1.532 s after
+    # 13,403 steps (stop 34, this machine). With the overshoot counted only beyond twice the rounding noise
+    # of v, it runs through. The noise is measured, not assumed: the assertion holds on any CPU.
+    res = simulate("ex2", overrides=["solver=dopri8", "rtol=1e-10", "atol=1e-12"], t1=1.6)
+    assert res.status == "ok", res.status_detail
+    assert float(res.metrics["t_end"]) == 1.6
+
+
 @pytest.mark.parametrize("example", ["ex1-feasible", "ex2"])
 def test_default_controller_tracks_inside_funnel_over_20s(example):
     res = simulate(example)  # the example's default horizon, 20 s
