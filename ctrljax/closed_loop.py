@@ -463,9 +463,10 @@ class MemoryRefresh(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolve
         # an overshoot within the rounding noise of v is not a turning point: v's sensitivity to the
         # state (~1e6 to y near e = 0) turns the last bits of the probe states into a jitter of v that
         # does not shrink with the step, so counting it traps the step size at a few ulps of t
-        v_at = lambda zz: self.loop.control(t1, unpack(zz), params).v
-        _, noise = jax.jvp(v_at, (y1,), (_ALTERNATING(y1.shape) * _ulp(y1),))
-        noise = jax.lax.stop_gradient(jnp.abs(noise))   # a threshold, not a quantity to differentiate
+        # (a threshold, not a quantity to differentiate: computed from stopped inputs)
+        z1, p1 = jax.lax.stop_gradient((y1, params))
+        _, noise = jax.jvp(lambda zz: self.loop.control(t1, unpack(zz), p1).v, (z1,), (_ALTERNATING(z1.shape) * _ulp(z1),))
+        noise = jnp.abs(noise)
         overshoot = jnp.where(overshoot > 2.0 * noise, overshoot, 0.0)
         h_mem = s0.u - params["c"] * s0.v_mem
         u_error = 2.0 * params["rho"] * jnp.abs(h_mem) * overshoot
