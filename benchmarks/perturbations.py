@@ -11,11 +11,14 @@ with the ``STALL_PROBE`` values of ``stall_ratio``. The parameters are traced, s
 one compile; each rtol is a compile of its own.
 
 Found by a refactor of the vector field that changed only its rounding (stop 34, not landed; its
-patch is in that stop's closing note): its default ex2 run ended ``solver_failed`` in the first
-burst. ``--label`` keeps such a run next to the current tree's in the same file: run this script
-with ``PYTHONPATH`` set to a worktree that has the other code, ``--label`` naming it.
+patch is described in that stop's closing note): its default ex2 run ended ``solver_failed`` in the
+first burst. The cause was the turning-point check of ``MemoryRefresh`` reading v's rounding noise
+as an overshoot (its docstring); since commit 584faab an overshoot counts only beyond twice that
+noise. ``--label`` keeps runs of other code next to the landed code's in the same file: run this
+script from a worktree that has the other code (``cd WORKTREE && PYTHONPATH=. python -m
+benchmarks.perturbations --label L``, with this file and the JSON copied there), then copy the JSON back.
 
-Writes ``benchmarks/results/<example>-perturbations.json`` (one entry per label, default "the landed vector field").
+Writes ``benchmarks/results/<example>-perturbations.json`` (one entry per label, default "the landed code").
 """
 
 from __future__ import annotations
@@ -47,7 +50,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--example", default="ex2")
     ap.add_argument("--horizon", type=float, default=20.0)
-    ap.add_argument("--label", default="the landed vector field", help="the entry of the JSON this run replaces")
+    ap.add_argument("--label", default="the landed code", help="the entry of the JSON this run replaces")
     a = ap.parse_args(argv)
     import ctrljax
     from ctrljax.io import atomic_write_text
@@ -81,6 +84,7 @@ def main(argv=None) -> int:
     dirty = subprocess.run(["git", "status", "--porcelain", "ctrljax"], capture_output=True, text=True, cwd=src).stdout.strip()
     path = OUT / f"{a.example}-perturbations.json"
     doc = json.loads(path.read_text()) if path.exists() else {"doc": __doc__, "example": a.example, "labels": {}}
+    doc["doc"] = __doc__
     doc["labels"][a.label] = {"commit": commit + (" + local changes" if dirty else ""), "horizon": a.horizon,
                               "machine": machine_info(), "rows": rows}
     atomic_write_text(path, json.dumps(doc, indent=1) + "\n")

@@ -395,9 +395,9 @@ class MemoryRefresh(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolve
     that contain a turning point until that error is within tolerance, as it would for any
     other local error.
 
-    Rounding. v is far more sensitive to the state than the state is to its last bits (near e = 0,
-    dv/dy ~ 6e6 in ex2's first burst), so v evaluated at the probe states jitters by
-    sum_i |dv/dz_i| ulp(z_i) (~6e-10 there), whatever the step. An overshoot at that level is not a
+    Rounding. v is far more sensitive to the state than the state is to its last bits (near e = 0;
+    measured in ex2's first burst, stop 34: dv/dy ~ -6e6), so v evaluated at the probe states jitters
+    by about sum_i |dv/dz_i| ulp(z_i) (6e-10 there), whatever the step. An overshoot at that level is not a
     turning point that a shorter step would resolve: counted, it rejected every step down to a few
     ulps of t, and a run ended ``solver_failed`` by the stall check (tests/test_closed_loop.py,
     ``benchmarks/perturbations.py``). So the overshoot counts only where it exceeds twice that noise,

@@ -354,33 +354,39 @@ def bench_targets_table(doc) -> str:
 
 
 def perturbations_line(doc) -> str:
-    """One sentence per label of ``benchmarks/perturbations.py``'s JSON: how many of the default run and
-    its rounding-level perturbations end ok, their step range and ISE_normalised spread, and the others."""
+    """One sentence per label of ``benchmarks/perturbations.py``'s JSON: how the default run ends, how many
+    of it and its rounding-level perturbations end ok, their step range and ISE_normalised spread, and
+    where the others end (with the stall-check probe of a run that ends solver_failed)."""
     first = next(iter(doc["labels"].values()))
     n = len(first["rows"])
+
+    def ending(r):
+        text = f"{r['status']} in {r['num_steps']:,} steps" if r["status"] == "ok" else \
+            f"{r['status']} at t = {r['t_end']:.4g} s after {r['num_steps']:,} steps"
+        probe = []
+        for q in r.get("stall_ratio_probe", []):
+            setting = f"stall_ratio {q['stall_ratio']:g}" if q["stall_ratio"] else "the stall check off"
+            probe.append(f"with {setting}: {q['status']} at t = {q['t_end']:.4g} s after {q['num_steps']:,} steps")
+        return text + (f" ({'; '.join(probe)})" if probe else "")
+
     parts = []
     for label, entry in doc["labels"].items():
         rows = entry["rows"]
         ok = [r for r in rows if r["status"] == "ok"]
-        text = f"{label} (commit {entry['commit']}): {len(ok)} of {len(rows)} end ok"
+        default = next(r for r in rows if r["run"] == "default")
+        text = f"{label} (commit {entry['commit']}): the default run {ending(default)}; {len(ok)} of {len(rows)} end ok"
         if ok:
             steps = [r["num_steps"] for r in ok]
             ise = np.array([r["ISE_normalised"] for r in ok])
             spread = (ise.max(0) - ise.min(0)) / ise.mean(0)
             text += (f", in {min(steps):,}–{max(steps):,} steps, ISE_normalised {_pair(ise.mean(0), 4)} "
                      f"with a spread (max − min)/mean of {_pair(spread, 2)}")
-        for r in rows:
-            if r["status"] != "ok":
-                text += f"; its {r['run']} run ends {r['status']} at t = {r['t_end']:.4g} s after {r['num_steps']:,} steps"
-                for q in r.get("stall_ratio_probe", []):
-                    setting = f"stall_ratio {q['stall_ratio']:g}" if q["stall_ratio"] else "the stall check off"
-                    text += (f", with {setting} {q['status']} at t = {q['t_end']:.4g} s after {q['num_steps']:,} steps")
+        text += "".join(f"; {r['run']}: {ending(r)}" for r in rows if r["status"] != "ok" and r is not default)
         parts.append(text)
     return (f"{doc['example']} over {_g(first['horizon'])} s, the default run and {n - 1} perturbations of it at the "
             f"level of its rounding (x_1,1(0) times 1 ± 1e-13, 1e-11, 1e-9, and rtol times 0.99, 1.01; "
             f"`python -m benchmarks.perturbations --example {doc['example']}`, {first['machine']['cpu_model']}): "
             + "; ".join(parts) + ".")
-
 
 def op_counts_table(doc) -> str:
     before, after = doc["before"], doc["after"]
