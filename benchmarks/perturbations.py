@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -46,6 +47,11 @@ def runs(cfg) -> list:
     return out
 
 
+def ending(res) -> dict:
+    """How a run ended: status, the time it stopped and the solver's steps."""
+    return {"status": str(res.status), "t_end": float(res.metrics["t_end"]), "num_steps": int(res.metrics["num_steps"])}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--example", default="ex2")
@@ -63,8 +69,7 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         res = ctrljax.simulate(cfg, overrides=overrides, t1=a.horizon)
         outs = res.metrics["outputs"]
-        rows.append({"run": label, "overrides": overrides, "status": str(res.status),
-                     "t_end": float(res.metrics["t_end"]), "num_steps": int(res.metrics["num_steps"]),
+        rows.append({"run": label, "overrides": overrides, **ending(res),
                      "ISE_normalised": [float(o["ISE_normalised"]) for o in outs],
                      "max_funnel_ratio": [float(o["max_funnel_ratio"]) for o in outs],
                      "wall_s": round(time.perf_counter() - t0, 1)})
@@ -73,12 +78,8 @@ def main(argv=None) -> int:
             rows[-1]["stall_ratio_probe"] = []
             for ratio in STALL_PROBE:
                 again = ctrljax.simulate(cfg, overrides=overrides + [f"stall_ratio={ratio!r}"], t1=a.horizon)
-                rows[-1]["stall_ratio_probe"].append({"stall_ratio": ratio, "status": str(again.status),
-                                                      "t_end": float(again.metrics["t_end"]),
-                                                      "num_steps": int(again.metrics["num_steps"])})
+                rows[-1]["stall_ratio_probe"].append({"stall_ratio": ratio, **ending(again)})
                 print("  stall_ratio", rows[-1]["stall_ratio_probe"][-1], flush=True)
-    import subprocess
-
     src = Path(ctrljax.__file__).resolve().parents[1]
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=src).stdout.strip()
     dirty = subprocess.run(["git", "status", "--porcelain", "ctrljax"], capture_output=True, text=True, cwd=src).stdout.strip()

@@ -371,9 +371,9 @@ def _ulp(z):
     return jnp.abs(jnp.nextafter(z, jnp.inf) - z)
 
 
-def _ALTERNATING(shape):
-    """+1, -1, +1, ... : a tangent of rounding-sized entries with mixed signs, as rounding errors have."""
-    return jnp.where(jnp.arange(int(np.prod(shape))).reshape(shape) % 2 == 0, 1.0, -1.0)
+def _alternating_signs(n):
+    """+1, -1, +1, ... (n entries): the signs of a rounding-sized tangent, mixed as rounding errors are."""
+    return jnp.where(jnp.arange(n) % 2 == 0, 1.0, -1.0)
 
 
 class MemoryRefresh(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolver):
@@ -465,7 +465,8 @@ class MemoryRefresh(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolve
         # does not shrink with the step, so counting it traps the step size at a few ulps of t
         # (a threshold, not a quantity to differentiate: computed from stopped inputs)
         z1, p1 = jax.lax.stop_gradient((y1, params))
-        _, noise = jax.jvp(lambda zz: self.loop.control(t1, unpack(zz), p1).v, (z1,), (_ALTERNATING(z1.shape) * _ulp(z1),))
+        _, noise = jax.jvp(lambda zz: self.loop.control(t1, unpack(zz), p1).v, (z1,),
+                           (_alternating_signs(z1.shape[0]) * _ulp(z1),))
         noise = jnp.abs(noise)
         overshoot = jnp.where(overshoot > 2.0 * noise, overshoot, 0.0)
         h_mem = s0.u - params["c"] * s0.v_mem
