@@ -87,13 +87,6 @@ class ClosedLoop(eqx.Module):
     def orders(self):
         return self.plant.orders
 
-    def split(self, x):
-        return tuple(x[m, :n] for m, n in enumerate(self.orders))
-
-    def pad(self, parts):
-        n_max = self.plant.max_order
-        return jnp.stack([jnp.pad(p, (0, n_max - p.shape[0])) for p in parts])
-
     def reference(self, t, params):
         """(y_d, dy_d/dt), each (N,); the derivative by forward-mode AD."""
         ref = lambda tt: self.plant.reference(tt, params) * params["ref_scale"]
@@ -258,15 +251,13 @@ class ClosedLoop(eqx.Module):
         return dy
 
     def _rates_without_u(self, t, y: State, params, terms: ControlTerms) -> State:
-        xs = self.split(y.x)
-        dxs, dz = self.plant.dynamics(t, xs, y.u, y.z, params)
+        dx, dz = self.plant.dynamics(t, y.x, y.u, y.z, params)
         exists, last = step_masks(self.orders, self.plant.max_order)
         c_eff = jnp.maximum(y.c_hat, params["c_hat_min"])
         nn = observer_nn_terms(y, params, self.orders)
         dx_hat = observer_rhs(y.x_hat, y.x[:, 0], c_eff * terms.v, nn, params["l"], exists, last)  # (7)
-        mu, _ = performance_mu(t, params["mu0"], params["mu_inf"], params["a"])
         e = terms.e
-        F = e / mu  # the funnel use: read by the funnel-balance law and integrated as (e/mu)^2
+        F = e / terms.mu  # the funnel use: read by the funnel-balance law and integrated as (e/mu)^2
         dc_hat, dd_hat, dP = c_hat_rate(y, params, terms, self.orders, self.options, funnel_use=F)
         law = self.options.c_hat_law
         zeros = jnp.zeros_like
@@ -287,7 +278,7 @@ class ClosedLoop(eqx.Module):
             dxi, dzeta = zeros(y.xi), zeros(y.zeta)
         dcost = jnp.stack([e**2, jnp.abs(e), F**2, terms.v**2], axis=1)
         return State(
-            x=self.pad(dxs),
+            x=dx,
             z=dz,
             x_hat=dx_hat,
             W=terms.W_dot,

@@ -62,9 +62,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .funnel import error_transform
-from .gain import gain_C_f, gain_C_f_h
+from .funnel import error_transform, performance_mu
+from .gain import gain_C_f_h
 from .observer import lyapunov_P
+from .padding import step_masks, where_mask
 
 __all__ = ["ControlTerms", "control_law", "c_hat_rate", "c_hat_floor_rate", "observer_nn_terms", "step_masks",
            "ENERGY_LAWS"]
@@ -82,28 +83,18 @@ class ControlTerms(NamedTuple):
     c_filter_dot: jax.Array  # (N, n_max) dc_j/dt in column j-1 (j >= 2)
     W_dot: jax.Array         # (N, n_max, p) NN adaptive laws (30),(40),(50),(58)
     bracket: jax.Array       # (N,) the bracket of (57), v = bracket / c_hat
-
-
-def step_masks(orders, n_max):
-    """(exists, last) boolean (N, n_max) numpy masks: step j of subsystem m exists / is its last step n_m."""
-    exists = np.array([[j < n for j in range(n_max)] for n in orders])
-    last = np.array([[j == n - 1 for j in range(n_max)] for n in orders])
-    return exists, last
+    mu: jax.Array = None     # mu(t) of the performance function (15), also for LF-DSC (its cost ISE_normalised reads e/mu)
 
 
 def _squared_distances(x, exists, centres):
     """(x_{m,j} - c_q)^2 for every existing step and scalar centre, 0 on the padding, (N, n_max, p)."""
-    return jnp.where(exists[..., None], (x[..., None] - centres) ** 2, 0.0)
+    return where_mask(exists[..., None], (x[..., None] - centres) ** 2)
 
 
 def _cumulative_rbf(x, exists, centres, width):
     """S(x_bar_j) for every (m, j) at once, (N, n_max, p): x_bar_j = (x_1..x_j) of subsystem m and
     scalar centres, so ||x_bar_j - c_q (1..1)||^2 is a running sum over j (Section 2.2)."""
-    d2 = _squared_distances(x, exists, centres)
-    running = [d2[:, 0]]
-    for j in range(1, x.shape[1]):
-        running.append(running[-1] + d2[:, j])
-    return jnp.exp(-jnp.stack(running, axis=1) / width**2)
+    return jnp.exp(-jnp.cumsum(_squared_distances(x, exists, centres), axis=1) / width**2)
 
 
 def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTerms:
@@ -126,16 +117,15 @@ def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTe
 
     if options.ppc:  # (18),(22)
         tr = error_transform(e, t, e0_sign, params["mu0"], params["mu_inf"], params["a"], params["k"])
-        s1, g, phi, F_phi_dot, F = tr.s1, tr.g, tr.phi, tr.F * tr.phi_dot, tr.F
+        s1, g, phi, F_phi_dot, F, mu = tr.s1, tr.g, tr.phi, tr.F * tr.phi_dot, tr.F, tr.mu
     else:  # LF-DSC
         s1, g, phi, F_phi_dot, F = e, jnp.ones_like(e), jnp.ones_like(e), jnp.zeros_like(e), jnp.zeros_like(e)
+        mu, _ = performance_mu(t, params["mu0"], params["mu_inf"], params["a"])
 
-    s = jnp.where(exists, jnp.where(first, s1[:, None], x_hat - c_f), 0.0)   # s_1 (22); s_j = x_hat_j - c_j
-    # C_f at every step; C_h+ only at steps j >= 2, where X_j needs it (columns 1: below)
-    width = params["joint_width"]
-    Cf1 = gain_C_f(s[:, 0], o, m_bar, kind, width)
-    Cf_hi, Ch_hi = gain_C_f_h(s[:, 1:], o, m_bar, kind, width)
-    Cf = jnp.concatenate([Cf1[:, None], Cf_hi], axis=1)
+    s = where_mask(exists, jnp.where(first, s1[:, None], x_hat - c_f))   # s_1 (22); s_j = x_hat_j - c_j
+    # C_f at every step; C_h+ is read at steps j >= 2 only, where X_j needs it (columns 1: below)
+    Cf, Ch = gain_C_f_h(s, o, m_bar, kind, params["joint_width"])
+    Cf1, Cf_hi, Ch_hi = Cf[:, 0], Cf[:, 1:], Ch[:, 1:]
     S = _cumulative_rbf(x_hat, exists, params["rbf_centres"], params["rbf_width"])
     nn = jnp.einsum("mjp,mjp->mj", W, S)                                    # W_j^T S(x_hat_bar_j)
     # step 1, (29)
@@ -150,18 +140,19 @@ def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTe
     stab = -gamma[:, 1:] * (Cf_hi + s[:, 1:] / mg[:, 1:])
     rest = jnp.where(last_hi, -0.5, -(1.0 + tau / 2.0)) * Cf_hi - l[:, 1:] * x_tilde_1 - nn[:, 1:] - X
     if options.last_step == "consistent":
-        B, c_sign = stab + rest, np.ones(last_hi.shape)
+        B, c_sign = stab + rest, None
     else:  # E2: every term but the gamma term of (57) flipped, dc_n/dt included
         B, c_sign = jnp.where(last_hi, stab - rest, stab + rest), np.where(last_hi, -1.0, 1.0)
     alpha, c_dot = [B1], [jnp.zeros_like(e)]
     for j in range(1, n_max):  # the DSC chain (32),(42),(52)
         c_dot.append((alpha[-1] - c_f[:, j]) / varpi[:, j])
-        alpha.append(B[:, j - 1] + c_sign[:, j - 1] * c_dot[-1])
+        alpha.append(B[:, j - 1] + (c_dot[-1] if c_sign is None else c_sign[:, j - 1] * c_dot[-1]))
     alpha, c_dot = jnp.stack(alpha, axis=1), jnp.stack(c_dot, axis=1)
-    c_dot = jnp.where(exists, c_dot, 0.0)
-    bracket = jnp.sum(jnp.where(last, alpha, 0.0), axis=1)
+    c_dot = where_mask(exists, c_dot)
+    last_col = np.asarray(orders) - 1                                         # the bracket is alpha at j = n_m
+    bracket = alpha[:, -1] if np.all(last_col == n_max - 1) else alpha[np.arange(len(orders)), last_col]
     g_col = jnp.where(first, g[:, None], 1.0)                                # g divides step 1's law (30)
-    W_dot = jnp.where(exists[..., None], (delta * Cf / g_col)[..., None] * S - r[..., None] * W, 0.0)  # (30),(40),(50),(58)
+    W_dot = where_mask(exists[..., None], (delta * Cf / g_col)[..., None] * S - r[..., None] * W)  # (30),(40),(50),(58)
     c_eff = jnp.maximum(y.c_hat, params["c_hat_min"])
     return ControlTerms(
         v=bracket / c_eff,
@@ -172,6 +163,7 @@ def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTe
         c_filter_dot=c_dot,
         W_dot=W_dot,
         bracket=bracket,
+        mu=mu,
     )
 
 
@@ -180,7 +172,7 @@ def observer_nn_terms(y, params, orders):
     exists, _ = step_masks(orders, y.x_hat.shape[1])
     d2 = jnp.sum(_squared_distances(y.x_hat, exists, params["rbf_centres"]), axis=(0, 1))
     S = jnp.exp(-d2 / params["rbf_width"] ** 2)
-    return jnp.where(exists, y.W @ S, 0.0)
+    return where_mask(exists, y.W @ S)
 
 
 def c_hat_floor_rate(y, params, options):

@@ -44,15 +44,16 @@ def _ex1_f(t, xs, z, params):
 
 
 def _ex1_reference(t, params):
-    y1 = 0.5 * jnp.sin(t) + 0.5 * jnp.sin(t / 2.0)
-    y2 = 0.5 * jnp.sin(t) - 0.25 * jnp.cos(2.0 * t)
+    sin_t = jnp.sin(t)
+    y1 = 0.5 * sin_t + 0.5 * jnp.sin(t / 2.0)
+    y2 = 0.5 * sin_t - 0.25 * jnp.cos(2.0 * t)
     return jnp.stack([y1, y2])
 
 
 def _sine_disturbance(t, params):
     """d_{m,j}(t) = d_amp[m,j] sin t (the paper prints no disturbance for Example 1)."""
-    amp = params["d_amp"]
-    return [amp[0, :2] * jnp.sin(t), amp[1, :2] * jnp.sin(t)]
+    amp, sin_t = params["d_amp"], jnp.sin(t)
+    return [amp[0, :2] * sin_t, amp[1, :2] * sin_t]
 
 
 EX1_PLANT = NonstrictFeedbackPlant(
@@ -71,10 +72,11 @@ def _ce150_constants(params):
     return inertia, mass * grav * l_c
 
 
-def _lugre(omega, z, params, axis):
-    """LuGre friction: (dz/dt, T_f) with g(w) = T_c + (T_s - T_c) exp(-(w/w_s)^2)."""
-    s0, s1, s2 = params["sigma0"][axis], params["sigma1"][axis], params["sigma2"][axis]
-    Tc, Ts, ws = params["T_c"][axis], params["T_s"][axis], params["omega_s"][axis]
+def _lugre(omega, z, params):
+    """LuGre friction of both axes, (dz/dt, T_f) with g(w) = T_c + (T_s - T_c) exp(-(w/w_s)^2);
+    ``omega`` and ``z`` are (azimuth, elevation) pairs, as are the parameters."""
+    s0, s1, s2 = params["sigma0"], params["sigma1"], params["sigma2"]
+    Tc, Ts, ws = params["T_c"], params["T_s"], params["omega_s"]
     g = Tc + (Ts - Tc) * jnp.exp(-((omega / ws) ** 2))
     z_dot = omega - s0 * jnp.abs(omega) * z / g
     return z_dot, s0 * z + s1 * z_dot + s2 * omega
@@ -83,8 +85,7 @@ def _lugre(omega, z, params, axis):
 def _ex2_f(t, xs, z, params):
     (phi, phi_dot), (theta, theta_dot) = xs
     inertia, mglc = _ce150_constants(params)
-    _, T_az = _lugre(phi_dot, z[0], params, 0)
-    _, T_el = _lugre(theta_dot, z[1], params, 1)
+    _, (T_az, T_el) = _lugre(jnp.stack([phi_dot, theta_dot]), z, params)
     cos, sin = jnp.cos(theta), jnp.sin(theta)
     # azimuth: I cos^2 th phi'' - 2 I cos th sin th th' phi' = tau1 - T_f1, u1 = tau1 / I
     f12 = (-T_az / inertia) / cos**2 + 2.0 * (sin / cos) * theta_dot * phi_dot
@@ -101,13 +102,11 @@ def _ex2_b(t, xs, z, params):
 
 
 def _ex2_internal(t, xs, z, params):
-    dz_az, _ = _lugre(xs[0][1], z[0], params, 0)
-    dz_el, _ = _lugre(xs[1][1], z[1], params, 1)
-    return jnp.stack([dz_az, dz_el])
+    return _lugre(jnp.stack([xs[0][1], xs[1][1]]), z, params)[0]
 
 
 def _ex2_reference(t, params):
-    return jnp.stack([jnp.sin(t), jnp.sin(t)])
+    return jnp.broadcast_to(jnp.sin(t), (2,))
 
 
 def _ex2_disturbance(t, params):

@@ -29,7 +29,11 @@ def funnel_bounds(t, e0_sign, mu0, mu_inf, a, k):
 
     ``e0_sign`` is +1 when e(0) >= 0 and -1 when e(0) < 0.
     """
-    mu, mu_dot = performance_mu(t, mu0, mu_inf, a)
+    return _bounds(*performance_mu(t, mu0, mu_inf, a), e0_sign, k)
+
+
+def _bounds(mu, mu_dot, e0_sign, k):
+    """``funnel_bounds`` from mu(t) and d mu/dt."""
     positive = e0_sign >= 0
     upper = jnp.where(positive, mu, k * mu)
     lower = jnp.where(positive, -k * mu, -mu)
@@ -44,15 +48,17 @@ class ErrorTransform(NamedTuple):
     phi: jnp.ndarray      # active bound (sign of e)
     phi_dot: jnp.ndarray  # its time derivative
     g: jnp.ndarray        # (1 - F)^2 phi
+    mu: jnp.ndarray       # mu(t) of (15)
 
 
 def error_transform(e, t, e0_sign, mu0, mu_inf, a, k) -> ErrorTransform:
     """Transformation of e to s_1, eqs. (18),(22)."""
-    upper, lower, upper_dot, lower_dot = funnel_bounds(t, e0_sign, mu0, mu_inf, a, k)
+    mu, mu_dot = performance_mu(t, mu0, mu_inf, a)
+    upper, lower, upper_dot, lower_dot = _bounds(mu, mu_dot, e0_sign, k)
     nonneg = e >= 0
     phi = jnp.where(nonneg, upper, lower)
     phi_dot = jnp.where(nonneg, upper_dot, lower_dot)
     F = e / phi
     s1 = F / (1.0 - F)
     g = (1.0 - F) ** 2 * phi
-    return ErrorTransform(F=F, s1=s1, phi=phi, phi_dot=phi_dot, g=g)
+    return ErrorTransform(F=F, s1=s1, phi=phi, phi_dot=phi_dot, g=g, mu=mu)

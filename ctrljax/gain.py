@@ -37,49 +37,46 @@ __all__ = ["gain_C", "gain_C_d", "gain_C_f", "gain_C_h_plus", "gain_C_f_h", "GAI
 GAIN_KINDS = ("nonlinear", "smooth", "linear")
 
 
-def _outer_excess(i, o, m_bar):
-    """ln(o) (|i| - m_bar) with |i| clamped to >= m_bar, so 1 + excess is the argument of (19).
+def _C_and_C_d(i, o, m_bar, kind, width):
+    """(C(i), C_d(i), |i| <= m_bar) of (19)-(20), ``kind`` "nonlinear" or "smooth", sharing |i|, ln(o)
+    and the excess over the joint between the two: every caller of C_f needs both.
 
-    Written as an excess over 1 so that log1p keeps full precision next to the joint point.
-    """
-    a = jnp.abs(i)
-    a_safe = jnp.where(a > m_bar, a, m_bar)
-    return jnp.log(o) * (a_safe - m_bar)
-
-
-def _ramp(i, m_bar, w):
-    """(x, r(x)): the excess x = |i| - m_bar (0 inside) and its Huber ramp of width w (smooth kind)."""
-    x = jnp.where(jnp.abs(i) > m_bar, jnp.abs(i) - m_bar, 0.0)
-    return x, jnp.where(x <= w, x**2 / (2.0 * w), x - w / 2.0)
+    The outer branch's argument is written as an excess over 1, ln(o) (|i| - m_bar) with |i| clamped
+    to >= m_bar, so that log1p keeps full precision next to the joint point; the smooth kind's
+    excess x = |i| - m_bar (0 inside) enters through its Huber ramp r(x) (module docstring)."""
+    a, ln_o = jnp.abs(i), jnp.log(o)
+    inside = a <= m_bar
+    if kind == "smooth":
+        w = width
+        x = jnp.where(a > m_bar, a - m_bar, 0.0)
+        on = x <= w
+        k = jnp.sqrt(ln_o / (2.0 * w))
+        on_ramp = jnp.arctan(jnp.where(on, x, w) * k) / k                  # int_0^min(x,w) ds / (1 + a s^2/(2w))
+        beyond = jnp.log1p(ln_o * (jnp.where(x > w, x, w) - w) / (1.0 + ln_o * w / 2.0)) / ln_o
+        C = jnp.where(inside, i, jnp.sign(i) * (m_bar + on_ramp + beyond))   # beyond = 0 on the ramp
+        return C, 1.0 / (1.0 + ln_o * jnp.where(on, x**2 / (2.0 * w), x - w / 2.0)), inside
+    excess = ln_o * (jnp.where(a > m_bar, a, m_bar) - m_bar)
+    C = jnp.where(inside, i, jnp.sign(i) * (jnp.log1p(excess) / ln_o + m_bar))
+    return C, jnp.where(inside, 1.0, 1.0 / (1.0 + excess)), inside
 
 
 def gain_C(i, o, m_bar, kind: str = "nonlinear", width=None):
     """C(i), eq. (19); ``kind="smooth"``: the C^1-C_d joint of width ``width`` (module docstring)."""
     if kind == "linear":
         return i
-    if kind == "smooth":
-        a, w = jnp.log(o), width
-        x, _ = _ramp(i, m_bar, w)
-        k = jnp.sqrt(a / (2.0 * w))
-        on_ramp = jnp.arctan(jnp.where(x <= w, x, w) * k) / k                  # int_0^min(x,w) ds / (1 + a s^2/(2w))
-        beyond = jnp.log1p(a * (jnp.where(x > w, x, w) - w) / (1.0 + a * w / 2.0)) / a
-        return jnp.where(jnp.abs(i) <= m_bar, i, jnp.sign(i) * (m_bar + on_ramp + beyond))   # beyond = 0 on the ramp
-    outer = jnp.sign(i) * (jnp.log1p(_outer_excess(i, o, m_bar)) / jnp.log(o) + m_bar)
-    return jnp.where(jnp.abs(i) <= m_bar, i, outer)
+    return _C_and_C_d(i, o, m_bar, kind, width)[0]
 
 
 def gain_C_d(i, o, m_bar, kind: str = "nonlinear", width=None):
     """C_d(i) = dC/di, eq. (20) with the branch condition corrected (E3)."""
     if kind == "linear":
         return jnp.ones_like(i)
-    if kind == "smooth":
-        return 1.0 / (1.0 + jnp.log(o) * _ramp(i, m_bar, width)[1])
-    return jnp.where(jnp.abs(i) <= m_bar, 1.0, 1.0 / (1.0 + _outer_excess(i, o, m_bar)))
+    return _C_and_C_d(i, o, m_bar, kind, width)[1]
 
 
 def gain_C_f(i, o, m_bar, kind: str = "nonlinear", width=None):
     """C_f(i) = C_d(i) i + C(i) (Property 2)."""
-    return gain_C_d(i, o, m_bar, kind, width) * i + gain_C(i, o, m_bar, kind, width)
+    return gain_C_f_h(i, o, m_bar, kind, width)[0]
 
 
 def gain_C_h_plus(i, o, m_bar, kind: str = "nonlinear", width=None):
@@ -91,10 +88,10 @@ def gain_C_h_plus(i, o, m_bar, kind: str = "nonlinear", width=None):
 
 
 def gain_C_f_h(i, o, m_bar, kind: str = "nonlinear", width=None):
-    """(C_f(i), C_h+(i)) sharing one evaluation of C_f, (19)-(21). C_h+ divides by i only outside
+    """(C_f(i), C_h+(i)) from one evaluation of C and C_d, (19)-(21). C_h+ divides by i only outside
     |i| <= m_bar (inside it is 2), so the unused branch of the ``where`` never divides by zero."""
     if kind == "linear":
         return 2.0 * i, 2.0 * jnp.ones_like(i)
-    inside = jnp.abs(i) <= m_bar
-    Cf = gain_C_f(i, o, m_bar, kind, width)
+    C, C_d, inside = _C_and_C_d(i, o, m_bar, kind, width)
+    Cf = C_d * i + C
     return Cf, jnp.where(inside, 2.0, Cf / jnp.where(inside, 1.0, i))

@@ -58,17 +58,21 @@ class NonstrictFeedbackPlant(eqx.Module):
     def max_order(self) -> int:
         return max(self.orders)
 
-    def dynamics(self, t, xs: Sequence, u, z, params):
-        """(dx_m/dt for each m, dz/dt) of eq. (1)."""
+    def dynamics(self, t, x, u, z, params):
+        """(dx/dt, dz/dt) of eq. (1) on the padded state: ``x`` and dx/dt are (N, n_max), step j of
+        subsystem m in column j-1, zero beyond n_m; the plant's callables see the unpadded x_m."""
+        xs = tuple(x[m, :n] for m, n in enumerate(self.orders))
         f = self.f(t, xs, z, params)
-        d = self.d(t, params) if self.d is not None else [jnp.zeros_like(x) for x in xs]
+        d = self.d(t, params) if self.d is not None else [jnp.zeros_like(x_m) for x_m in xs]
         b = self.b(t, xs, z, params) if self.b is not None else jnp.ones((len(xs),))
         dz = jnp.zeros((self.num_internal,))
         if self.internal is not None:
             dz = self.internal(t, xs, z, params)
-        dxs = []
-        for m, x in enumerate(xs):
-            chain = jnp.concatenate([x[1:], jnp.zeros((1,))])
-            chain = chain.at[-1].set(b[m] * u[m])
-            dxs.append(chain + f[m] + d[m])
-        return dxs, dz
+        if all(n == self.max_order for n in self.orders):  # no padding: one array operation
+            chain = jnp.concatenate([x[:, 1:], (b * u)[:, None]], axis=1)   # x_{m,j+1}, and b_m u_m at j = n_m
+            return chain + jnp.stack(f) + jnp.stack(d), dz
+        rows = []
+        for m, x_m in enumerate(xs):
+            chain = jnp.concatenate([x_m[1:], (b[m] * u[m])[None]])
+            rows.append(jnp.pad(chain + f[m] + d[m], (0, self.max_order - x_m.shape[0])))
+        return jnp.stack(rows), dz

@@ -139,6 +139,19 @@ def _observer_rhs(x_hat, y, c_hat_v, nn_terms, l):
     return shifted + l * x_tilde_1 + nn_terms + last
 
 
+def _plant_rates(plant, t, xs, u, z, params):
+    """(dx_m/dt for each subsystem m, dz/dt) of the plant (1), one subsystem at a time."""
+    f = plant.f(t, xs, z, params)
+    d = plant.d(t, params) if plant.d is not None else [jnp.zeros_like(x) for x in xs]
+    b = plant.b(t, xs, z, params) if plant.b is not None else jnp.ones((len(xs),))
+    dz = plant.internal(t, xs, z, params) if plant.internal is not None else jnp.zeros((plant.num_internal,))
+    dxs = []
+    for m, x in enumerate(xs):
+        chain = jnp.concatenate([x[1:], jnp.zeros((1,))]).at[-1].set(b[m] * u[m])
+        dxs.append(chain + f[m] + d[m])
+    return dxs, dz
+
+
 def reference_vector_field(loop, t, y, params):
     """The closed-loop vector field of ``loop`` (a ctrljax ClosedLoop) computed subsystem by subsystem."""
     orders, options = loop.orders, loop.options
@@ -150,7 +163,7 @@ def reference_vector_field(loop, t, y, params):
 
     def rates(yy, terms):
         xs = tuple(yy.x[m, :n] for m, n in enumerate(orders))
-        dxs, dz = loop.plant.dynamics(t, xs, yy.u, yy.z, params)
+        dxs, dz = _plant_rates(loop.plant, t, xs, yy.u, yy.z, params)
         nn = observer_nn_terms(yy, params, orders)
         c_eff = jnp.maximum(yy.c_hat, params["c_hat_min"])
         dx_hat = pad([_observer_rhs(yy.x_hat[m, :n], yy.x[m, 0], c_eff[m] * terms.v[m], nn[m], params["l"][m, :n])
