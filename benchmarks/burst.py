@@ -54,7 +54,7 @@ import ctrljax
 from ctrljax.io import atomic_write_text
 from ctrljax.plots import new_figure, save_figure
 
-from .common import machine_info
+from .common import code_provenance, machine_info
 from .convergence import REFERENCES, SIGNALS, errors, run
 from .stiffness_bound import field_jacobian
 
@@ -281,6 +281,7 @@ def main(argv=None) -> int:
     doc["stall_check"] = {"stall_ratio": cut.options.stall_ratio, "t1_s": args.probe_t1, "status": cut.status,
                           "status_time": float(cut.status_time), "num_steps": cut.metrics["num_steps"]}
     doc["wall_s"] = time.perf_counter() - start
+    doc["code"] = code_provenance()
     RESULTS.mkdir(exist_ok=True)
     out = RESULTS / f"{args.example}-burst.json"
     atomic_write_text(out, json.dumps(doc, indent=1) + "\n")

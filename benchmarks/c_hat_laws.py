@@ -174,6 +174,8 @@ def markdown(results: list[dict], max_steps: int, df: list[dict], ident: list[di
 def main(argv=None):
     from ctrljax.io import atomic_write_text
 
+    from .common import code_provenance
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--examples", nargs="+", default=list(PRINTED_C_HAT0))
     ap.add_argument("--max-steps", type=int, default=400_000)
@@ -191,7 +193,7 @@ def main(argv=None):
                   f"t={res['t_end']:.3g} steps={res['num_steps']} wall={res['wall_s']:.0f}s", flush=True)
     df = describing_function()
     ident = [d for ex in args.examples for d in identifiability(ex)]
-    atomic_write_text(RESULTS, json.dumps({"max_steps": args.max_steps, "t1": args.t1, "runs": results,
+    atomic_write_text(RESULTS, json.dumps({"max_steps": args.max_steps, "t1": args.t1, "code": code_provenance(), "runs": results,
                                            "describing_function": df, "identifiability": ident}, indent=1))
     atomic_write_text(DOC, markdown(results, args.max_steps, df, ident) + "\n")
     print(f"wrote {RESULTS} and {DOC}")

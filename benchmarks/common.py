@@ -6,6 +6,7 @@ import os
 import platform
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 import jax
@@ -138,6 +139,17 @@ def machine_info() -> dict:
         "hostname": platform.node(),
         "load_average_at_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
     }
+
+
+def code_provenance() -> dict:
+    """The git commit of the ``ctrljax`` that is imported, and whether its ``ctrljax/`` differs from
+    that commit: written into every results JSON that the README's tables read, so that a table says
+    which code measured it (``scripts/readme_tables.py``)."""
+    import subprocess
+
+    src = Path(ctrljax.__file__).resolve().parents[1]
+    git = lambda *a: subprocess.run(["git", *a], capture_output=True, text=True, cwd=src).stdout.strip()
+    return {"commit": git("rev-parse", "--short", "HEAD"), "ctrljax_dirty": bool(git("status", "--porcelain", "ctrljax"))}
 
 
 def machine_tag(info: dict) -> str:

@@ -36,7 +36,7 @@ import numpy as np
 import ctrljax
 from ctrljax.io import atomic_write_text
 
-from .common import machine_info
+from .common import code_provenance, machine_info
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SIGNALS = ("y", "e", "v", "u", "x_hat")
@@ -148,7 +148,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     horizon = 2.0 if args.quick else args.horizon
     candidates = QUICK_CANDIDATES if args.quick else tuple(CANDIDATES)
-    doc = {"horizon_s": horizon, "save_dt_s": 1e-3, "doc": __doc__, "cpu_model": machine_info()["cpu_model"], "examples": {}}
+    doc = {"horizon_s": horizon, "save_dt_s": 1e-3, "doc": __doc__, "cpu_model": machine_info()["cpu_model"], "code": code_provenance(), "examples": {}}
     for ex in args.examples:
         doc["examples"][ex] = study(ex, horizon, candidates)
     doc["table_markdown"] = tables(doc)

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -61,7 +60,7 @@ def main(argv=None) -> int:
     import ctrljax
     from ctrljax.io import atomic_write_text
 
-    from .common import machine_info
+    from .common import code_provenance, machine_info
 
     cfg = ctrljax.load_config(a.example)
     rows = []
@@ -80,13 +79,11 @@ def main(argv=None) -> int:
                 again = ctrljax.simulate(cfg, overrides=overrides + [f"stall_ratio={ratio!r}"], t1=a.horizon)
                 rows[-1]["stall_ratio_probe"].append({"stall_ratio": ratio, **ending(again)})
                 print("  stall_ratio", rows[-1]["stall_ratio_probe"][-1], flush=True)
-    src = Path(ctrljax.__file__).resolve().parents[1]
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=src).stdout.strip()
-    dirty = subprocess.run(["git", "status", "--porcelain", "ctrljax"], capture_output=True, text=True, cwd=src).stdout.strip()
+    code = code_provenance()
     path = OUT / f"{a.example}-perturbations.json"
     doc = json.loads(path.read_text()) if path.exists() else {"doc": __doc__, "example": a.example, "labels": {}}
     doc["doc"] = __doc__
-    doc["labels"][a.label] = {"commit": commit + (" + local changes" if dirty else ""), "horizon": a.horizon,
+    doc["labels"][a.label] = {"commit": code["commit"] + (" + local changes" if code["ctrljax_dirty"] else ""), "horizon": a.horizon,
                               "machine": machine_info(), "rows": rows}
     atomic_write_text(path, json.dumps(doc, indent=1) + "\n")
     print(f"wrote {path}")

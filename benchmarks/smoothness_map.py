@@ -26,6 +26,8 @@ import ctrljax
 from ctrljax.io import atomic_write_text
 from ctrljax.plots import new_figure, save_figure
 
+from .common import code_provenance
+
 RESULTS = Path(__file__).resolve().parent / "results"
 VARPI = [3e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2]
 MU_INF = [0.015, 0.025, 0.05]
@@ -98,7 +100,7 @@ def main(argv=None) -> int:
     ap.add_argument("--horizon", type=float, default=8.0)
     ap.add_argument("--out", type=Path, default=Path("out/smoothness-map"))
     args = ap.parse_args(argv)
-    doc = run(args.horizon, args.out)
+    doc = {**run(args.horizon, args.out), "code": code_provenance()}
     RESULTS.mkdir(exist_ok=True)
     atomic_write_text(RESULTS / "smoothness-map.json", json.dumps(doc, indent=1) + "\n")
     save_figure(figure(doc), RESULTS / "smoothness-map.png")

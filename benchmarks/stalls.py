@@ -53,6 +53,8 @@ def main(argv=None) -> int:
 
     import ctrljax
     from ctrljax.io import atomic_write_text
+
+    from .common import code_provenance
     from ctrljax.params import Options
     from ctrljax.sweep import run_sweep
 
@@ -94,7 +96,7 @@ def main(argv=None) -> int:
                            status_default=on.status, status_off=unset.status,
                            max_abs_e_difference=float(np.nanmax(np.abs(on.e - unset.e))))
     res = dict(config="sweeps/mc_ex1_feasible_ic.toml", samples=a.samples, t1_s=a.t1, stiff_t1_s=a.stiff_t1, max_steps=doc["set"].get("max_steps"),
-               default_stall_ratio=Options().stall_ratio, rows=rows,
+               default_stall_ratio=Options().stall_ratio, code=code_provenance(), rows=rows,
                smallest_ratio_catching_every_stall=min(catches) if catches else None,
                largest_ratio_touching_no_finishing_run=max(harmless) if harmless else None,
                nominal_20s=nominal, runs=cut)

@@ -35,6 +35,8 @@ from ctrljax.io import atomic_write_text
 from ctrljax.plots import new_figure, save_figure
 from ctrljax.simulate import make_solver
 
+from .common import code_provenance
+
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
@@ -156,7 +158,7 @@ def main(argv=None) -> int:
         print(f"{ex}: default {d['default_steps']:,} steps; stability bound N_min dopri8 {d['N_min_dopri8']:,.0f}, "
               f"tsit5 {d['N_min_tsit5']:,.0f}; kvaerno5 probe: {d['implicit_probe']}", flush=True)
     RESULTS.mkdir(exist_ok=True)
-    atomic_write_text(RESULTS / "stiffness-bound.json", json.dumps({"doc": __doc__, "examples": docs}, indent=1) + "\n")
+    atomic_write_text(RESULTS / "stiffness-bound.json", json.dumps({"doc": __doc__, "code": code_provenance(), "examples": docs}, indent=1) + "\n")
     save_figure(figure(docs), RESULTS / "stiffness-bound.png")
     print(f"wrote {RESULTS / 'stiffness-bound.json'} and .png")
     return 0
