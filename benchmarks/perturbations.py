@@ -10,15 +10,15 @@ largest funnel use |e|/bound of each output; a run that ends ``solver_failed`` i
 with the ``STALL_PROBE`` values of ``stall_ratio``. The parameters are traced, so the x0 variants share
 one compile; each rtol is a compile of its own.
 
-Found by a refactor of the vector field that changed only its rounding (stop 34, not landed; its
-patch is described in that stop's closing note): its default ex2 run ended ``solver_failed`` in the
-first burst. The cause was the turning-point check of ``MemoryRefresh`` reading v's rounding noise
+Found by a refactor of the vector field that changed only its rounding (stop 34; merged in stop 35):
+before the noise floor below, its default ex2 run ended ``solver_failed`` in the first burst. The cause was the turning-point check of ``MemoryRefresh`` reading v's rounding noise
 as an overshoot (its docstring); since commit 584faab an overshoot counts only beyond twice that
-noise. ``--label`` keeps runs of other code next to the landed code's in the same file: run this
+noise. ``--label`` keeps runs of other code next to the current code's in the same file: run this
 script from a worktree that has the other code (``cd WORKTREE && PYTHONPATH=. python -m
 benchmarks.perturbations --label L``, with this file and the JSON copied there), then copy the JSON back.
 
-Writes ``benchmarks/results/<example>-perturbations.json`` (one entry per label, default "the landed code").
+Writes ``benchmarks/results/<example>-perturbations.json`` (one entry per label, default "main"; each entry
+records the commit it ran on).
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--example", default="ex2")
     ap.add_argument("--horizon", type=float, default=20.0)
-    ap.add_argument("--label", default="the landed code", help="the entry of the JSON this run replaces")
+    ap.add_argument("--label", default="main", help="the entry of the JSON this run replaces")
     a = ap.parse_args(argv)
     import ctrljax
     from ctrljax.io import atomic_write_text

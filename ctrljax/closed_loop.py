@@ -198,11 +198,12 @@ class ClosedLoop(eqx.Module):
             v = self.control(t, y, params).v
         return backlash_from_memory(v, y.v_mem, y.u, params["rho"], params["c"], params["D"])  # (3)
 
-    def refresh_memory(self, t, y: State, params) -> State:
-        """Move the hysteresis memory point to (v(t), u(t)) ("closed-form"; identity for "rate")."""
+    def refresh_memory(self, t, y: State, params, v=None) -> State:
+        """Move the hysteresis memory point to (v(t), u(t)) ("closed-form"; identity for "rate");
+        ``v``: the control v(t, y) where the caller has it already."""
         if self.options.hysteresis == "rate":
             return y
-        v = self.control(t, y, params).v
+        v = self.control(t, y, params).v if v is None else v
         u = self.hysteresis_output(t, y, params, v)
         return eqx.tree_at(lambda s: (s.u, s.v_mem), y, (u, v))
 
@@ -443,7 +444,13 @@ class MemoryRefresh(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolve
         )
         params, template, layout = args
         unpack = lambda z: layout.unpack(z, template)
-        s0, s1 = unpack(y0), self.loop.refresh_memory(t1, unpack(y1), params)
+        # v at the step's end, and its rounding noise (below) as the derivative of v along the state's
+        # ulps with alternating signs: one forward-mode evaluation gives both. The noise is a threshold,
+        # not a quantity to differentiate: its tangent is built from stopped inputs, and it is stopped
+        v1, noise = jax.jvp(lambda zz: self.loop.control(t1, unpack(zz), params).v, (y1,),
+                            (_alternating_signs(y1.shape[0]) * _ulp(jax.lax.stop_gradient(y1)),))
+        noise = jax.lax.stop_gradient(jnp.abs(noise))
+        s0, s1 = unpack(y0), self.loop.refresh_memory(t1, unpack(y1), params, v=v1)
         y1 = y1.at[layout.span("u")].set(s1.u).at[layout.span("v_mem")].set(s1.v_mem)
         # turning points inside the step: overshoot of v beyond [v(t0), v(t1)] on the dense output
         interp = self.solver.interpolation_cls(t0=t0, t1=t1, **dense_info)
@@ -454,11 +461,6 @@ class MemoryRefresh(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolve
         # an overshoot within the rounding noise of v is not a turning point: v's sensitivity to the
         # state (~1e6 to y near e = 0) turns the last bits of the probe states into a jitter of v that
         # does not shrink with the step, so counting it traps the step size at a few ulps of t
-        # (a threshold, not a quantity to differentiate: computed from stopped inputs)
-        z1, p1 = jax.lax.stop_gradient((y1, params))
-        _, noise = jax.jvp(lambda zz: self.loop.control(t1, unpack(zz), p1).v, (z1,),
-                           (_alternating_signs(z1.shape[0]) * _ulp(z1),))
-        noise = jnp.abs(noise)
         overshoot = jnp.where(overshoot > 2.0 * noise, overshoot, 0.0)
         h_mem = s0.u - params["c"] * s0.v_mem
         u_error = 2.0 * params["rho"] * jnp.abs(h_mem) * overshoot

@@ -354,7 +354,7 @@ def bench_targets_table(doc) -> str:
 
 
 def perturbations_line(doc) -> str:
-    """One sentence per label of ``benchmarks/perturbations.py``'s JSON: how the default run ends, how many
+    """One row per label of ``benchmarks/perturbations.py``'s JSON: how the default run ends, how many
     of it and its rounding-level perturbations end ok, their step range and ISE_normalised spread, and
     where the others end (with the stall-check probe of a run that ends solver_failed)."""
     first = next(iter(doc["labels"].values()))
@@ -369,24 +369,27 @@ def perturbations_line(doc) -> str:
             probe.append(f"with {setting}: {q['status']} at t = {q['t_end']:.4g} s after {q['num_steps']:,} steps")
         return text + (f" ({'; '.join(probe)})" if probe else "")
 
-    parts = []
+    lines = [f"{doc['example']} over {_g(first['horizon'])} s, the default run and {n - 1} perturbations of it at the "
+             f"level of its rounding (x_1,1(0) times 1 ± 1e-13, 1e-11, 1e-9, and rtol times 0.99, 1.01; "
+             f"`python -m benchmarks.perturbations --example {doc['example']}`, {first['machine']['cpu_model']}); "
+             f"spread = (max − min)/mean over the runs that end ok:", "",
+             "| code | commit | the default run | end ok | steps of those | ISE_normalised (spread) | the others |",
+             "|---|---|---|---|---|---|---|"]
     for label, entry in doc["labels"].items():
         rows = entry["rows"]
         ok = [r for r in rows if r["status"] == "ok"]
         default = next(r for r in rows if r["run"] == "default")
-        text = f"{label} (commit {entry['commit']}): the default run {ending(default)}; {len(ok)} of {len(rows)} end ok"
+        steps = ise = "–"
         if ok:
-            steps = [r["num_steps"] for r in ok]
-            ise = np.array([r["ISE_normalised"] for r in ok])
-            spread = (ise.max(0) - ise.min(0)) / ise.mean(0)
-            text += (f", in {min(steps):,}–{max(steps):,} steps, ISE_normalised {_pair(ise.mean(0), 4)} "
-                     f"with a spread (max − min)/mean of {_pair(spread, 2)}")
-        text += "".join(f"; {r['run']}: {ending(r)}" for r in rows if r["status"] != "ok" and r is not default)
-        parts.append(text)
-    return (f"{doc['example']} over {_g(first['horizon'])} s, the default run and {n - 1} perturbations of it at the "
-            f"level of its rounding (x_1,1(0) times 1 ± 1e-13, 1e-11, 1e-9, and rtol times 0.99, 1.01; "
-            f"`python -m benchmarks.perturbations --example {doc['example']}`, {first['machine']['cpu_model']}): "
-            + "; ".join(parts) + ".")
+            st = [r["num_steps"] for r in ok]
+            arr = np.array([r["ISE_normalised"] for r in ok])
+            spread = (arr.max(0) - arr.min(0)) / arr.mean(0)
+            steps = f"{min(st):,}–{max(st):,}"
+            ise = f"{_pair(arr.mean(0), 4)} ({_pair(spread, 2)})"
+        others = "; ".join(f"{r['run']}: {ending(r)}" for r in rows if r["status"] != "ok" and r is not default) or "–"
+        lines.append(f"| {label} | {entry['commit']} | {ending(default)} | {len(ok)} of {len(rows)} | {steps} | {ise} | {others} |")
+    return "\n".join(lines)
+
 
 def op_counts_table(doc) -> str:
     before, after = doc["before"], doc["after"]
@@ -883,6 +886,39 @@ def ise_sensitivity_table(doc) -> str:
     return "\n".join(lines)
 
 
+def _recorded_code(doc) -> str | None:
+    """The code a results file says measured it: ``code`` (``benchmarks.common.code_provenance``), or the
+    commit of each label of the files that keep several (perturbations, op counts); None if not recorded."""
+    fmt = lambda c: c["commit"] + (" + local changes to ctrljax/" if c.get("ctrljax_dirty") else "")
+    if isinstance(doc.get("code"), dict):
+        return fmt(doc["code"])
+    if isinstance(doc.get("commit"), str):  # ci-timing.json: the clone's commit
+        return doc["commit"][:7]
+    labelled = doc.get("labels") or {k: v for k, v in doc.items() if isinstance(v, dict) and "rows" in v}
+    commits = [f"{label}: {entry['commit']}" for label, entry in labelled.items() if isinstance(entry, dict) and entry.get("commit")]
+    return "; ".join(commits) or None
+
+
+def provenance_table(_=None) -> str:
+    """Which code measured each results file behind a generated block."""
+    files = {}
+    for name, (src, _build) in BUILDERS.items():
+        if src is not None:
+            files.setdefault(src, []).append(name)
+    rows, unknown = [], []
+    for src, names in sorted(files.items()):
+        code = _recorded_code(json.loads((RESULTS / src).read_text()))
+        if code is None:
+            unknown.append(src)
+        else:
+            rows.append(f"| `{src}` | {', '.join(names)} | {code} |")
+    return "\n".join([
+        "| results file | blocks | code that measured it (commit) |", "|---|---|---|", *rows, "",
+        f"The other {len(unknown)} files were written before results files recorded their code (stop 35); "
+        "`git log -- benchmarks/results/FILE` gives the commit that wrote each: "
+        + ", ".join(f"`{u}`" for u in unknown) + "."])
+
+
 BUILDERS = {
     "gradient-validity": ("gradient-validity.json", gradient_validity_table),
     "tuning-budgets-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_budgets_table),
@@ -940,6 +976,7 @@ BUILDERS = {
     "lockstep-stall-check-off": ("lockstep-stall-check-off.json", lockstep_table),
     "stalls": ("stalls.json", stalls_table),
     "cpu-threads": ("cpu-threads.json", cpu_threads_table),
+    "provenance": (None, provenance_table),
 }
 
 
@@ -947,8 +984,9 @@ def render(text: str) -> str:
     def block(m):
         name = m.group(1)
         src, build = BUILDERS[name]
-        doc = json.loads((RESULTS / src).read_text())
-        return f"<!-- BEGIN generated:{name} (scripts/readme_tables.py from benchmarks/results/{src}) -->\n{build(doc)}\n<!-- END generated:{name} -->"
+        doc = json.loads((RESULTS / src).read_text()) if src is not None else None
+        where = f"benchmarks/results/{src}" if src is not None else "every results file"
+        return f"<!-- BEGIN generated:{name} (scripts/readme_tables.py from {where}) -->\n{build(doc)}\n<!-- END generated:{name} -->"
 
     return re.sub(r"<!-- BEGIN generated:([\w-]+)[^>]*-->.*?<!-- END generated:\1 -->", block, text, flags=re.S)
 
