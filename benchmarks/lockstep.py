@@ -130,7 +130,6 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.steps_from is not None:
         from ctrljax.io import atomic_write_text
-
         res = model_from_steps(a.steps_from)
         out = OUT.with_name(f"lockstep-{a.steps_from.name}")
         atomic_write_text(out, json.dumps(res, indent=1) + "\n")
@@ -143,6 +142,8 @@ def main(argv=None) -> int:
     import ctrljax
     from ctrljax.io import atomic_write_text
     from ctrljax.sweep import first_pass_budget, load_results, load_sweep, run_sweep
+
+    from .common import code_provenance
 
     doc = tomllib.loads((ROOT / "sweeps" / "mc_ex1_feasible_ic.toml").read_text())
     doc["sweep"].update(samples=a.samples, trajectories=False)
@@ -199,7 +200,7 @@ def main(argv=None) -> int:
         }
     res = {
         "config": "sweeps/mc_ex1_feasible_ic.toml", "samples": a.samples, "t1_s": a.t1, "chunk": chunk, "stall_ratio": stall_ratio,
-        "measured": measured, "steps": steps.tolist(), "status": status, "initial_funnel_ratio": e0.tolist(),
+        "code": code_provenance(), "measured": measured, "steps": steps.tolist(), "status": status, "initial_funnel_ratio": e0.tolist(),
         "steps_quantiles": {q: float(np.quantile(steps, q)) for q in (0.0, 0.25, 0.5, 0.75, 0.9, 1.0)},
         "spearman_steps_vs_initial_funnel_ratio": spearman,
         "spearman_steps_vs_inputs": per_input,
