@@ -7,7 +7,10 @@ integrates (parameters baked in as constants, as ``benchmarks.common.flat_vector
 - ``arithmetic_ops``: the same without constants, broadcasts, reshapes, converts, slices,
   concatenations and calls (the ops that compute, not the ones that move or name data);
 - ``fusions``: kernels in the optimized HLO's entry computation (what XLA's CPU runtime launches);
-- ``flops`` and ``transcendentals``: XLA's cost analysis.
+- ``flops`` and ``transcendentals``: XLA's cost analysis;
+- ``by_source``: the StableHLO ops per ``ctrljax`` source file, from the lowering's debug locations
+  (constants apart; "(other)" are ops that no ctrljax frame is recorded for: implicit broadcasts,
+  the selects and converts of ``jnp.where``).
 
 On trees with the stage guard of ``ClosedLoop.flat_vector_field`` also ``stage_guard``: the same
 counts for ex1-feasible's closed form without the guard, with its input or output ``where`` alone,
@@ -120,13 +123,45 @@ def guard_variants(example: str = "ex1-feasible", hysteresis: str = "closed-form
         "output": lambda t, z: jnp.where(usable(z), rates(t, z), jnp.nan),
         "both": lambda t, z: loop.flat_vector_field(t, z, (params, y0, layout)),
     }
-    out = {name: {k: v for k, v in counts(f, layout.pack(y0)).items() if k != "most_common"} for name, f in fields.items()}
+    out = {name: {k: v for k, v in counts(f, layout.pack(y0)).items() if k not in ("most_common", "by_source")} for name, f in fields.items()}
     if time_them:
         wall = guard_wall(fields, layout.pack(y0))
         for name in fields:
             out[name].update(wall.pop(name))
         out["timing"] = wall
     return {"workload": f"{example} / {hysteresis}", **out}
+
+
+def _source_file(loc: str, locs: dict, depth: int = 0) -> str:
+    """The innermost ``ctrljax/`` file of a StableHLO location (``#locN``, resolved through ``locs``:
+    names, fused and call-site locations), or "(other)" where no ctrljax frame is recorded."""
+    text = locs.get(loc, loc)
+    m = re.search(r'"[^"]*ctrljax/([^"]+)":\d+', text)
+    if m:
+        return m.group(1)
+    for ref in re.findall(r"#loc\d+", text) if depth < 30 else ():
+        found = _source_file(ref, locs, depth + 1)
+        if found != "(other)":
+            return found
+    return "(other)"
+
+
+def by_source(lowered) -> dict:
+    """StableHLO ops per ctrljax source file (from the lowering's debug locations); constants are
+    counted apart, as the parameters baked into the field and the literals of the code."""
+    text = lowered.as_text(debug_info=True)
+    locs = dict(re.findall(r"^(#loc\d+) = loc\((.*)\)$", text, flags=re.M))
+    out = collections.Counter()
+    for line in text.splitlines():
+        m = re.search(r" = (\"?[\w.]+)", line)
+        if not m or line.startswith("#"):
+            continue
+        if m.group(1).strip('"') == "stablehlo.constant":
+            out["(constants)"] += 1
+            continue
+        where = re.search(r"loc\((#loc\d+)\)\s*$", line)
+        out[_source_file(where.group(1), locs) if where else "(other)"] += 1
+    return dict(out.most_common())
 
 
 def counts(f, z0) -> dict:
@@ -152,6 +187,7 @@ def counts(f, z0) -> dict:
         "transcendentals": float(ca.get("transcendentals", 0.0)),
         "state_size": int(z0.shape[0]),
         "most_common": kinds.most_common(8),
+        "by_source": by_source(lowered),
     }
 
 
@@ -170,7 +206,7 @@ def main(argv=None) -> int:
     for example in ("ex1-feasible", "ex2"):
         for hysteresis in ("rate", "closed-form"):
             rows[f"{example} / {hysteresis}"] = counts(*flat_field(example, hysteresis))
-            print(a.label, example, hysteresis, {k: v for k, v in rows[f"{example} / {hysteresis}"].items() if k != "most_common"}, flush=True)
+            print(a.label, example, hysteresis, {k: v for k, v in rows[f"{example} / {hysteresis}"].items() if k not in ("most_common", "by_source")}, flush=True)
     doc = json.loads(a.out.read_text()) if a.out.exists() else {"doc": __doc__}
     doc[a.label] = {"ctrljax_source": str(src), "commit": commit + ("+local changes" if dirty else ""), "rows": rows}
     import ctrljax.closed_loop as cl

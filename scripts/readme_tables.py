@@ -401,6 +401,10 @@ def op_counts_table(doc) -> str:
         cell = lambda q, digits=4: f"{_g(b[q], digits)} → {_g(a[q], digits)} ({b[q] / a[q]:.2g}x)"
         lines.append(f"| {k} | {cell('stablehlo_ops')} | {cell('arithmetic_ops')} | {cell('fusions')} | "
                      f"{_g(b['flops'], 4)} → {_g(a['flops'], 4)} | {b['state_size']} → {a['state_size']} |")
+    for k, a in after["rows"].items():
+        if "by_source" in a and k.endswith("closed-form"):
+            lines += ["", f"Where the after field's ops come from, {k} (StableHLO ops per file of `ctrljax/`): "
+                      + ", ".join(f"{src} {n}" for src, n in a["by_source"].items()) + "."]
     g = after.get("stage_guard")
     if g:
         label = {"none": "without it", "input": "its input `where` alone", "output": "its output `where` alone", "both": "both (the field)"}
