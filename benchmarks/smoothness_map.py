@@ -7,9 +7,15 @@ Per cell: total variation of v per second over the last three quarters of the ho
 The x axis of the figure is also shown as varpi * K with K = (4 + tau) / mu_inf^2, the step-1 loop gain at the funnel's final width (NOTES E5): if the smooth/chattering boundary sits
 at one value of varpi * K for every mu_inf, the rule "varpi = kappa / K" is confirmed.
 
-    python -m benchmarks.smoothness_map [--horizon 8] [--out out/smoothness-map]
+    python -m benchmarks.smoothness_map [--horizon 8] [--out out/smoothness-map] [--hold-c-hat] [--name NAME]
 
-Writes ``benchmarks/results/smoothness-map.json`` and ``smoothness-map.png``.
+``--hold-c-hat`` holds c_hat at the true slope c = 5 (``c_hat_law=fixed``): the loop then has the
+design's gain, so the map isolates the filter against the loop it sits in, the relation the rule for
+varpi is about. Without it the map is of the adaptive default, where the chatter term of the c_hat law
+lifts c_hat while v chatters and so lowers the loop gain c/c_hat by itself.
+
+Writes ``benchmarks/results/NAME.json`` and ``NAME.png`` (NAME: ``smoothness-map``, or
+``smoothness-map-adaptive`` without ``--hold-c-hat``).
 """
 
 from __future__ import annotations
@@ -38,21 +44,25 @@ EXAMPLES = ("ex1-feasible", "ex2")
 SOLVER = {"solver": "tsit5", "rtol": 1e-6, "atol": 1e-8}
 
 
-def sweep_config(example: str, horizon: float, varpi, mu_inf, save_dt: float) -> dict:
+#: c_hat held at the true slope c = 5 of both examples (``--hold-c-hat``)
+HOLD_C_HAT = {"c_hat_law": "fixed", "c_hat0": 5.0}
+
+
+def sweep_config(example: str, horizon: float, varpi, mu_inf, save_dt: float, sets: dict | None = None) -> dict:
     return {
         "sweep": {"description": f"{example}: varpi x mu_inf smoothness map", "example": example,
                   "controller": "paper", "seed": 0, "chunk": len(varpi) * len(mu_inf), "trajectories": False},
-        "set": {"t1": horizon, "n_save": int(round(horizon / save_dt)) + 1, "max_steps": 1_000_000, **SOLVER},
+        "set": {"t1": horizon, "n_save": int(round(horizon / save_dt)) + 1, "max_steps": 1_000_000, **SOLVER, **(sets or {})},
         "axes": {"varpi": {"kind": "grid", "values": list(varpi)}, "mu_inf": {"kind": "grid", "values": list(mu_inf)}},
     }
 
 
-def run(horizon: float, out: Path, varpi=VARPI, mu_inf=MU_INF, save_dt=5e-4, examples=EXAMPLES) -> dict:
+def run(horizon: float, out: Path, varpi=VARPI, mu_inf=MU_INF, save_dt=5e-4, examples=EXAMPLES, sets=None) -> dict:
     doc = {"horizon_s": horizon, "save_dt_s": save_dt, "window": [horizon / 4, horizon], "solver": SOLVER,
-           "varpi": list(varpi), "mu_inf": list(mu_inf), "examples": {}}
+           "set": dict(sets or {}), "varpi": list(varpi), "mu_inf": list(mu_inf), "examples": {}}
     for ex in examples:
         t0 = time.perf_counter()
-        ds = ctrljax.run_sweep(sweep_config(ex, horizon, varpi, mu_inf, save_dt), out / ex, plots=False)
+        ds = ctrljax.run_sweep(sweep_config(ex, horizon, varpi, mu_inf, save_dt, sets), out / ex, plots=False)
         tau = float(ctrljax.load_config(ex).params["tau"])
         cells = []
         for i in range(ds.sizes["run"]):
@@ -99,12 +109,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--horizon", type=float, default=8.0)
     ap.add_argument("--out", type=Path, default=Path("out/smoothness-map"))
+    ap.add_argument("--hold-c-hat", action="store_true", help="c_hat fixed at the true c = 5 (the rule's map)")
+    ap.add_argument("--name", help="result file stem (default: smoothness-map, or smoothness-map-adaptive)")
     args = ap.parse_args(argv)
-    doc = {**run(args.horizon, args.out), "code": code_provenance()}
+    name = args.name or ("smoothness-map" if args.hold_c_hat else "smoothness-map-adaptive")
+    doc = {**run(args.horizon, args.out / name, sets=HOLD_C_HAT if args.hold_c_hat else None), "code": code_provenance()}
     RESULTS.mkdir(exist_ok=True)
-    atomic_write_text(RESULTS / "smoothness-map.json", json.dumps(doc, indent=1) + "\n")
-    save_figure(figure(doc), RESULTS / "smoothness-map.png")
-    print(f"wrote {RESULTS / 'smoothness-map.json'} and .png")
+    atomic_write_text(RESULTS / f"{name}.json", json.dumps(doc, indent=1) + "\n")
+    save_figure(figure(doc), RESULTS / f"{name}.png")
+    print(f"wrote {RESULTS / name}.json and .png")
     return 0
 
 

@@ -211,16 +211,18 @@ def burst_table(doc) -> str:
 def smoothness_table(doc) -> str:
     varpi = doc["varpi"]
     head = "| example | μ∞ | K = (4+τ)/μ∞² [1/s] | " + " | ".join(f"ϖ = {v:g}" for v in varpi) + " |"
+    sets = doc.get("set") or {}
+    held = ", ".join(f"{k} = {v}" for k, v in sets.items()) if sets else "the defaults (ĉ adaptive)"
     lines = [f"TV/s of v (max over outputs) on [{doc['window'][0]:g}, {doc['window'][1]:g}] s of a "
-             f"{doc['horizon_s']:g} s run, {doc['save_dt_s'] * 1e3:g} ms grid; in brackets ϖK.", "",
+             f"{doc['horizon_s']:g} s run at {held}, {doc['save_dt_s'] * 1e3:g} ms grid; in brackets ϖK.", "",
              head, "|" + "---|" * (head.count("|") - 1)]
     for ex, d in doc["examples"].items():
         for mu in doc["mu_inf"]:
             cells = []
             for v in varpi:
                 c = next(c for c in d["cells"] if c["varpi"] == v and c["mu_inf"] == mu)
-                tv = max(c["v_variation_rate"]) if c["status"] == "ok" else c["status"]
-                cells.append(f"{_g(tv, 2)} ({c['varpi_times_K']:.2g})")
+                tv = _g(max(c["v_variation_rate"]), 2) if c["status"] == "ok" else f"{c['status']} at {c['num_steps']:,} steps"
+                cells.append(f"{tv} ({c['varpi_times_K']:.2g})")
             K = cells and next(c for c in d["cells"] if c["mu_inf"] == mu)["varpi_times_K"] / next(
                 c for c in d["cells"] if c["mu_inf"] == mu)["varpi"]
             lines.append(f"| {ex} | {mu:g} | {K:,.0f} | " + " | ".join(cells) + " |")
@@ -968,6 +970,7 @@ BUILDERS = {
     "perturbations-ex1": ("ex1-feasible-perturbations.json", perturbations_line),
     "peak-u": ("convergence.json", peak_u_line),
     "smoothness": ("smoothness-map.json", smoothness_table),
+    "smoothness-adaptive": ("smoothness-map-adaptive.json", smoothness_table),
     "stiffness": ("stiffness-bound.json", stiffness_table),
     "robustness-unknown-hysteresis": ("robustness-unknown-hysteresis.json", robustness_table),
     "robustness-previous-default": ("robustness-unknown-hysteresis-hf-energy.json", robustness_summary_line),

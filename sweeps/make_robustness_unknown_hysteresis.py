@@ -79,9 +79,14 @@ def collect(directory: Path, out: Path = COLLECTED, label: str | None = None) ->
     """Per-run inputs and outcomes of a finished sweep of this config, as JSON for the README."""
     import json
 
+    import sys
+
     from ctrljax.config import read_toml
     from ctrljax.io import atomic_write_text
     from ctrljax.sweep import input_names, load_results
+
+    sys.path.insert(0, str(COLLECTED.parents[2]))
+    from benchmarks.common import code_provenance  # the code of this tree: collect on the tree that ran the sweep
 
     ds = load_results(directory)
     inputs = input_names(ds)
@@ -99,7 +104,7 @@ def collect(directory: Path, out: Path = COLLECTED, label: str | None = None) ->
         })
     ran = read_toml(directory / "sweep.toml", "sweep config")["set"]  # the config the sweep ran, kept in its folder
     doc = {"config": "sweeps/robustness_unknown_hysteresis.toml", "c_hat_law": label or ran.get("c_hat_law", "the default"),
-           "max_steps": int(ran["max_steps"]), "runs": runs}
+           "max_steps": int(ran["max_steps"]), "code": code_provenance(), "runs": runs}
     atomic_write_text(out, json.dumps(doc, indent=1))
     print(f"wrote {out}")
 
