@@ -895,7 +895,8 @@ def ise_sensitivity_table(doc) -> str:
 def _recorded_code(doc) -> str | None:
     """The code a results file says measured it: ``code`` (``benchmarks.common.code_provenance``), or the
     commit of each label of the files that keep several (perturbations, op counts); None if not recorded."""
-    fmt = lambda c: c["commit"] + (" + local changes to ctrljax/" if c.get("ctrljax_dirty") else "")
+    fmt = lambda c: (c["commit"] + (f" (ctrljax/ as of {c['ctrljax_commit']})" if c.get("ctrljax_commit") else "")
+                     + (" + local changes to ctrljax/" if c.get("ctrljax_dirty") else ""))
     if isinstance(doc.get("code"), dict):
         return fmt(doc["code"])
     if isinstance(doc.get("commit"), str):  # ci-timing.json: the clone's commit
@@ -919,7 +920,8 @@ def provenance_table(_=None) -> str:
         else:
             rows.append(f"| `{src}` | {', '.join(names)} | {code} |")
     return "\n".join([
-        "| results file | blocks | code that measured it (commit) |", "|---|---|---|", *rows, "",
+        "| results file | blocks | code that measured it: commit (and the commit that last changed `ctrljax/` in it) |",
+        "|---|---|---|", *rows, "",
         f"The other {len(unknown)} files were written before results files recorded their code (stop 35); "
         "`git log -- benchmarks/results/FILE` gives the commit that wrote each: "
         + ", ".join(f"`{u}`" for u in unknown) + "."])
