@@ -118,6 +118,17 @@ def test_hlo_counts():
     assert counts["hlo_entry_instructions"] >= 1 and counts["hlo_fusions"] >= 1, counts
 
 
+def test_op_counts_attribute_every_op_of_the_field_to_a_source():
+    """by_source splits the field's StableHLO ops by ctrljax file: the parts add up to the count, and
+    the law's own files are among them (the controller, the funnel transformation (18), the gain (19))."""
+    from benchmarks.op_counts import counts, flat_field
+
+    c = counts(*flat_field("ex1-feasible", "closed-form"))
+    assert sum(c["by_source"].values()) == c["stablehlo_ops"]
+    assert {"controller.py", "funnel.py", "gain.py", "(constants)"} <= set(c["by_source"]), c["by_source"]
+    assert c["by_source"]["(constants)"] == dict(c["most_common"]).get("stablehlo.constant")
+
+
 def _budget_result(path, runs, seeds, t1=5.0):
     from benchmarks import tuning_budgets as tb
 
