@@ -66,7 +66,7 @@ RESULTS = ROOT / "benchmarks" / "results"
 README = ROOT / "README.md"
 DOCUMENTS = (README, ROOT / "benchmarks" / "README.md", ROOT / "docs" / "tuning.md")
 #: the quick benchmark run the bench-targets block reports (rename when a newer run replaces it)
-BENCH_QUICK = "cpu-intel_r_xeon_r_processor-2c-2026-12-15.json"
+BENCH_QUICK = "cpu-amd_epyc-2c-2026-12-21.json"
 
 
 def _g(x, digits=3):
@@ -352,6 +352,10 @@ def bench_targets_table(doc) -> str:
         vs = f" vs {t['vs']}" if t.get("vs") else ""
         note = f"; {t['note']}" if t.get("note") else ""
         lines.append(f"| {t['target']} | {_g(t['value'])} {t.get('unit', '')}{where}{vs}{note} | {'met' if t['met'] else '**missed**'} |")
+    fd = (doc.get("gradients") or {}).get("finite_differences")
+    if fd:  # a check on the timings: n central-difference solves are n forward solves of work
+        lines += ["", f"Check on the gradient timings: the {fd['solves']} finite-difference solves of the same run took "
+                  f"{fd['ratio_to_forward']:.3g}x one forward solve, for {fd['solves']}x the work."]
     return "\n".join(lines)
 
 
