@@ -130,6 +130,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.steps_from is not None:
         from ctrljax.io import atomic_write_text
+
         res = model_from_steps(a.steps_from)
         out = OUT.with_name(f"lockstep-{a.steps_from.name}")
         atomic_write_text(out, json.dumps(res, indent=1) + "\n")

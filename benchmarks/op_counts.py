@@ -146,33 +146,30 @@ def _source_file(loc: str, locs: dict, depth: int = 0) -> str:
     return "(other)"
 
 
-def by_source(lowered) -> dict:
-    """StableHLO ops per ctrljax source file (from the lowering's debug locations); constants are
-    counted apart, as the parameters baked into the field and the literals of the code."""
+def _op_lines(lowered):
+    """(op name, source file) of each op line of the lowered StableHLO, one parse of its debug text:
+    the source is the innermost ``ctrljax/`` file of the op's location, "(constants)" for constants
+    (the parameters baked into the field and the literals of the code)."""
     text = lowered.as_text(debug_info=True)
     locs = dict(re.findall(r"^(#loc\d+) = loc\((.*)\)$", text, flags=re.M))
-    out = collections.Counter()
     for line in text.splitlines():
         m = re.search(r" = (\"?[\w.]+)", line)
         if not m or line.startswith("#"):
             continue
-        if m.group(1).strip('"') == "stablehlo.constant":
-            out["(constants)"] += 1
-            continue
+        op = m.group(1).strip('"')
         where = re.search(r"loc\((#loc\d+)\)\s*$", line)
-        out[_source_file(where.group(1), locs) if where else "(other)"] += 1
-    return dict(out.most_common())
+        yield op, ("(constants)" if op == "stablehlo.constant"
+                   else _source_file(where.group(1), locs) if where else "(other)")
 
 
 def counts(f, z0) -> dict:
     import jax
 
     lowered = jax.jit(f).lower(0.0, z0)
-    kinds = collections.Counter()
-    for line in lowered.as_text().splitlines():
-        m = re.search(r" = (\"?[\w.]+)", line)
-        if m:
-            kinds[m.group(1).strip('"')] += 1
+    kinds, sources = collections.Counter(), collections.Counter()
+    for op, source in _op_lines(lowered):
+        kinds[op] += 1
+        sources[source] += 1
     compiled = lowered.compile()
     text = compiled.as_text()
     entry = text[text.index("\nENTRY"):]
@@ -187,7 +184,7 @@ def counts(f, z0) -> dict:
         "transcendentals": float(ca.get("transcendentals", 0.0)),
         "state_size": int(z0.shape[0]),
         "most_common": kinds.most_common(8),
-        "by_source": by_source(lowered),
+        "by_source": dict(sources.most_common()),
     }
 
 

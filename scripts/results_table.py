@@ -77,7 +77,7 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(ROOT))  # benchmarks/ lives at the repository root
     from benchmarks.common import code_provenance, machine_info
 
-    cpu_model = machine_info()["cpu_model"]
+    cpu_model, code = machine_info()["cpu_model"], code_provenance()
     rows = json.loads(args.out.read_text())["rows"] if args.only and args.out.exists() else []
     rows = [r for r in rows if r["group"] != args.only]
     for group, label, ex, ctrl, sets in CASES:
@@ -88,7 +88,7 @@ def main(argv=None) -> int:
         row = {**row_of(res, group, label, ex, ctrl, sets, time.perf_counter() - start), "max_steps": args.max_steps}
         rows.append(row)
         print(json.dumps(row), flush=True)
-        atomic_write_text(args.out, json.dumps({"doc": __doc__, "cpu_model": cpu_model, "code": code_provenance(), "max_steps": args.max_steps,
+        atomic_write_text(args.out, json.dumps({"doc": __doc__, "cpu_model": cpu_model, "code": code, "max_steps": args.max_steps,
                                                 "rows": rows}, indent=1) + "\n")
     return 0
 

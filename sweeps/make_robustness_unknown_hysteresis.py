@@ -78,7 +78,6 @@ def design(samples: int, seed: int) -> dict[str, np.ndarray]:
 def collect(directory: Path, out: Path = COLLECTED, label: str | None = None) -> None:
     """Per-run inputs and outcomes of a finished sweep of this config, as JSON for the README."""
     import json
-
     import sys
 
     from ctrljax.config import read_toml
