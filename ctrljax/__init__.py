@@ -27,6 +27,7 @@ _EXPORTS = {
     "error_transform": "funnel", "funnel_bounds": "funnel", "performance_mu": "funnel",
     "gain_C": "gain", "gain_C_d": "gain", "gain_C_f": "gain", "gain_C_h_plus": "gain", "gain_C_f_h": "gain",
     "backlash_closed_form": "hysteresis", "backlash_from_memory": "hysteresis", "backlash_rate": "hysteresis",
+    "backlash_reversal_slope": "hysteresis", "reversals": "metrics",
     "is_hurwitz": "observer", "lyapunov_P": "observer", "observer_matrix": "observer",
     "Options": "params", "ParameterError": "params",
     "NonstrictFeedbackPlant": "plant",

@@ -10,13 +10,21 @@ closed-form solution (3):
 
 The controller never reads u, so dv/dt is the exact derivative of the control law along
 the closed-loop vector field (computed by forward-mode AD in ``closed_loop``).
+
+Slope after a reversal. Dividing (2) by dv/dt, du/dv = D - rho s h with h = u - c v and
+s = sign(dv/dt): where v turns back at (v, u), u first moves with slope D - rho s h. Along a
+monotone segment h tends to -s (c - D)/rho, so |h| <= (c - D)/rho (from any start inside that
+band), and the slope just after a reversal lies in [2D - c, c]. For D < c/2 it is negative once
+|h| > D/rho: u then first moves against v, and a high-gain loop sees its input gain change sign
+(README, "Convergence": the bursts of chattering start at such reversals). Example 1 prints
+rho = 1, c = 5, D = 0.5: slopes down to -4.
 """
 
 from __future__ import annotations
 
 import jax.numpy as jnp
 
-__all__ = ["backlash_rate", "backlash_closed_form", "backlash_from_memory"]
+__all__ = ["backlash_rate", "backlash_closed_form", "backlash_from_memory", "backlash_reversal_slope"]
 
 
 def backlash_rate(v, v_dot, u, rho, c, D):
@@ -41,3 +49,9 @@ def backlash_from_memory(v, v_mem, u_mem, rho, c, D):
     differences of v, which the control law gives directly.
     """
     return backlash_closed_form(v, v_mem, u_mem, rho, c, D, jnp.where(v >= v_mem, 1.0, -1.0))
+
+
+def backlash_reversal_slope(v, u, direction, rho, c, D):
+    """du/dv just after v turns back at (v, u) into ``direction`` (sign of dv/dt after the turn), from (2):
+    D - rho s (u - c v). Negative (u moves against v) when rho s (u - c v) > D (module docstring)."""
+    return D - rho * jnp.sign(direction) * (u - c * v)

@@ -25,8 +25,9 @@ import numpy as np
 from . import _float64  # noqa: F401  (ctrljax computes in float64; README, "Float64")
 from .closed_loop import COST_NAMES
 from .funnel import funnel_bounds, performance_mu
+from .hysteresis import backlash_reversal_slope
 
-__all__ = ["METRIC_NAMES", "METRIC_NOTES", "signals", "valid_rows", "trajectory_metrics", "run_metrics", "variation_rate"]
+__all__ = ["METRIC_NAMES", "METRIC_NOTES", "signals", "valid_rows", "trajectory_metrics", "run_metrics", "variation_rate", "reversals"]
 
 #: per-output scalar metrics (plus ``observer_error_rms``, per output and step)
 METRIC_NAMES = ("max_funnel_ratio", "ISE", "IAE", "ISE_normalised", "control_energy", "final_abs_e", "max_abs_v", "max_abs_u", "v_variation_rate")
@@ -59,6 +60,46 @@ def variation_rate(t, v, start_fraction=0.25):
     Resolution-dependent: it can only see oscillations slower than the save grid.
     """
     return np.asarray(_variation_rate(t, v, start_fraction))
+
+
+def reversals(t, v, u, rho, c, D, settle: float = 0.02, window: float = 0.02) -> dict:
+    """The isolated turning points of v along a saved run and what follows each (numpy, one run).
+
+    ``t`` (T,), ``v`` and ``u`` (T, M) on a uniform save grid; ``rho``, ``c``, ``D`` the hysteresis
+    (2) per output (scalars broadcast). A turning point is a save time where the sign of the
+    increment of v flips after v moved monotonically for at least ``settle`` seconds (so the turns
+    inside an oscillation do not count, only the first). For each, sorted by time: ``t``,
+    ``output`` (1-based), ``v``, ``h`` = u - c v, ``slope`` = du/dv just after the turn from (2)
+    (:func:`ctrljax.hysteresis.backlash_reversal_slope`; negative: u first moves against v) and
+    ``tv_rate_after``, the total variation of v per second over the next ``window`` seconds.
+    Resolution-dependent like :func:`variation_rate`: use a grid well below the oscillation's
+    period (README, "Convergence", uses 0.1 ms)."""
+    t = np.asarray(t, float)
+    v = np.asarray(v, float).reshape(len(t), -1)
+    u = np.asarray(u, float).reshape(len(t), -1)
+    M = v.shape[1]
+    rho, c, D = (np.broadcast_to(np.asarray(p, float).ravel(), (M,)) for p in (rho, c, D))
+    if len(t) < 3 or not np.all(np.diff(t) > 0):
+        raise ValueError(f"reversals: t must be increasing with at least 3 points (got {len(t)}); pass the run's save grid")
+    dt = float(np.median(np.diff(t)))
+    n_settle, n_window = max(int(round(settle / dt)), 1), max(int(round(window / dt)), 1)
+    cols = {k: [] for k in ("t", "output", "v", "h", "slope", "tv_rate_after")}
+    for m in range(M):
+        step = np.sign(np.diff(v[:, m]))                 # step[i]: sign of v[i+1] - v[i]
+        turns = np.flatnonzero(step[:-1] * step[1:] < 0) + 1
+        for i in turns:
+            before = step[max(i - n_settle, 0):i]
+            if i < n_settle or i + n_window >= len(t) or not np.all(before == before[-1]):
+                continue
+            h = u[i, m] - c[m] * v[i, m]
+            cols["t"].append(t[i])
+            cols["output"].append(m + 1)
+            cols["v"].append(v[i, m])
+            cols["h"].append(h)
+            cols["slope"].append(float(backlash_reversal_slope(v[i, m], u[i, m], step[i], rho[m], c[m], D[m])))
+            cols["tv_rate_after"].append(np.sum(np.abs(np.diff(v[i:i + n_window + 1, m]))) / (n_window * dt))
+    order = np.argsort(np.asarray(cols["t"]), kind="stable")
+    return {k: np.asarray(x)[order] for k, x in cols.items()}
 
 
 def signals(loop, params, ts, ys) -> dict:

@@ -6,6 +6,7 @@ README.md is replaced by the table NAME built from:
 - ``results``: benchmarks/results/results-table.json (``scripts/results_table.py``);
 - ``convergence``: benchmarks/results/convergence.json (``python -m benchmarks.convergence``);
 - ``burst``: benchmarks/results/ex2-burst.json (``python -m benchmarks.burst``);
+- ``reversals``: benchmarks/results/reversals.json (``python -m benchmarks.reversals``);
 - ``perturbations-ex2``, ``perturbations-ex1``: benchmarks/results/ex2-perturbations.json and
   ex1-feasible-perturbations.json (``python -m benchmarks.perturbations --example EX [--label L]``);
 - ``smoothness``: benchmarks/results/smoothness-map.json (``python -m benchmarks.smoothness_map``);
@@ -206,6 +207,38 @@ def burst_table(doc) -> str:
               + ("ok" if sc["status"] == "ok" else f"{sc['status']} at t = {sc['status_time']:.4g} s after {sc['num_steps']:,} steps")
               + "; the references run with it off (`stall_ratio=0`)."]
     return "\n".join(lines)
+
+
+def reversals_table(doc) -> str:
+    """The turning points of v and the bursts after them (benchmarks/reversals.py)."""
+    grids = list(next(iter(next(iter(doc["examples"].values())).values()))["closed_form"]["tv_rate_last_3_4"])
+    lines = [f"{doc['horizon_s']:g} s on a {doc['save_dt_s'] * 1e3:g} ms grid (`python -m benchmarks.reversals`, {doc['cpu_model']}). "
+             f"A turn is a turning point of v after 20 ms of monotone motion; its slope is du/dv just after it, D − ρ s h of (2); "
+             f"a burst is a turn after which v's TV/s over the next 20 ms exceeds {doc['burst_tv']:g}. "
+             f"Each run at the default's tolerances (closed form (3)) and as its own rate-form reference (Dopri8, rtol 1e-10).", "",
+             "| example | hysteresis | run | status | steps | turns (with a negative slope) | bursts after a negative / a non-negative slope "
+             "| loudest turn without a burst / quietest burst (TV/s) | TV/s of v, last 3/4, on " + " / ".join(grids)
+             + f" | seconds after the first with TV/s > {doc['smooth_tv']:g} | v, u, x̂ against the reference (max) | ISE_normalised |",
+             "|" + "---|" * 12]
+    for ex, rows in doc["examples"].items():
+        for name, row in rows.items():
+            for kind, label in (("closed_form", "default tolerances"), ("rate_reference", "rate-form reference")):
+                r = row[kind]
+                tv = " / ".join(_pair(r["tv_rate_last_3_4"][g]) for g in grids)
+                vs = row.get("vs_rate_reference") if kind == "closed_form" else None
+                vs_cell = ", ".join(f"{vs[k]:.1e}" for k in ("v", "u", "x_hat")) if vs else "–"
+                loud = len(r["loud_seconds"])
+                lines.append(f"| {ex} | {name} | {label} | {r['status']} | {r['num_steps']:,} | {r['turns']} ({r['negative_slope']}) | "
+                             f"{r['bursts_after_negative']} / {r['bursts_after_nonnegative']} | {_g(r['loudest_non_burst'])} / {_g(r['quietest_burst'])} | "
+                             f"{tv} | {loud} | {vs_cell} | {_pair(r['ISE_normalised'])} |")
+    lines.append("")
+    for ex, rows in doc["examples"].items():
+        name, row = next(iter(rows.items()))
+        when = lambda r: ", ".join(f"{b['t']:.3f} s (output {b['output']}, slope {b['slope']:.2g})" for b in r["burst_turns"]) or "none"
+        lines.append(f"Bursts of {ex}, {name}: at default tolerances {when(row['closed_form'])}; "
+                     f"rate-form reference {when(row['rate_reference'])}.")
+        lines.append("")
+    return "\n".join(lines).rstrip()
 
 
 def smoothness_table(doc) -> str:
@@ -972,6 +1005,7 @@ BUILDERS = {
     "results-tuning": ("results-table.json", lambda d: results_table(d, "tuning")),
     "convergence": ("convergence.json", convergence_table),
     "burst": ("ex2-burst.json", burst_table),
+    "reversals": ("reversals.json", reversals_table),
     "perturbations-ex2": ("ex2-perturbations.json", perturbations_line),
     "perturbations-ex1": ("ex1-feasible-perturbations.json", perturbations_line),
     "peak-u": ("convergence.json", peak_u_line),

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ctrljax import backlash_closed_form, backlash_from_memory, backlash_rate
+from ctrljax import backlash_closed_form, backlash_from_memory, backlash_rate, backlash_reversal_slope
 
 RHO, C, D = 1.0, 5.0, 0.5
 RTOL, ATOL = 1e-10, 1e-12
@@ -73,3 +73,28 @@ def test_memory_refreshed_along_a_reversing_path_converges_to_the_rate_form():
     errors = [abs(float(along(jnp.linspace(0.0, t_end, n + 1))) - float(ref)) for n in (300, 3000, 30000)]
     assert errors[1] < errors[0] / 5 and errors[2] < errors[1] / 5, errors
     assert errors[2] < 1e-4, errors
+
+
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+@pytest.mark.parametrize("h0", [-4.5, -1.0, 0.0, 0.3, 4.5])
+def test_slope_after_a_reversal_is_the_derivative_of_both_forms(direction, h0):
+    # from (v0, u0 = c v0 + h0) into `direction`: the closed form (3) leaves with slope d u/d v at v0,
+    # the rate form (2) with (du/dt)/(dv/dt); both must equal D - rho s h0 (exact algebra: rounding only)
+    v0 = 0.37
+    u0 = C * v0 + h0
+    slope = backlash_reversal_slope(v0, u0, direction, RHO, C, D)
+    _, d_closed = jax.jvp(lambda v: backlash_closed_form(v, v0, u0, RHO, C, D, direction), (v0,), (1.0,))
+    v_dot = direction * 2.5
+    np.testing.assert_allclose(float(d_closed), float(slope), rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(float(backlash_rate(v0, v_dot, u0, RHO, C, D) / v_dot), float(slope), rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(float(slope), D - RHO * direction * h0, rtol=1e-15, atol=1e-15)
+
+
+@pytest.mark.parametrize("D_", [0.5, 2.0, 2.5, 3.0])
+def test_slope_after_a_reversal_is_negative_somewhere_in_the_band_iff_D_below_c_half(D_):
+    # on the band |h| <= (c - D)/rho that (3) keeps, the slope after a turn spans [2D - c, c]; its
+    # minimum is at the band's edge turned back against the branch it came along
+    h = np.linspace(-(C - D_) / RHO, (C - D_) / RHO, 2001)
+    slopes = np.concatenate([np.asarray(backlash_reversal_slope(0.0, h, s, RHO, C, D_)) for s in (1.0, -1.0)])
+    np.testing.assert_allclose([slopes.min(), slopes.max()], [2 * D_ - C, C], rtol=1e-12)
+    assert (slopes.min() < 0) == (D_ < C / 2)

@@ -101,3 +101,42 @@ def test_variation_rate_window(start_fraction):
 
     # a ramp v = t has variation rate 1 over any window
     np.testing.assert_allclose(variation_rate(TS, TS[:, None], start_fraction), [1.0], rtol=1e-12)
+
+
+def test_reversals_on_a_sine_through_the_hysteresis():
+    # v = sin t on a fine grid, u from the exact memory form (3) refreshed at every grid point: the turns
+    # are at t = pi/2 + k pi, each with the slope D - rho s h of (2) at that point, and a smooth v has
+    # TV/s over the next window = (1 - cos(window)) / window (v moves away from its extreme as 1 - cos)
+    from ctrljax import backlash_from_memory, reversals
+
+    rho, c, D = 1.0, 5.0, 0.5
+    t = np.linspace(0.0, 3 * np.pi, 30001)
+    v = np.sin(t)
+    u = np.zeros_like(v)
+    for i in range(1, len(t)):
+        u[i] = float(backlash_from_memory(v[i], v[i - 1], u[i - 1], rho, c, D))
+    r = reversals(t, v[:, None], u[:, None], rho, c, D, settle=0.02, window=0.05)
+    np.testing.assert_allclose(r["t"], [np.pi / 2, 3 * np.pi / 2, 5 * np.pi / 2], atol=t[1] - t[0])
+    np.testing.assert_array_equal(r["output"], [1, 1, 1])
+    s_after = np.array([-1.0, 1.0, -1.0])
+    np.testing.assert_allclose(r["slope"], D - rho * s_after * (r["h"]), rtol=1e-12)
+    np.testing.assert_allclose(r["h"], u[np.searchsorted(t, r["t"])] - c * v[np.searchsorted(t, r["t"])], rtol=1e-12)
+    assert np.all(r["slope"] < 0)  # the sine turns with the band nearly full: |h| > D / rho
+    np.testing.assert_allclose(r["tv_rate_after"], (1 - np.cos(0.05)) / 0.05, rtol=2e-3)
+
+
+def test_reversals_count_only_the_first_turn_of_an_oscillation_and_reject_a_bad_grid():
+    from ctrljax import reversals
+
+    t = np.linspace(0.0, 1.0, 10001)
+    # a ramp up to 0.5 s, then an oscillation of period 2 ms riding on a ramp down
+    v = np.where(t < 0.5, t, 1.0 - t + 0.01 * np.sin(2 * np.pi * 500 * (t - 0.5)))
+    r = reversals(t, v[:, None], np.zeros((len(t), 1)), 1.0, 5.0, 0.5, settle=0.02, window=0.02)
+    # the one turn is the oscillation's first crest: dv/dt = -1 + 10 pi cos(1000 pi (t - 0.5)) = 0
+    first_crest = 0.5 + np.arccos(1 / (10 * np.pi)) / (1000 * np.pi)
+    assert len(r["t"]) == 1 and abs(r["t"][0] - first_crest) <= t[1] - t[0], (r["t"], first_crest)
+    # 10 periods in the 20 ms after it, each swinging up and down by ~2 x 0.01 (the ramp takes 0.001 per ms
+    # off the rises and adds it to the falls): TV ~ 0.4 in 20 ms, 20/s
+    assert 18.0 < r["tv_rate_after"][0] < 22.0, r["tv_rate_after"]
+    with pytest.raises(ValueError, match="t must be increasing"):
+        reversals(t[::-1], v[:, None], v[:, None], 1.0, 5.0, 0.5)
