@@ -21,7 +21,8 @@ runs start, and what other hysteresis data do:
    after which that exceeds ``BURST_TV``. The table gives how many turns had a negative slope, how
    many bursts followed turns with a negative and with a non-negative slope, and the gap between
    the loudest turn that was not a burst and the quietest that was (which shows the threshold is
-   not what decides the count).
+   not what decides the count). A burst that starts within 20 ms after another output's is marked
+   ``coupled`` (driven through the plant's coupling) and left out of the loop-gain extremes.
 3. Per run: steps, status, TV/s of v on the last three quarters of the run ([5, 20] s) on the 0.1 ms, 0.5 ms (issue 10's criterion grid)
    and 10 ms (the default save grid) grids, the seconds with TV/s above 50 after the first, ISE_normalised,
    and for each closed-form run its errors against its own rate-form reference (the convergence
@@ -53,7 +54,8 @@ from .common import code_provenance, machine_info
 from .convergence import REFERENCES, SIGNALS, errors, run
 
 RESULTS = Path(__file__).resolve().parent / "results"
-BURST_TV = 1000.0  # TV/s of v over the 20 ms after a turn above which it counts as a burst
+BURST_TV = 1000.0  # TV/s of v over the WINDOW_S after a turn above which it counts as a burst
+WINDOW_S = 0.02    # the window after a turn (and the monotone stretch before it, ctrljax.reversals' settle)
 SMOOTH_TV = 50.0   # issue 10's smoothness threshold, TV/s of v
 GRIDS_S = (1e-4, 5e-4, 1e-2)  # grids for TV/s on [5 s, t1]: 0.1 ms, issue 10's 0.5 ms, the default 10 ms
 TV_FROM = 0.25  # TV/s on [TV_FROM t1, t1]: the last three quarters, as the metric v_variation_rate ([5, 20] s at 20 s)
@@ -90,12 +92,17 @@ def loop_gain(r, rev) -> np.ndarray:
 def turn_stats(r) -> dict:
     """The turning points of a run (``ctrljax.reversals``) and the bursts after them."""
     h = r.hysteresis
-    rev = ctrljax.reversals(r.t, r.v, r.u, h["rho"], h["c"], h["D"])
+    rev = ctrljax.reversals(r.t, r.v, r.u, h["rho"], h["c"], h["D"], settle=WINDOW_S, window=WINDOW_S)
     gain = loop_gain(r, rev)
     burst = rev["tv_rate_after"] > BURST_TV
     neg = rev["slope"] < 0
-    pick = lambda mask: [{"t": float(t), "output": int(o), "slope": float(s), "loop_gain": float(g), "tv_rate_after": float(tv)}
-                         for t, o, s, g, tv in zip(rev["t"][mask], rev["output"][mask], rev["slope"][mask], gain[mask], rev["tv_rate_after"][mask])]
+    # a burst that starts within WINDOW_S after another output's burst is driven by it through the coupling
+    coupled = np.array([burst[k] and np.any(burst & (rev["output"] != rev["output"][k]) & (rev["t"] < rev["t"][k])
+                                            & (rev["t"] >= rev["t"][k] - WINDOW_S)) for k in range(rev["t"].size)], bool)
+    pick = lambda mask: [{"t": float(t), "output": int(o), "slope": float(s), "loop_gain": float(g), "tv_rate_after": float(tv), "coupled": bool(cp)}
+                         for t, o, s, g, tv, cp in zip(rev["t"][mask], rev["output"][mask], rev["slope"][mask], gain[mask],
+                                                       rev["tv_rate_after"][mask], coupled[mask])]
+    first = burst & ~coupled
     return {"turns": int(rev["t"].size), "negative_slope": int(neg.sum()), "bursts": int(burst.sum()),
             "bursts_after_negative": int((burst & neg).sum()), "bursts_after_nonnegative": int((burst & ~neg).sum()),
             "min_slope": float(rev["slope"].min()) if rev["t"].size else None,
@@ -103,7 +110,7 @@ def turn_stats(r) -> dict:
             "quietest_burst": float(rev["tv_rate_after"][burst].min()) if burst.any() else None,
             "burst_turns": pick(burst),
             "lowest_loop_gain_without_burst": float(gain[~burst].min()) if (~burst).any() else None,
-            "highest_loop_gain_with_burst": float(gain[burst].max()) if burst.any() else None,
+            "highest_loop_gain_with_burst": float(gain[first].max()) if first.any() else None,  # the bursts not driven by another's
             "scatter": {"t": rev["t"].tolist(), "output": rev["output"].tolist(), "slope": rev["slope"].tolist(),
                         "loop_gain": gain.tolist(), "tv_rate_after": rev["tv_rate_after"].tolist()}}
 

@@ -218,8 +218,8 @@ def reversals_table(doc) -> str:
              f"Each run at the default's tolerances (closed form (3)) and as its own rate-form reference (Dopri8, rtol 1e-10).", "",
              "| example | hysteresis | run | status | steps | turns (with a negative slope) | bursts after a negative / a non-negative slope "
              "| loudest turn without a burst / quietest burst (TV/s) | TV/s of v, last 3/4, on " + " / ".join(grids)
-             + f" | seconds after the first with TV/s > {doc['smooth_tv']:g} | v, u, x̂ against the reference (max) | ISE_normalised |",
-             "|" + "---|" * 12]
+             + f" | seconds after the first with TV/s > {doc['smooth_tv']:g} | v, u, x̂ against the reference (max) | ISE_normalised | ĉ at end |",
+             "|" + "---|" * 13]
     for ex, rows in doc["examples"].items():
         for name, row in rows.items():
             for kind, label in (("closed_form", "default tolerances"), ("rate_reference", "rate-form reference")):
@@ -230,13 +230,17 @@ def reversals_table(doc) -> str:
                 loud = len(r["loud_seconds"])
                 lines.append(f"| {ex} | {name} | {label} | {r['status']} | {r['num_steps']:,} | {r['turns']} ({r['negative_slope']}) | "
                              f"{r['bursts_after_negative']} / {r['bursts_after_nonnegative']} | {_g(r['loudest_non_burst'])} / {_g(r['quietest_burst'])} | "
-                             f"{tv} | {loud} | {vs_cell} | {_pair(r['ISE_normalised'])} |")
+                             f"{tv} | {loud} | {vs_cell} | {_pair(r['ISE_normalised'])} | {_pair(r['c_hat_end'])} |")
     lines.append("")
     for ex, rows in doc["examples"].items():
         name, row = next(iter(rows.items()))
-        when = lambda r: ", ".join(f"{b['t']:.3f} s (output {b['output']}, slope {b['slope']:.2g})" for b in r["burst_turns"]) or "none"
+        when = lambda r: ", ".join(f"{b['t']:.3f} s (output {b['output']}, slope {b['slope']:.2g}" + (", coupled" if b["coupled"] else "") + ")"
+                                   for b in r["burst_turns"]) or "none"
+        gains = lambda r: (f"the input gain (slope/ĉ)(μ∞/μ)² after the turns that burst (coupled: within 20 ms after a burst of the "
+                           f"other output, left out) is at most {_g(r['highest_loop_gain_with_burst'])}, after the turns that did not at least "
+                           f"{_g(r['lowest_loop_gain_without_burst'])}")
         lines.append(f"Bursts of {ex}, {name}: at default tolerances {when(row['closed_form'])}; "
-                     f"rate-form reference {when(row['rate_reference'])}.")
+                     f"rate-form reference {when(row['rate_reference'])}. At default tolerances, {gains(row['closed_form'])}.")
         lines.append("")
     return "\n".join(lines).rstrip()
 
