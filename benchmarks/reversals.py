@@ -175,7 +175,7 @@ def figure(doc):
         ax.set_xscale("symlog", linthresh=0.1)
         ax.axhline(BURST_TV, color="0.4", ls="--", lw=0.8)
         ax.axvline(0.0, color="0.4", lw=0.8)
-        ax.set_xlabel("input gain just after the turn, (D − ρ s h)/ĉ · (μ∞/μ)²  (1: the oracle's at the final funnel)")
+        ax.set_xlabel("input gain just after the turn, (D − ρ s h)/ĉ · (μ∞/μ)²\n(1: the oracle's on a major branch at the final funnel width)")
         ax.set_ylabel("TV/s of v over the next 20 ms")
         ax.set_title(f"{ex}: turning points of v, {doc['horizon_s']:g} s")
         ax.grid(True, alpha=0.3)

@@ -218,7 +218,7 @@ def reversals_table(doc) -> str:
              f"Each run at the default's tolerances (closed form (3)) and as its own rate-form reference (Dopri8, rtol 1e-10).", "",
              "| example | hysteresis | run | status | steps | turns (with a negative slope) | bursts after a negative / a non-negative slope "
              "| loudest turn without a burst / quietest burst (TV/s) | TV/s of v, last 3/4, on " + " / ".join(grids)
-             + f" | seconds after the first with TV/s > {doc['smooth_tv']:g} | v, u, x̂ against the reference (max) | ISE_normalised | ĉ at end |",
+             + f" | seconds after the first with TV/s > {doc['smooth_tv']:g} | y, v, u, x̂, costs against the reference (max) | ISE_normalised | ĉ at end |",
              "|" + "---|" * 13]
     for ex, rows in doc["examples"].items():
         for name, row in rows.items():
@@ -226,7 +226,7 @@ def reversals_table(doc) -> str:
                 r = row[kind]
                 tv = " / ".join(_pair(r["tv_rate_last_3_4"][g]) for g in grids)
                 vs = row.get("vs_rate_reference") if kind == "closed_form" else None
-                vs_cell = ", ".join(f"{vs[k]:.1e}" for k in ("v", "u", "x_hat")) if vs else "–"
+                vs_cell = ", ".join(f"{vs[k]:.1e}" for k in ("y", "v", "u", "x_hat", "costs")) if vs else "–"
                 loud = len(r["loud_seconds"])
                 lines.append(f"| {ex} | {name} | {label} | {r['status']} | {r['num_steps']:,} | {r['turns']} ({r['negative_slope']}) | "
                              f"{r['bursts_after_negative']} / {r['bursts_after_nonnegative']} | {_g(r['loudest_non_burst'])} / {_g(r['quietest_burst'])} | "
