@@ -3,6 +3,8 @@ and at the paper's 20 s? (issue 16)
 
     python -m benchmarks.gradient_horizon [--configs sweeps/tune_ex2.toml sweeps/tune_ex1_feasible.toml]
                                           [--horizons 5 20] [--out benchmarks/results/gradient-horizon.json]
+    python -m benchmarks.gradient_horizon --configs sweeps/tune_ex2.toml --horizons 20 --set D=2.5 \
+        --direction-from benchmarks/results/gradient-horizon.json --out ...   # the same steps on another model
 
 Per config and horizon, at the paper's gains (the tuner's first iterate) and on the config's own
 model, trainable entries, training batch and adjoint: the objective J and its gradient g (exactly
@@ -30,19 +32,25 @@ import numpy as np  # noqa: E402
 from ctrljax import tuning as T  # noqa: E402
 from ctrljax.io import atomic_write_text  # noqa: E402
 
-from benchmarks.common import machine_info  # noqa: E402
+from benchmarks.common import code_provenance, machine_info  # noqa: E402
 
 STEPS = (1e-1, 1e-2, 1e-3)
 
 
-def measure(config: str, t1: float) -> dict:
+def measure(config: str, t1: float, extra_set=(), direction=None) -> dict:
+    """One row. ``extra_set``: --set strings appended to the config's model; ``direction``: a gradient
+    (of an earlier row) whose -g/|g| replaces this row's own AD gradient, which is then not taken."""
     doc = T.parse_tune_config(config)
     doc["tune"].update(t1=t1, cma_evaluations=0)
+    doc["tune"]["set"] = list(doc["tune"].get("set", [])) + list(extra_set)
     prob = T.Problem(T.build_setup(doc))
     z0 = prob.reparam.init_z()
     t0 = time.perf_counter()
     prob.set_norm(prob.initial_norm(z0))
-    aux, g = prob.value_and_grad(z0)
+    if direction is None:
+        aux, g = prob.value_and_grad(z0)
+    else:
+        aux, g = prob.objective(z0), np.asarray(direction, float)
     wall_grad = time.perf_counter() - t0
     gnorm = float(np.linalg.norm(g))
     d = -g / gnorm
@@ -54,7 +62,9 @@ def measure(config: str, t1: float) -> dict:
     names = [f"{t.name}[{int(np.unravel_index(i, t.shape)[0]) + 1}{''.join(f',{int(k) + 1}' for k in np.unravel_index(i, t.shape)[1:])}]"
              if t.shape else t.name for t in prob.reparam.trainables for i in t.index]
     big = int(np.argmax(np.abs(g)))
-    return dict(config=config, t1=t1, J=J0, grad_norm=gnorm, slope_ad=-gnorm, grad=g.tolist(), names=names,
+    return dict(config=config, t1=t1, extra_set=list(extra_set), direction_given=direction is not None, J=J0,
+                grad_norm=None if direction is not None else gnorm, slope_ad=None if direction is not None else -gnorm,
+                grad=g.tolist(), names=names,
                 largest_entry=dict(name=names[big], value=float(g[big])),
                 num_steps=np.asarray(aux["num_steps"]).tolist(), n_ok=int(np.sum(aux["ok"])),
                 wall_s_gradient=wall_grad, steps=rows)
@@ -65,17 +75,30 @@ def main(argv=None) -> int:
     ap.add_argument("--configs", nargs="+", default=["sweeps/tune_ex2.toml", "sweeps/tune_ex1_feasible.toml"])
     ap.add_argument("--horizons", type=float, nargs="+", default=[5.0, 20.0])
     ap.add_argument("--out", default="benchmarks/results/gradient-horizon.json")
+    ap.add_argument("--set", nargs="+", default=[], metavar="NAME=VALUE", dest="extra_set",
+                    help="append these to each config's model (e.g. D=2.5: a monotone hysteresis, README 'Where each burst starts')")
+    ap.add_argument("--direction-from", type=Path, metavar="JSON",
+                    help="an earlier results file of this script: step along its gradient of the same config and horizon "
+                         "instead of taking a new AD gradient (central differences only)")
     a = ap.parse_args(argv)
+    given = {}
+    if a.direction_from:
+        given = {(r["config"], r["t1"]): r["grad"] for r in json.loads(a.direction_from.read_text())["rows"]}
+        missing = [(c, t) for c in a.configs for t in a.horizons if (c, t) not in given]
+        if missing:
+            ap.error(f"--direction-from {a.direction_from}: no row for {missing}; run those configs and horizons there first")
     rows, t0 = [], time.perf_counter()
     for config in a.configs:
         for t1 in a.horizons:
-            r = measure(config, t1)
+            r = measure(config, t1, a.extra_set, given.get((config, t1)))
             rows.append(r)
             fd = ", ".join(f"h={s['h']:g}: {s['slope_fd']:.3g} (step {s['change_of_step']:+.3g})" for s in r["steps"])
-            print(f"{config} t1={t1:g} s: J {r['J']:.4g}, AD slope {r['slope_ad']:.3g}; FD slope {fd}", flush=True)
+            ad = f"{r['slope_ad']:.3g}" if r["slope_ad"] is not None else "not taken (given direction)"
+            print(f"{config} t1={t1:g} s {' '.join(a.extra_set)}: J {r['J']:.4g}, AD slope {ad}; FD slope {fd}", flush=True)
             atomic_write_text(Path(a.out), json.dumps(dict(
-                configs=a.configs, horizons=a.horizons, steps=list(STEPS), machine=machine_info(),
-                wall_s=time.perf_counter() - t0, rows=rows), indent=1) + "\n")
+                configs=a.configs, horizons=a.horizons, steps=list(STEPS), extra_set=a.extra_set,
+                direction_from=str(a.direction_from) if a.direction_from else None, machine=machine_info(),
+                code=code_provenance(), wall_s=time.perf_counter() - t0, rows=rows), indent=1) + "\n")
     return 0
 
 
