@@ -112,9 +112,14 @@ def test_reversals_on_a_sine_through_the_hysteresis():
     rho, c, D = 1.0, 5.0, 0.5
     t = np.linspace(0.0, 3 * np.pi, 30001)
     v = np.sin(t)
-    u = np.zeros_like(v)
-    for i in range(1, len(t)):
-        u[i] = float(backlash_from_memory(v[i], v[i - 1], u[i - 1], rho, c, D))
+
+    def refresh(u_prev, pair):   # the memory point moved to every grid point (what MemoryRefresh does per step)
+        v_prev, v_now = pair
+        u_now = backlash_from_memory(v_now, v_prev, u_prev, rho, c, D)
+        return u_now, u_now
+
+    _, u_rest = jax.lax.scan(refresh, 0.0, (v[:-1], v[1:]))
+    u = np.concatenate([[0.0], np.asarray(u_rest)])
     r = reversals(t, v[:, None], u[:, None], rho, c, D, settle=0.02, window=0.05)
     np.testing.assert_allclose(r["t"], [np.pi / 2, 3 * np.pi / 2, 5 * np.pi / 2], atol=t[1] - t[0])
     np.testing.assert_array_equal(r["output"], [1, 1, 1])
