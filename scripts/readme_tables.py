@@ -45,7 +45,7 @@ README.md is replaced by the table NAME built from:
 - ``tune-ex2-20s`` and its ``-cost`` and ``-path`` lines: benchmarks/results/tune-ex2-20s/ (the same for
   ``sweeps/tune_ex2.toml`` with the fixed tuner, run in forward mode: docs/tuning.md "Tuning on 20 s");
 - ``gradient-horizon``: benchmarks/results/gradient-horizon.json (``python -m benchmarks.gradient_horizon``);
-  ``gradient-roughness``: gradient-horizon-D0.5.json and -D2.5.json (the same, ``--set D=... --direction-from``);
+  ``gradient-roughness``: gradient-horizon-ex2-own.json and -ex2-monotone.json (the same, ``--set D=... --direction-from``);
 - ``checkpoint-memory``: benchmarks/results/checkpoint-memory.json (``python -m benchmarks.checkpoint_memory``).
 
 The blocks may sit in README.md, benchmarks/README.md or docs/tuning.md (``DOCUMENTS``).
@@ -793,17 +793,18 @@ def gradient_roughness_table(*files: str):
         r0 = docs[0]["rows"][0]
         lines = [f"`{Path(r0['config']).name}` at t1 = {r0['t1']:g} s, the paper's gains, along the AD gradient's direction of the "
                  f"gradient-horizon table's row (`python -m benchmarks.gradient_horizon --set ... --direction-from "
-                 f"benchmarks/results/gradient-horizon.json`; {', '.join(f'`{f}`' for f in files)}); spread = (max − min)/|median| "
-                 "of the three slopes:", "",
-                 "| model | J | " + " | ".join(f"FD slope, h = {h:g}" for h in hs) + " | spread | steps (most) |",
+                 f"benchmarks/results/gradient-horizon.json`; {', '.join(f'`{f}`' for f in files)}):", "",
+                 "| model | J | " + " | ".join(f"FD slope, h = {h:g}" for h in hs)
+                 + f" | h = {hs[-2]:g} against h = {hs[-1]:g} | steps (most) |",
                  "|---|---|" + "---|" * len(hs) + "---|---|"]
         for d in docs:
             for r in d["rows"]:
                 slopes = [s["slope_fd"] for s in r["steps"]]
-                spread = (max(slopes) - min(slopes)) / abs(statistics.median(slopes))
-                model = "the config's model + " + " ".join(f"`{x}`" for x in r["extra_set"]) if r["extra_set"] else "the config's model"
+                spread = abs(slopes[-2] - slopes[-1]) / abs(slopes[-1])
+                extra = [f"`{x}`" for x in r["extra_set"]] + [f"scenarios' {k} in [{lo:g}, {hi:g}]" for k, (lo, hi) in r.get("ranges", {}).items()]
+                model = "the config's model + " + ", ".join(extra) if extra else "the config's model"
                 lines.append(f"| {model} | {r['J']:.4g} | " + " | ".join(f"{x:.4g}" for x in slopes)
-                             + f" | {spread:.2g} | {max(r['num_steps']):,} |")
+                             + f" | {spread:.1%} | {max(r['num_steps']):,} |")
         return "\n".join(lines)
     return build
 
@@ -1010,7 +1011,8 @@ BUILDERS = {
     "tune-ex2-20s-recomputed-path": ("tune-ex2-20s-recomputed/metrics.json", tune_path_line("tune-ex2-20s-recomputed")),
     "tune-ex2-20s-recomputed-cost": ("tune-ex2-20s-recomputed/metrics.json", tune_cost_line("tune-ex2-20s-recomputed")),
     "gradient-horizon": ("gradient-horizon.json", gradient_horizon_table),
-    "gradient-roughness": ("gradient-horizon-D2.5.json", gradient_roughness_table("gradient-horizon-D0.5.json", "gradient-horizon-D2.5.json")),
+    "gradient-roughness": ("gradient-horizon-ex2-monotone.json",
+                           gradient_roughness_table("gradient-horizon-ex2-own.json", "gradient-horizon-ex2-monotone.json")),
     "checkpoint-memory": ("checkpoint-memory.json", checkpoint_memory_line),
     "tune-ex1-20s-checkpoints": ("tune-ex1-20s/metrics.json", tune_checkpoints_line("tune-ex1-20s", "tune_ex1_feasible.toml")),
     "tune-ex2-20s": ("tune-ex2-20s/metrics.json", tune_run_table),
