@@ -25,6 +25,7 @@ __all__ = [
     "weights_figure",
     "control_figure",
     "c_hat_figure",
+    "turns_figure",
     "gain_function_figure",
     "feasibility_figure",
     "plot_gain_function",
@@ -172,6 +173,37 @@ def c_hat_figure(results) -> Figure:
     ax.set_xlabel("t [s]")
     ax.legend(fontsize=8)
     ax.set_title(f"{main.example}: hysteresis-slope estimates (dotted: the true c)")
+    return fig
+
+
+def turns_figure(results, output: int = 1, t_range=None) -> Figure:
+    """v of one output (1-based) with its turns (:func:`ctrljax.metrics.reversals`) marked by the sign
+    of the hysteresis slope just after each (filled: negative, u first moves against v), and u below;
+    runs overlaid. Save on a fine grid: chattering at kHz needs ~0.1 ms (README, "Where each burst starts")."""
+    from .metrics import reversals
+
+    results = _as_results(results)
+    m = output - 1
+    fig, axes = new_figure(2, 1, figsize=(7, 5), sharex=True)
+    for k, (name, res) in enumerate(results.items()):
+        sel = np.ones(len(res.t), bool) if t_range is None else (res.t >= t_range[0]) & (res.t <= t_range[1])
+        hyst = [np.asarray(res.params[p], float) for p in ("rho", "c", "D")]
+        rev = reversals(res.t[sel], res.v[sel], res.u[sel], *hyst)
+        mine = rev["output"] == output
+        colour = f"C{k}"
+        axes[0].plot(res.t[sel], res.v[sel, m], color=colour, lw=0.7, label=_label(name))
+        axes[1].plot(res.t[sel], res.u[sel, m], color=colour, lw=0.7, label=_label(name))
+        for negative, marker_face in ((True, colour), (False, "none")):
+            pick = mine & ((rev["slope"] < 0) == negative)
+            axes[0].plot(rev["t"][pick], rev["v"][pick], "o", color=colour, mfc=marker_face, ms=5,
+                         label=f"turns, slope after {'< 0' if negative else '>= 0'}")
+    axes[0].set_ylabel(f"$v_{output}$")
+    axes[1].set_ylabel(f"$u_{output}$")
+    axes[1].set_xlabel("t [s]")
+    axes[0].legend(fontsize=7, loc="best")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(f"output {output}: turns of v and the slope of the hysteresis (2) after them")
     return fig
 
 
