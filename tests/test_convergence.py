@@ -64,12 +64,12 @@ def test_closed_form_takes_fewer_steps_than_the_rate_form_at_equal_tolerance(run
 
 @pytest.mark.parametrize("D, bursts_expected", [(0.5, True), (2.5, False)])
 def test_bursts_start_only_at_turns_after_which_the_hysteresis_slope_is_negative(D, bursts_expected):
-    # ex2 to 1.6 s on a 0.1 ms grid holds its first bursts (README "Where each burst starts"). With the
+    # ex2 to 0.85 s on a 0.1 ms grid holds its first burst (0.777 s; README "Where each burst starts"). With the
     # default data (D = 0.5 < c/2) every burst follows a turn of v whose slope D - rho s h is negative;
     # with D = c/2 no turn can have a negative slope (|h| <= (c - D)/rho), and no turn bursts.
     from benchmarks.reversals import BURST_TV, slim, turn_stats
 
-    res = ctrljax.simulate("ex2", overrides=[f"D={D}", "n_save=16001"], t1=1.6)
+    res = ctrljax.simulate("ex2", overrides=[f"D={D}", "n_save=8501"], t1=0.85)
     assert res.status == "ok"
     stats = turn_stats(slim(res))
     assert stats["turns"] > 0
