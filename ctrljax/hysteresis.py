@@ -16,7 +16,7 @@ s = sign(dv/dt): where v turns back at (v, u), u first moves with slope D - rho 
 monotone segment h tends to -s (c - D)/rho, so |h| <= (c - D)/rho (from any start inside that
 band), and the slope just after a reversal lies in [2D - c, c]. For D < c/2 it is negative once
 |h| > D/rho: u then first moves against v, and a high-gain loop sees its input gain change sign
-(README, "Convergence": the bursts of chattering start at such reversals). Example 1 prints
+(README, "Where each burst starts": the bursts of chattering start at such reversals). Example 1 prints
 rho = 1, c = 5, D = 0.5: slopes down to -4.
 """
 

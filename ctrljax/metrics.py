@@ -75,12 +75,17 @@ def reversals(t, v, u, rho, c, D, settle: float = 0.02, window: float = 0.02) ->
     Resolution-dependent like :func:`variation_rate`: use a grid well below the oscillation's
     period (README, "Convergence", uses 0.1 ms)."""
     t = np.asarray(t, float)
-    v = np.asarray(v, float).reshape(len(t), -1)
-    u = np.asarray(u, float).reshape(len(t), -1)
+    if t.ndim != 1 or len(t) < 3 or not np.all(np.diff(t) > 0):
+        raise ValueError(f"reversals: t must be increasing with at least 3 points (got shape {t.shape}); pass the run's save grid")
+    v, u = np.asarray(v, float), np.asarray(u, float)
+    for name, x in (("v", v), ("u", u)):
+        if x.shape[:1] != t.shape:
+            raise ValueError(f"reversals: {name} has shape {x.shape}, t has {len(t)} points; pass {name} time first, as saved")
+    if not (settle > 0 and window > 0):
+        raise ValueError(f"reversals: settle = {settle} and window = {window} must be > 0 seconds (the defaults are 0.02)")
+    v, u = v.reshape(len(t), -1), u.reshape(len(t), -1)
     M = v.shape[1]
     rho, c, D = (np.broadcast_to(np.asarray(p, float).ravel(), (M,)) for p in (rho, c, D))
-    if len(t) < 3 or not np.all(np.diff(t) > 0):
-        raise ValueError(f"reversals: t must be increasing with at least 3 points (got {len(t)}); pass the run's save grid")
     dt = float(np.median(np.diff(t)))
     n_settle, n_window = max(int(round(settle / dt)), 1), max(int(round(window / dt)), 1)
     cols = {k: [] for k in ("t", "output", "v", "h", "slope", "tv_rate_after")}

@@ -145,3 +145,7 @@ def test_reversals_count_only_the_first_turn_of_an_oscillation_and_reject_a_bad_
     assert 18.0 < r["tv_rate_after"][0] < 22.0, r["tv_rate_after"]
     with pytest.raises(ValueError, match="t must be increasing"):
         reversals(t[::-1], v[:, None], v[:, None], 1.0, 5.0, 0.5)
+    with pytest.raises(ValueError, match="v has shape"):
+        reversals(t, v[1:, None], v[:, None], 1.0, 5.0, 0.5)
+    with pytest.raises(ValueError, match="settle = 0"):
+        reversals(t, v[:, None], v[:, None], 1.0, 5.0, 0.5, settle=0)
