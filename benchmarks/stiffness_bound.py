@@ -11,7 +11,7 @@ bandwidth), an accurate solver needs about one step per time constant, stable or
 but diffrax's Kvaerno5 is measured on the same run from t = 3 s: its Newton iteration does not
 converge at useful steps (the control law's sensitivity to y is ~1e7: NOTES E5), see the output.
 
-    python -m benchmarks.stiffness_bound [--examples ex1-feasible ex2] [--dt 0.1]
+    python -m benchmarks.stiffness_bound [--examples ex1-feasible ex2] [--dt 0.1] [--set D=2.5 --out FILE.json]
 
 Writes ``benchmarks/results/stiffness-bound.json`` and ``stiffness-bound.png``.
 """
@@ -78,9 +78,9 @@ def field_jacobian(loop, params, y_template):
     return jax.jit(lambda t, z: jax.jacfwd(lambda zz: ravel_pytree(loop.vector_field(t, unravel(zz), params))[0])(z))
 
 
-def run(example: str, dt: float, solver_names=("dopri8", "tsit5")) -> dict:
-    res = ctrljax.simulate(example)  # the default run: its own step count
-    cfg = ctrljax.load_config(example).with_overrides([], n_save=int(round(res.options.t1 / dt)) + 1)
+def run(example: str, dt: float, solver_names=("dopri8", "tsit5"), sets=()) -> dict:
+    res = ctrljax.simulate(example, overrides=list(sets))  # the default run (with ``sets``): its own step count
+    cfg = ctrljax.load_config(example, overrides=list(sets)).with_overrides([], n_save=int(round(res.options.t1 / dt)) + 1)
     loop = ctrljax.make_loop(cfg)
     params = {k: jnp.asarray(v) for k, v in cfg.params.items()}
     ts = jnp.linspace(0.0, cfg.options.t1, cfg.options.n_save)
@@ -99,7 +99,7 @@ def run(example: str, dt: float, solver_names=("dopri8", "tsit5")) -> dict:
             row[f"h_max_{name}"] = max_stable_step(R, ev)
         rows.append(row)
     t = np.array([r["t"] for r in rows])
-    out = {"example": example, "default_steps": res.metrics["num_steps"], "solver": res.options.solver,
+    out = {"example": example, "sets": list(sets), "default_steps": res.metrics["num_steps"], "solver": res.options.solver,
            "rtol": res.options.rtol, "rows": rows}
     for name in solver_names:
         h = np.array([r[f"h_max_{name}"] for r in rows])
@@ -150,17 +150,20 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--examples", nargs="+", default=["ex1-feasible", "ex2"])
     ap.add_argument("--dt", type=float, default=0.1)
+    ap.add_argument("--set", nargs="+", default=[], metavar="NAME=VALUE", dest="sets",
+                    help="overrides for every run (e.g. D=2.5: README 'Where each burst starts'); write them with --out")
+    ap.add_argument("--out", type=Path, default=RESULTS / "stiffness-bound.json")
     args = ap.parse_args(argv)
     docs = []
     for ex in args.examples:
-        d = run(ex, args.dt)
+        d = run(ex, args.dt, sets=args.sets)
         docs.append(d)
         print(f"{ex}: default {d['default_steps']:,} steps; stability bound N_min dopri8 {d['N_min_dopri8']:,.0f}, "
               f"tsit5 {d['N_min_tsit5']:,.0f}; kvaerno5 probe: {d['implicit_probe']}", flush=True)
-    RESULTS.mkdir(exist_ok=True)
-    atomic_write_text(RESULTS / "stiffness-bound.json", json.dumps({"doc": __doc__, "code": code_provenance(), "examples": docs}, indent=1) + "\n")
-    save_figure(figure(docs), RESULTS / "stiffness-bound.png")
-    print(f"wrote {RESULTS / 'stiffness-bound.json'} and .png")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(args.out, json.dumps({"doc": __doc__, "code": code_provenance(), "sets": args.sets, "examples": docs}, indent=1) + "\n")
+    save_figure(figure(docs), args.out.with_suffix(".png"))
+    print(f"wrote {args.out} and .png")
     return 0
 
 
