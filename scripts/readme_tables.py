@@ -11,6 +11,7 @@ README.md is replaced by the table NAME built from:
   ex1-feasible-perturbations.json (``python -m benchmarks.perturbations --example EX [--label L]``);
 - ``smoothness``: benchmarks/results/smoothness-map.json (``python -m benchmarks.smoothness_map``);
 - ``stiffness``: benchmarks/results/stiffness-bound.json (``python -m benchmarks.stiffness_bound``);
+  ``stiffness-monotone``: stiffness-bound-monotone.json (the same with ``--set D=2.5 --out ...``);
 - ``robustness-unknown-hysteresis``, ``robustness-previous-default``, ``robustness-eps-half``:
   benchmarks/results/robustness-unknown-hysteresis.json, -hf-energy.json and -eps-half.json
   (``python sweeps/make_robustness_unknown_hysteresis.py --collect DIR`` after the sweep);
@@ -274,7 +275,8 @@ def stiffness_table(doc) -> str:
         late = max(r["max_abs_eig"] for r in d["rows"] if r["t"] >= 1.0)
         p = d["implicit_probe"]
         probe = f"{p['num_steps']:,} steps reach t = {p['reached_t']:.4g} s (median step {p['median_step']:.1e} s)"
-        lines.append(f"| {d['example']} | {d['solver']}, {d['rtol']:g} | {d['default_steps']:,} | {d['N_min_dopri8']:,.0f} | "
+        example = d["example"] + "".join(f", `{x}`" for x in d.get("sets", []))
+        lines.append(f"| {example} | {d['solver']}, {d['rtol']:g} | {d['default_steps']:,} | {d['N_min_dopri8']:,.0f} | "
                      f"{d['N_min_tsit5']:,.0f} | {d['fast_time_constants']:,.0f} | {late:,.0f} | {probe} |")
     return "\n".join(lines)
 
@@ -1044,6 +1046,7 @@ BUILDERS = {
     "smoothness": ("smoothness-map.json", smoothness_table),
     "smoothness-adaptive": ("smoothness-map-adaptive.json", smoothness_table),
     "stiffness": ("stiffness-bound.json", stiffness_table),
+    "stiffness-monotone": ("stiffness-bound-monotone.json", stiffness_table),
     "robustness-unknown-hysteresis": ("robustness-unknown-hysteresis.json", robustness_table),
     "robustness-previous-default": ("robustness-unknown-hysteresis-hf-energy.json", robustness_summary_line),
     "robustness-eps-half": ("robustness-unknown-hysteresis-eps-half.json", robustness_summary_line),
