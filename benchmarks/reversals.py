@@ -50,6 +50,7 @@ import ctrljax
 from ctrljax.io import atomic_write_text
 from ctrljax.plots import new_figure, save_figure
 
+from .burst import seconds, tv_rate
 from .common import code_provenance, machine_info
 from .convergence import REFERENCES, SIGNALS, errors, run
 
@@ -116,27 +117,17 @@ def turn_stats(r) -> dict:
 
 
 def tv_on_grids(r) -> dict:
-    """TV/s of v on [TV_FROM t1, t1] per output, on each of GRIDS_S (subsampling the save grid)."""
+    """TV/s of v on [TV_FROM t1, t1] per output (the metric ``ctrljax.variation_rate``), on each of GRIDS_S
+    (subsampling the save grid)."""
     dt = float(r.t[1] - r.t[0])
-    out = {}
-    for g in GRIDS_S:
-        k = max(int(round(g / dt)), 1)
-        t, v = r.t[::k], r.v[::k]
-        sel = t >= TV_FROM * r.t[-1]
-        out[f"{g * 1e3:g} ms"] = (np.sum(np.abs(np.diff(v[sel], axis=0)), axis=0) / (t[sel][-1] - t[sel][0])).tolist()
-    return out
+    steps = {g: max(int(round(g / dt)), 1) for g in GRIDS_S}
+    return {f"{g * 1e3:g} ms": ctrljax.variation_rate(r.t[::k], r.v[::k], TV_FROM).tolist() for g, k in steps.items()}
 
 
 def loud_seconds(r) -> list:
     """The whole seconds after the first in which v's TV/s (max over outputs) exceeds SMOOTH_TV."""
-    horizon = float(r.t[-1])
-    out = []
-    for t0 in np.arange(1.0, horizon - 0.5, 1.0):
-        sel = (r.t >= t0) & (r.t <= t0 + 1.0)
-        tv = np.max(np.sum(np.abs(np.diff(r.v[sel], axis=0)), axis=0))
-        if tv > SMOOTH_TV:
-            out.append([float(t0), float(tv)])
-    return out
+    per_second = ((float(t0), max(tv_rate(r, t0, t0 + 1.0))) for t0 in seconds(float(r.t[-1])) if t0 >= 1.0)
+    return [[t0, tv] for t0, tv in per_second if tv > SMOOTH_TV]
 
 
 def run_row(r) -> dict:

@@ -88,23 +88,22 @@ def reversals(t, v, u, rho, c, D, settle: float = 0.02, window: float = 0.02) ->
     rho, c, D = (np.broadcast_to(np.asarray(p, float).ravel(), (M,)) for p in (rho, c, D))
     dt = float(np.median(np.diff(t)))
     n_settle, n_window = max(int(round(settle / dt)), 1), max(int(round(window / dt)), 1)
-    cols = {k: [] for k in ("t", "output", "v", "h", "slope", "tv_rate_after")}
+    rows, cols, direction = [], [], []
     for m in range(M):
         step = np.sign(np.diff(v[:, m]))                 # step[i]: sign of v[i+1] - v[i]
-        turns = np.flatnonzero(step[:-1] * step[1:] < 0) + 1
-        for i in turns:
+        for i in np.flatnonzero(step[:-1] * step[1:] < 0) + 1:
             before = step[max(i - n_settle, 0):i]
-            if i < n_settle or i + n_window >= len(t) or not np.all(before == before[-1]):
-                continue
-            h = u[i, m] - c[m] * v[i, m]
-            cols["t"].append(t[i])
-            cols["output"].append(m + 1)
-            cols["v"].append(v[i, m])
-            cols["h"].append(h)
-            cols["slope"].append(float(backlash_reversal_slope(v[i, m], u[i, m], step[i], rho[m], c[m], D[m])))
-            cols["tv_rate_after"].append(np.sum(np.abs(np.diff(v[i:i + n_window + 1, m]))) / (n_window * dt))
-    order = np.argsort(np.asarray(cols["t"]), kind="stable")
-    return {k: np.asarray(x)[order] for k, x in cols.items()}
+            if i >= n_settle and i + n_window < len(t) and np.all(before == before[-1]):
+                rows.append(i)
+                cols.append(m)
+                direction.append(step[i])
+    i, m = np.asarray(rows, int), np.asarray(cols, int)
+    tv_after = np.array([np.sum(np.abs(np.diff(v[k:k + n_window + 1, j]))) for k, j in zip(i, m)]) / (n_window * dt)
+    out = {"t": t[i], "output": m + 1, "v": v[i, m], "h": u[i, m] - c[m] * v[i, m],
+           "slope": np.asarray(backlash_reversal_slope(v[i, m], u[i, m], np.asarray(direction, float), rho[m], c[m], D[m])),
+           "tv_rate_after": tv_after.reshape(-1)}
+    order = np.argsort(out["t"], kind="stable")
+    return {k: x[order] for k, x in out.items()}
 
 
 def signals(loop, params, ts, ys) -> dict:
