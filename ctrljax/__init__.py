@@ -32,7 +32,6 @@ _EXPORTS = {
     "Options": "params", "ParameterError": "params",
     "NonstrictFeedbackPlant": "plant",
     "RunStatus": "status", "STATUS_NAMES": "status", "STATUS_MESSAGES": "status",
-    "UnrolledERK": "solvers",
     "RawSolution": "simulate", "SimulationResult": "simulate", "make_loop": "simulate",
     "simulate": "simulate", "solve_closed_loop": "simulate",
     "METRIC_NAMES": "metrics", "run_metrics": "metrics", "variation_rate": "metrics",
@@ -43,7 +42,7 @@ _EXPORTS = {
 #: submodules reachable as attributes (``ctrljax.plots``, ``ctrljax.sweep``)
 _MODULES = (
     "analysis", "basis", "cli", "closed_loop", "config", "controller", "examples", "feasibility", "funnel", "gain",
-    "hysteresis", "io", "metrics", "notebook", "observer", "params", "plant", "plots", "sampling", "solvers", "status", "sweep",
+    "hysteresis", "io", "metrics", "notebook", "observer", "params", "plant", "plots", "sampling", "status", "sweep",
     "tuning",
 )
 #: a function that is also a module's name: the attribute is the function (the tuner's module is

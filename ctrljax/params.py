@@ -25,7 +25,6 @@ __all__ = [
     "CONTROLLERS",
     "C_HAT_LAWS",
     "SOLVERS",
-    "STAGE_FORMS",
     "parse_assignment",
 ]
 
@@ -105,8 +104,6 @@ READINGS = ("consistent", "printed")
 HYSTERESIS_FORMS = ("closed-form", "rate")
 GAIN_JOINTS = ("printed", "smooth")
 SOLVERS = ("tsit5", "dopri5", "dopri8", "kvaerno5", "kvaerno4", "bosh3")
-EXPLICIT_SOLVERS = ("tsit5", "dopri5", "dopri8", "bosh3")
-STAGE_FORMS = ("loop", "unrolled")
 
 
 MAX_STEPS_LIMIT = 1_000_000_000   # int32-safe bound on the solver's step counter
@@ -124,7 +121,6 @@ class Options:
     hysteresis: str = "closed-form"    # (3) from a per-step memory point, or the rate form (2)
     gain_joint: str = "printed"        # C_d of (20) as printed (a kink at |i| = m_bar), or smooth (C^1, width joint_width)
     solver: str = "tsit5"
-    stages: str = "loop"               # diffrax's stage loop, or the stages unrolled (ctrljax.solvers.UnrolledERK; explicit solvers)
     rtol: float = 1e-6
     atol: float = 1e-8
     max_steps: int = 2_000_000
@@ -140,10 +136,6 @@ class Options:
         _choice("step1_term", self.step1_term, READINGS)
         _choice("last_step", self.last_step, READINGS)
         _choice("solver", self.solver, SOLVERS)
-        _choice("stages", self.stages, STAGE_FORMS)
-        if self.stages == "unrolled" and self.solver not in EXPLICIT_SOLVERS:
-            raise ParameterError(f"stages='unrolled' with solver={self.solver!r}: only an explicit Runge-Kutta solver's stages "
-                                 f"can be unrolled ({' | '.join(EXPLICIT_SOLVERS)}); set --set stages=loop or choose one of those")
         _choice("hysteresis", self.hysteresis, HYSTERESIS_FORMS)
         _choice("gain_joint", self.gain_joint, GAIN_JOINTS)
         for name, example in (("rtol", "1e-9"), ("atol", "1e-11"), ("t1", "20"), ("dt0", "1e-4"), ("e_max", "10")):
@@ -182,7 +174,6 @@ OPTION_MEANINGS = {
     "hysteresis": "hysteresis formulation: closed-form (3) from a per-step memory point | rate (2) with exact dv/dt",
     "gain_joint": "joint of the gain function at |i| = m_bar: printed (19)-(20) | smooth (C^1 C_d over joint_width; for gradients)",
     "solver": "diffrax solver: " + " | ".join(SOLVERS),
-    "stages": "Runge-Kutta stages: loop (diffrax's stage loop) | unrolled (straight-line stages, explicit solvers; same method)",
     "rtol": "solver relative tolerance",
     "atol": "solver absolute tolerance",
     "max_steps": "maximum solver steps",

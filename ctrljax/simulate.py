@@ -24,7 +24,6 @@ from .closed_loop import ClosedLoop, MemoryRefresh, State
 from .config import Config, load_config
 from .metrics import METRIC_NAMES, METRIC_NOTES, run_metrics, signals, valid_rows, variation_rate
 from .params import Options
-from .solvers import UnrolledERK
 from .status import STATUS_MESSAGES, STATUS_NAMES, RunStatus
 
 __all__ = [
@@ -76,10 +75,8 @@ class StallCheck(diffrax.PIDController):
         return keep, next_t0, next_t1, jump, state, result
 
 
-def make_solver(name: str, stages: str = "loop"):
-    """The diffrax solver ``name``; ``stages="unrolled"``: the same explicit method with its stages
-    unrolled (:class:`ctrljax.solvers.UnrolledERK`)."""
-    solver = {
+def make_solver(name: str):
+    return {
         "tsit5": diffrax.Tsit5,
         "dopri5": diffrax.Dopri5,
         "dopri8": diffrax.Dopri8,
@@ -87,7 +84,6 @@ def make_solver(name: str, stages: str = "loop"):
         "kvaerno5": diffrax.Kvaerno5,
         "kvaerno4": diffrax.Kvaerno4,
     }[name]()
-    return UnrolledERK(solver) if stages == "unrolled" else solver
 
 
 def make_loop(cfg: Config) -> ClosedLoop:
@@ -129,7 +125,7 @@ def solve_closed_loop(
             lambda t, z, args, **kw: loop.diverged(t, unpack(z, args), args[0]),
         )
     )
-    solver = make_solver(opt.solver, opt.stages)
+    solver = make_solver(opt.solver)
     if opt.hysteresis == "closed-form":
         # diffrax picks the Runge-Kutta stage loop from the adjoint by editing the solver's
         # `scan_kind`, which a wrapper does not have: set it on the wrapped solver as diffrax would
