@@ -93,6 +93,14 @@ def make_loop(cfg: Config) -> ClosedLoop:
     return ClosedLoop(plant=cfg.example.plant, options=cfg.options.replace(t1=canonical.t1, n_save=canonical.n_save))
 
 
+#: The adjoint for a solve that is not reverse-differentiated (``simulate``, ``ctrljax.sweep``):
+#: diffrax.ForwardMode runs the step loop and the Runge-Kutta stage loop as plain while loops, where
+#: the default RecursiveCheckpointAdjoint runs the stages in the bounded loop that reverse mode needs.
+#: The solution is the same to the bit; a single run takes 1.5-3x less time (benchmarks/adjoint_loops.py).
+#: Forward-mode derivatives (jax.jvp, jax.jacfwd) still work through it; jax.grad does not.
+FORWARD_SOLVE = diffrax.ForwardMode()
+
+
 @eqx.filter_jit
 def solve_closed_loop(
     loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=None, *, max_steps: Optional[int] = None,
@@ -108,7 +116,11 @@ def solve_closed_loop(
     from ``(resume.t_end, resume.y_end)``: the save points it reached are kept, the steps add up, and
     the step size starts again from ``options.dt0`` (so the continued run is another solution of the
     ODE at the same tolerances, not a bit-for-bit replay). ``ctrljax.sweep`` uses it to re-batch the
-    runs that need many more steps than the rest (docs/sweeps.md, "Re-batching")."""
+    runs that need many more steps than the rest (docs/sweeps.md, "Re-batching").
+
+    ``adjoint``: diffrax's; ``None`` is RecursiveCheckpointAdjoint, for ``jax.grad``. A solve that is
+    not reverse-differentiated runs faster with ``adjoint=ctrljax.FORWARD_SOLVE`` (the same solution
+    to the bit; ``FORWARD_SOLVE``'s comment)."""
     require_float64("solve_closed_loop")
     opt = loop.options
     params = loop.prepare(params)
@@ -184,7 +196,7 @@ def solve_closed_loop(
 def _solve_jit(loop: ClosedLoop, params, ts):
     """The solve, the controller signals on the save grid and the run's metrics (ctrljax.metrics),
     in one compiled function."""
-    raw = solve_closed_loop(loop, params, ts)
+    raw = solve_closed_loop(loop, params, ts, adjoint=FORWARD_SOLVE)
     sig = signals(loop, params, raw.ts, raw.ys)
     return raw, sig, run_metrics(loop, params, raw, sig)
 

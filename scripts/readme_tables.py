@@ -20,6 +20,7 @@ README.md is replaced by the table NAME built from:
 - ``bench-targets``: the quick benchmark run ``BENCH_QUICK`` (``make bench-quick``);
 - ``op-counts``: benchmarks/results/op-counts.json (``python -m benchmarks.op_counts``);
 - ``step-overhead``: benchmarks/results/step-overhead.json (``python -m benchmarks.step_overhead``);
+- ``adjoint-loops``: benchmarks/results/adjoint-loops.json (``python -m benchmarks.adjoint_loops``);
 - ``lockstep``: benchmarks/results/lockstep.json (``python -m benchmarks.lockstep``);
 - ``lockstep-robustness``: benchmarks/results/lockstep-robustness-unknown-hysteresis.json
   (``python -m benchmarks.lockstep --steps-from benchmarks/results/robustness-unknown-hysteresis.json``);
@@ -478,6 +479,23 @@ def step_overhead_table(doc) -> str:
         f"| `diffeqsolve` of `-z + sin t` (diffrax's own work) | {u['diffrax_trivial_field']:.1f} |", "",
         f"One evaluation costs {doc['us_per_evaluation_bare']:.2f} µs in the plain loop and "
         f"{doc['us_per_evaluation_in_diffrax']:.2f} µs inside diffrax's stage loop ({doc['in_diffrax_over_bare']:.1f}x)."])
+
+
+def adjoint_loops_table(doc) -> str:
+    """``benchmarks.adjoint_loops``: one run of each example (and a vmapped batch) under each loop."""
+    lines = [f"The default closed loop over {doc['t1']:g} s, one run at a time, and a vmapped batch of {doc['batch']} runs "
+             f"over {doc['batch_t1']:g} s (`python -m benchmarks.adjoint_loops`, {doc['machine']['cpu_model'].split('(')[0].strip()}, "
+             "best of 3, variants interleaved):", "",
+             "| example | runs | loops | compile + first run (s) | warm wall (s) | steps | µs per step | solution equal to the default's |",
+             "|---|---|---|---|---|---|---|---|"]
+    for kind, label in (("single", "one"), ("batch_runs", f"{doc['batch']} vmapped")):
+        for ex, rows in doc[kind].items():
+            for name, r in rows.items():
+                if not isinstance(r, dict):
+                    continue
+                lines.append(f"| {ex} | {label} | {name} | {r['compile_and_first_s']:.1f} | {r['warm_s']:.2f} | {r['steps']:,} | "
+                             f"{r['us_per_step']:.1f} | {'to the bit' if r['bitwise_equal_to_default'] else 'no (rounding)'} |")
+    return "\n".join(lines)
 
 
 def lockstep_model_line(doc) -> str:
@@ -1053,6 +1071,7 @@ BUILDERS = {
     "bench-targets": (BENCH_QUICK, bench_targets_table),
     "op-counts": ("op-counts.json", op_counts_table),
     "step-overhead": ("step-overhead.json", step_overhead_table),
+    "adjoint-loops": ("adjoint-loops.json", adjoint_loops_table),
     "lockstep": ("lockstep.json", lockstep_table),
     "lockstep-robustness": ("lockstep-robustness-unknown-hysteresis.json", lockstep_model_line),
     "lockstep-stall-check-off": ("lockstep-stall-check-off.json", lockstep_table),

@@ -220,3 +220,44 @@ def test_lockstep_waste_rebatching_and_the_model_of_a_finished_sweep(tmp_path):
     assert m["by_chunk"][str(m["chunk"])]["as_run"] == waste(steps, m["chunk"])
     assert m["by_chunk"][str(m["chunk"])]["rebatched"] == rebatched(np.array(steps, float), m["chunk"], m["first_pass_steps"])
     assert set(m["by_chunk"]) == {str(m["chunk"])}   # chunks of 8 and more exceed the 5 runs
+
+
+@pytest.mark.parametrize("name", ["Tsit5", "Dopri8"])
+def test_unrolled_stages_are_the_wrapped_method(name):
+    """benchmarks.adjoint_loops.UnrolledERK, a contender: one step of y' = A y equals diffrax's
+    step to rounding (its stage sums in another order: a few ulps of sum |b_j k_j|), its dense output
+    too, and an adaptive solve is as close to expm(A t) y0 as diffrax's (within 2x, or rtol)."""
+    import diffrax
+    import jax.numpy as jnp
+    import scipy.linalg
+
+    from benchmarks.adjoint_loops import UnrolledERK
+
+    A = np.array([[-1.0, 2.0], [-3.0, -0.5]])
+    y0 = np.array([1.0, 0.0])
+    term = diffrax.ODETerm(lambda t, y, args: jnp.asarray(A) @ y)
+    method = getattr(diffrax, name)
+    eps, stages = np.finfo(float).eps, method.tableau.num_stages
+    steps = {}
+    for key, solver in (("loop", method()), ("unrolled", UnrolledERK(method()))):
+        state = solver.init(term, 0.0, 0.1, jnp.asarray(y0), None)
+        steps[key] = solver.step(term, 0.0, 0.1, jnp.asarray(y0), None, state, False)
+    (y1_r, err_r, dense_r, _, _), (y1_n, err_n, dense_n, _, _) = steps["loop"], steps["unrolled"]
+    k_scale = float(np.max(np.abs(dense_r["k"])))
+    bound = 16 * eps * (1.0 + stages * k_scale)
+    np.testing.assert_allclose(y1_n, y1_r, rtol=0, atol=bound)
+    np.testing.assert_allclose(err_n, err_r, rtol=0, atol=bound)
+    for t in (0.013, 0.05, 0.091):
+        i_r = method().interpolation_cls(t0=0.0, t1=0.1, **dense_r).evaluate(t)
+        i_n = method().interpolation_cls(t0=0.0, t1=0.1, **dense_n).evaluate(t)
+        np.testing.assert_allclose(i_n, i_r, rtol=0, atol=4 * bound)
+    ts = np.linspace(0.0, 5.0, 11)
+    exact = np.stack([scipy.linalg.expm(A * t) @ y0 for t in ts])
+    errs = {}
+    for key, solver in (("loop", method()), ("unrolled", UnrolledERK(method()))):
+        sol = diffrax.diffeqsolve(term, solver, 0.0, 5.0, 1e-3, jnp.asarray(y0), saveat=diffrax.SaveAt(ts=jnp.asarray(ts)),
+                                  stepsize_controller=diffrax.PIDController(rtol=1e-8, atol=1e-10), max_steps=100_000)
+        errs[key] = np.max(np.abs(np.asarray(sol.ys) - exact))
+    assert errs["unrolled"] <= 2 * max(errs["loop"], 1e-8)
+    with pytest.raises(ValueError, match="explicit Runge-Kutta"):
+        UnrolledERK(diffrax.Kvaerno5())
