@@ -144,6 +144,21 @@ def test_solve_closed_loop_from_python_is_one_compiled_program():
     assert not np.array_equal(np.asarray(first.ys.x), np.asarray(second.ys.x))
 
 
+@pytest.mark.parametrize("hysteresis", ["closed-form", "rate"])
+def test_forward_solve_is_the_default_adjoints_solve_to_the_bit(hysteresis):
+    """``ctrljax.FORWARD_SOLVE`` (what ``simulate`` solves with) builds plain while loops where the
+    default RecursiveCheckpointAdjoint builds the bounded stage loop of reverse mode: the same
+    arithmetic, so the same solution to the bit (ex2, which has a burst of chattering by 0.8 s, so
+    that any difference in rounding would grow into a visible one)."""
+    cfg = load_config("ex2").with_overrides([], hysteresis=hysteresis)
+    loop, params, ts = make_loop(cfg), _params(cfg), jnp.linspace(0.0, 0.9, 31)
+    default = ctrljax.solve_closed_loop(loop, params, ts)
+    forward = ctrljax.solve_closed_loop(loop, params, ts, adjoint=ctrljax.FORWARD_SOLVE)
+    assert ctrljax.STATUS_NAMES[int(default.status)] == "ok"
+    for a, b in zip(jax.tree_util.tree_leaves(default), jax.tree_util.tree_leaves(forward)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_controller_with_third_order_subsystem():
     # Exercises steps 1..3 of the design (X_3 = C_f(s_2)/C_h+(s_3), two DSC filters) on a plant the
     # controller knows nothing about. With these untuned gains the loop stays in the funnel and cuts
