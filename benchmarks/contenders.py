@@ -112,10 +112,8 @@ _SINGLE_CACHE: dict = {}
 
 
 class CtrljaxSingle:
-    """ctrljax ``solve_closed_loop`` jitted once (params are arguments), called one run at a time,
-    with ``ctrljax.FORWARD_SOLVE`` as ``simulate`` runs it (a forward solve: plain while loops,
-    ``benchmarks/adjoint_loops.py``). The compiled function is cached per workload (the CI test and
-    the smoke run share it)."""
+    """ctrljax ``solve_closed_loop`` jitted once (params are arguments), called one run at a time.
+    The compiled function is cached per workload (the CI test and the smoke run share it)."""
 
     name = "ctrljax (one run)"
 
@@ -124,7 +122,7 @@ class CtrljaxSingle:
         key = workload_key(w)
         if key not in _SINGLE_CACHE:
             loop, ts = w.loop, w.ts
-            fn = jax.jit(lambda p: ctrljax.solve_closed_loop(loop, p, ts, adjoint=ctrljax.FORWARD_SOLVE))
+            fn = jax.jit(lambda p: ctrljax.solve_closed_loop(loop, p, ts))
             with Stopwatch() as trace:
                 lowered = fn.lower(w.params)
             with Stopwatch() as comp:

@@ -32,7 +32,7 @@ _EXPORTS = {
     "Options": "params", "ParameterError": "params",
     "NonstrictFeedbackPlant": "plant",
     "RunStatus": "status", "STATUS_NAMES": "status", "STATUS_MESSAGES": "status",
-    "FORWARD_SOLVE": "simulate", "RawSolution": "simulate", "SimulationResult": "simulate", "make_loop": "simulate",
+    "RawSolution": "simulate", "SimulationResult": "simulate", "make_loop": "simulate",
     "simulate": "simulate", "solve_closed_loop": "simulate",
     "METRIC_NAMES": "metrics", "run_metrics": "metrics", "variation_rate": "metrics",
     "load_results": "sweep", "load_sweep": "sweep", "run_sweep": "sweep",

@@ -93,14 +93,6 @@ def make_loop(cfg: Config) -> ClosedLoop:
     return ClosedLoop(plant=cfg.example.plant, options=cfg.options.replace(t1=canonical.t1, n_save=canonical.n_save))
 
 
-#: The adjoint for a solve that is not reverse-differentiated (``simulate``, ``ctrljax.sweep``):
-#: diffrax.ForwardMode runs the step loop and the Runge-Kutta stage loop as plain while loops, where
-#: the default RecursiveCheckpointAdjoint runs the stages in the bounded loop that reverse mode needs.
-#: The solution is the same to the bit; a single run takes 1.5-3x less time (benchmarks/adjoint_loops.py).
-#: Forward-mode derivatives (jax.jvp, jax.jacfwd) still work through it; jax.grad does not.
-FORWARD_SOLVE = diffrax.ForwardMode()
-
-
 @eqx.filter_jit
 def solve_closed_loop(
     loop: ClosedLoop, params: dict, ts: jax.Array, adjoint=None, *, max_steps: Optional[int] = None,
@@ -116,11 +108,7 @@ def solve_closed_loop(
     from ``(resume.t_end, resume.y_end)``: the save points it reached are kept, the steps add up, and
     the step size starts again from ``options.dt0`` (so the continued run is another solution of the
     ODE at the same tolerances, not a bit-for-bit replay). ``ctrljax.sweep`` uses it to re-batch the
-    runs that need many more steps than the rest (docs/sweeps.md, "Re-batching").
-
-    ``adjoint``: diffrax's; ``None`` is RecursiveCheckpointAdjoint, for ``jax.grad``. A solve that is
-    not reverse-differentiated runs faster with ``adjoint=ctrljax.FORWARD_SOLVE`` (the same solution
-    to the bit; ``FORWARD_SOLVE``'s comment)."""
+    runs that need many more steps than the rest (docs/sweeps.md, "Re-batching")."""
     require_float64("solve_closed_loop")
     opt = loop.options
     params = loop.prepare(params)
@@ -141,8 +129,14 @@ def solve_closed_loop(
     if opt.hysteresis == "closed-form":
         # diffrax picks the Runge-Kutta stage loop from the adjoint by editing the solver's
         # `scan_kind`, which a wrapper does not have: set it on the wrapped solver as diffrax would
+        # (diffrax 0.7 `_adjoint.py`): "lax" under ForwardMode, "bounded" under DirectAdjoint, and
+        # under every other adjoint (RecursiveCheckpointAdjoint) it leaves None, which the step runs
+        # as "checkpointed". (Until stop 37 RecursiveCheckpointAdjoint got "bounded" here: reverse-mode
+        # gradients through the closed form then took 2.8x as long and differed from forward-mode AD
+        # of the same solve by 3-5 %; tests/test_closed_loop.py, benchmarks/README.md.)
         if getattr(solver, "scan_kind", "set") is None:
-            kind = "lax" if isinstance(adjoint, diffrax.ForwardMode) else "bounded"
+            kind = ("lax" if isinstance(adjoint, diffrax.ForwardMode)
+                    else "bounded" if isinstance(adjoint, diffrax.DirectAdjoint) else "checkpointed")
             solver = eqx.tree_at(lambda s: s.scan_kind, solver, kind, is_leaf=lambda x: x is None)
         solver = MemoryRefresh(solver, loop)
     # one flat array of the active leaves is the solver's state, and it is what diffrax saves: the
@@ -196,7 +190,7 @@ def solve_closed_loop(
 def _solve_jit(loop: ClosedLoop, params, ts):
     """The solve, the controller signals on the save grid and the run's metrics (ctrljax.metrics),
     in one compiled function."""
-    raw = solve_closed_loop(loop, params, ts, adjoint=FORWARD_SOLVE)
+    raw = solve_closed_loop(loop, params, ts)
     sig = signals(loop, params, raw.ts, raw.ys)
     return raw, sig, run_metrics(loop, params, raw, sig)
 

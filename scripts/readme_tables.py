@@ -20,7 +20,8 @@ README.md is replaced by the table NAME built from:
 - ``bench-targets``: the quick benchmark run ``BENCH_QUICK`` (``make bench-quick``);
 - ``op-counts``: benchmarks/results/op-counts.json (``python -m benchmarks.op_counts``);
 - ``step-overhead``: benchmarks/results/step-overhead.json (``python -m benchmarks.step_overhead``);
-- ``adjoint-loops``: benchmarks/results/adjoint-loops.json (``python -m benchmarks.adjoint_loops``);
+- ``stage-loops``, ``stage-loops-rate``: benchmarks/results/stage-loops.json and stage-loops-rate.json
+  (``python -m benchmarks.stage_loops [--hysteresis rate --no-unrolled --batch 0 --no-gradient --out ...]``);
 - ``lockstep``: benchmarks/results/lockstep.json (``python -m benchmarks.lockstep``);
 - ``lockstep-robustness``: benchmarks/results/lockstep-robustness-unknown-hysteresis.json
   (``python -m benchmarks.lockstep --steps-from benchmarks/results/robustness-unknown-hysteresis.json``);
@@ -481,20 +482,36 @@ def step_overhead_table(doc) -> str:
         f"{doc['us_per_evaluation_in_diffrax']:.2f} µs inside diffrax's stage loop ({doc['in_diffrax_over_bare']:.1f}x)."])
 
 
-def adjoint_loops_table(doc) -> str:
-    """``benchmarks.adjoint_loops``: one run of each example (and a vmapped batch) under each loop."""
-    lines = [f"The default closed loop over {doc['t1']:g} s, one run at a time, and a vmapped batch of {doc['batch']} runs "
-             f"over {doc['batch_t1']:g} s (`python -m benchmarks.adjoint_loops`, {doc['machine']['cpu_model'].split('(')[0].strip()}, "
-             "best of 3, variants interleaved):", "",
-             "| example | runs | loops | compile + first run (s) | warm wall (s) | steps | µs per step | solution equal to the default's |",
+def stage_loops_table(doc) -> str:
+    """``benchmarks.stage_loops``: one run of each example, a vmapped batch and (closed form) the
+    reverse-mode gradient, under each Runge-Kutta stage loop."""
+    form = doc.get("hysteresis", "closed-form")
+    what = "the default closed form (3)" if form == "closed-form" else "the rate form (2)"
+    batch = f", a vmapped batch of {doc['batch']} runs over {doc['batch_t1']:g} s" if doc["batch"] else ""
+    cmd = "python -m benchmarks.stage_loops" + ("" if form == "closed-form" else f" --hysteresis {form} --no-unrolled --batch 0 --no-gradient")
+    lines = [f"The closed loop with {what}: one run over {doc['t1']:g} s at a time{batch} (`{cmd}`, "
+             f"{doc['machine']['cpu_model'].split('(')[0].strip()}, best of 3, variants interleaved; for a batch the µs "
+             "per step are per lock-step of all its lanes):", "",
+             "| example | runs | loops | compile + first run (s) | warm wall (s) | steps | µs per step | solution equal to the first row's |",
              "|---|---|---|---|---|---|---|---|"]
     for kind, label in (("single", "one"), ("batch_runs", f"{doc['batch']} vmapped")):
         for ex, rows in doc[kind].items():
             for name, r in rows.items():
-                if not isinstance(r, dict):
-                    continue
-                lines.append(f"| {ex} | {label} | {name} | {r['compile_and_first_s']:.1f} | {r['warm_s']:.2f} | {r['steps']:,} | "
-                             f"{r['us_per_step']:.1f} | {'to the bit' if r['bitwise_equal_to_default'] else 'no (rounding)'} |")
+                if isinstance(r, dict):
+                    lines.append(f"| {ex} | {label} | {name} | {r['compile_and_first_s']:.1f} | {r['warm_s']:.2f} | {r['steps']:,} | "
+                                 f"{r['us_per_step']:.1f} | {'to the bit' if r['bitwise_equal_to_default'] else 'no (rounding)'} |")
+    grads = doc.get("gradients") or {}
+    if grads:
+        t1 = next(iter(grads.values()))["t1"]
+        lines += ["", f"The gradient of sum(y_end.cost) in the scale factors of gamma, delta and m, over {t1:g} s:", "",
+                  "| example | method | compile + first run (s) | warm wall (s) | max difference from forward-mode AD (relative) |",
+                  "|---|---|---|---|---|"]
+        for ex, g in grads.items():
+            for name, r in g.items():
+                if isinstance(r, dict):
+                    diff = r.get("rel_diff_vs_forward_mode")
+                    lines.append(f"| {ex} | {name} | {r['compile_and_first_s']:.1f} | {r['warm_s']:.3f} | "
+                                 f"{'(the reference)' if diff is None else f'{diff:.1e}'} |")
     return "\n".join(lines)
 
 
@@ -1071,7 +1088,8 @@ BUILDERS = {
     "bench-targets": (BENCH_QUICK, bench_targets_table),
     "op-counts": ("op-counts.json", op_counts_table),
     "step-overhead": ("step-overhead.json", step_overhead_table),
-    "adjoint-loops": ("adjoint-loops.json", adjoint_loops_table),
+    "stage-loops": ("stage-loops.json", stage_loops_table),
+    "stage-loops-rate": ("stage-loops-rate.json", stage_loops_table),
     "lockstep": ("lockstep.json", lockstep_table),
     "lockstep-robustness": ("lockstep-robustness-unknown-hysteresis.json", lockstep_model_line),
     "lockstep-stall-check-off": ("lockstep-stall-check-off.json", lockstep_table),

@@ -224,14 +224,14 @@ def test_lockstep_waste_rebatching_and_the_model_of_a_finished_sweep(tmp_path):
 
 @pytest.mark.parametrize("name", ["Tsit5", "Dopri8"])
 def test_unrolled_stages_are_the_wrapped_method(name):
-    """benchmarks.adjoint_loops.UnrolledERK, a contender: one step of y' = A y equals diffrax's
+    """benchmarks.stage_loops.UnrolledERK, a contender: one step of y' = A y equals diffrax's
     step to rounding (its stage sums in another order: a few ulps of sum |b_j k_j|), its dense output
     too, and an adaptive solve is as close to expm(A t) y0 as diffrax's (within 2x, or rtol)."""
     import diffrax
     import jax.numpy as jnp
     import scipy.linalg
 
-    from benchmarks.adjoint_loops import UnrolledERK
+    from benchmarks.stage_loops import UnrolledERK
 
     A = np.array([[-1.0, 2.0], [-3.0, -0.5]])
     y0 = np.array([1.0, 0.0])

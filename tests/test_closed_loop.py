@@ -144,19 +144,28 @@ def test_solve_closed_loop_from_python_is_one_compiled_program():
     assert not np.array_equal(np.asarray(first.ys.x), np.asarray(second.ys.x))
 
 
-@pytest.mark.parametrize("hysteresis", ["closed-form", "rate"])
-def test_forward_solve_is_the_default_adjoints_solve_to_the_bit(hysteresis):
-    """``ctrljax.FORWARD_SOLVE`` (what ``simulate`` solves with) builds plain while loops where the
-    default RecursiveCheckpointAdjoint builds the bounded stage loop of reverse mode: the same
-    arithmetic, so the same solution to the bit (ex2, which has a burst of chattering by 0.8 s, so
-    that any difference in rounding would grow into a visible one)."""
-    cfg = load_config("ex2").with_overrides([], hysteresis=hysteresis)
-    loop, params, ts = make_loop(cfg), _params(cfg), jnp.linspace(0.0, 0.9, 31)
-    default = ctrljax.solve_closed_loop(loop, params, ts)
-    forward = ctrljax.solve_closed_loop(loop, params, ts, adjoint=ctrljax.FORWARD_SOLVE)
-    assert ctrljax.STATUS_NAMES[int(default.status)] == "ok"
-    for a, b in zip(jax.tree_util.tree_leaves(default), jax.tree_util.tree_leaves(forward)):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+def test_reverse_mode_gradient_through_the_closed_form_agrees_with_forward_mode():
+    """jax.grad (RecursiveCheckpointAdjoint) and jax.jacfwd (ForwardMode) differentiate the same
+    discrete solve, so they agree up to the decisions the closed form's turning-point check takes at
+    rounding level, which the reverse pass's recomputation can take otherwise: measured 8e-4
+    (relative to the largest entry) on this loss, against 3e-6 on the rate form (2), which has no such
+    decisions. Until stop 37 the closed form's wrapped solver ran its Runge-Kutta stages in diffrax's
+    "bounded" loop under RecursiveCheckpointAdjoint (diffrax itself leaves them "checkpointed"), and
+    the reverse gradient here was off by 2.8e-2; 5e-3 separates the two."""
+    import diffrax
+
+    cfg = load_config("ex1-feasible")
+    loop, p0, ts = make_loop(cfg), _params(cfg), jnp.linspace(0.0, 0.5, 51)
+
+    def loss(theta, adjoint):
+        p = dict(p0, gamma=p0["gamma"] * theta[0], delta=p0["delta"] * theta[1], m=p0["m"] * theta[2])
+        return jnp.sum(ctrljax.solve_closed_loop(loop, p, ts, adjoint=adjoint).y_end.cost)
+
+    theta = jnp.ones(3)
+    reverse = np.asarray(jax.jit(jax.grad(lambda th: loss(th, diffrax.RecursiveCheckpointAdjoint())))(theta))
+    forward = np.asarray(jax.jit(jax.jacfwd(lambda th: loss(th, diffrax.ForwardMode())))(theta))
+    assert np.all(np.isfinite(reverse))
+    assert np.max(np.abs(reverse - forward)) <= 5e-3 * np.max(np.abs(forward)), (reverse, forward)
 
 
 def test_controller_with_third_order_subsystem():
@@ -268,5 +277,8 @@ def test_other_solvers_set_up_with_the_default_hysteresis(solver):
     cfg = load_config("ex1-feasible", overrides=[f"solver={solver}"])
     loop = make_loop(cfg)
     params = {k: jnp.asarray(v) for k, v in cfg.params.items()}
-    out = jax.eval_shape(lambda p: solve_closed_loop(loop, p, jnp.linspace(0.0, 0.01, 3)), params)
-    assert out.ys.x.shape == (3, 2, 2)
+    import diffrax
+
+    for adjoint in (None, diffrax.ForwardMode(), diffrax.DirectAdjoint()):   # each sets the stage loop its own way
+        out = jax.eval_shape(lambda p: solve_closed_loop(loop, p, jnp.linspace(0.0, 0.01, 3), adjoint=adjoint), params)
+        assert out.ys.x.shape == (3, 2, 2)
