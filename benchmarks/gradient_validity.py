@@ -15,7 +15,8 @@ misses something the objective's true derivative has. The variants isolate the c
 (2) of the hysteresis instead of the closed form (3), the linear gain of LF-PPC instead of the
 nonlinear gain (19), c_hat fixed instead of adapted, and the smooth joint of the gain
 (``gain_joint = "smooth"``, ``ctrljax.gain``). ``--merge`` keeps the rows of an existing ``--out``
-that this run does not redo (longer horizons for a few variants).
+that this run does not redo (longer horizons for a few variants); each row records the code that
+measured it (``code``, ``benchmarks.common.code_provenance``), the file the code of its last run.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ import numpy as np  # noqa: E402
 from ctrljax import tuning as T  # noqa: E402
 from ctrljax.io import atomic_write_text  # noqa: E402
 
-from benchmarks.common import machine_info  # noqa: E402
+from benchmarks.common import code_provenance, machine_info  # noqa: E402
 
 #: (label, --set overrides): the default and the variants that remove one non-smooth piece each
 VARIANTS = (
@@ -108,13 +109,14 @@ def main(argv=None) -> int:
         for t1 in a.horizons:
             r = measure(a.config, t1, sets)
             r["variant"] = label
+            r["code"] = code_provenance()
             rows = [x for x in rows if (x["variant"], x["t1"]) != (label, t1)] + [r]
             rows.sort(key=lambda x: (RANK.get(x["variant"], len(RANK)), x["t1"]))
             print(f"{label}, t1 = {t1:g} s: |AD-FD|/|FD| forward {r['forward_vs_fd']:.2e} reverse {r['reverse_vs_fd']:.2e} "
                   f"reverse, every step checkpointed {r['reverse_every_step_vs_fd']:.2e}; "
                   f"FD h={STEPS[0]:g} vs {STEPS[1]:g} {r['fd_self_consistency']:.2e}", flush=True)
             atomic_write_text(Path(a.out), json.dumps(dict(
-                config=a.config, steps=list(STEPS), machine=machine_info(), wall_s=time.perf_counter() - t0,
+                config=a.config, steps=list(STEPS), machine=machine_info(), code=code_provenance(), wall_s=time.perf_counter() - t0,
                 note="relative errors are ||a - b|| / ||b|| over the 4 gamma entries; FD at the first step is the reference",
                 rows=rows), indent=1) + "\n")
     return 0
