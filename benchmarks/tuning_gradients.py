@@ -13,9 +13,11 @@ entry, vmapped); the reverse one is ``jax.grad`` through ``RecursiveCheckpointAd
 diffrax's default number of checkpoints (the backward pass recomputes the steps between them) and
 with one checkpoint per step (``reverse-every-step``, the tuner's reverse mode: checkpoints = 1.25 x the
 most steps a training scenario takes, so nothing is recomputed). Each gradient is compared with the forward one
-(``vs_forward``: ||g - g_forward|| / ||g_forward||): on this loop the recomputed steps differ by
-rounding from the original ones (a differently compiled program, a rounding-sensitive step sequence),
-and then the reverse gradient is wrong (docs/tuning.md, "Is the gradient right?").
+(``vs_forward``: ||g - g_forward|| / ||g_forward||): the recomputed backward pass is a differently
+compiled program, and the reverse gradient is right only where it repeats the forward steps (on the
+rate form (2) of the examples it does since commit c612e2b, on the closed form (3) it does not:
+``benchmarks/recomputation.py``, docs/tuning.md "Is the gradient right?"). Records the code that
+measured it (``code``).
 """
 
 from __future__ import annotations
@@ -126,6 +128,9 @@ def main(argv=None):
     sc["n_val"] = 1
     res = measure(doc, args.repeat)
     res["config"] = args.config
+    from benchmarks.common import code_provenance
+
+    res["code"] = code_provenance()
     res["cpu_count"] = __import__("os").cpu_count()
     try:
         res["loadavg_1min"] = __import__("os").getloadavg()[0]

@@ -108,7 +108,15 @@ def solve_closed_loop(
     from ``(resume.t_end, resume.y_end)``: the save points it reached are kept, the steps add up, and
     the step size starts again from ``options.dt0`` (so the continued run is another solution of the
     ODE at the same tolerances, not a bit-for-bit replay). ``ctrljax.sweep`` uses it to re-batch the
-    runs that need many more steps than the rest (docs/sweeps.md, "Re-batching")."""
+    runs that need many more steps than the rest (docs/sweeps.md, "Re-batching").
+
+    Gradients: ``adjoint`` defaults to diffrax's ``RecursiveCheckpointAdjoint()``, whose backward pass
+    recomputes the steps between its O(sqrt(max_steps)) checkpoints. That recomputation repeats the
+    forward steps on the rate form (2) of the examples, not on the closed form (3) (the default), where
+    ``jax.grad`` is then not the derivative of the solve (``python -m benchmarks.recomputation``,
+    docs/tuning.md "Is the gradient right?"). For reverse mode through the closed form pass
+    ``RecursiveCheckpointAdjoint(checkpoints=N)`` with N at least the steps the solve takes (as
+    ``ctrljax tune`` does), or ``diffrax.ForwardMode()`` for ``jax.jacfwd``."""
     require_float64("solve_closed_loop")
     opt = loop.options
     params = loop.prepare(params)

@@ -27,6 +27,7 @@ README.md is replaced by the table NAME built from:
   (``python -m benchmarks.lockstep --steps-from benchmarks/results/robustness-unknown-hysteresis.json``);
 - ``cpu-threads``: benchmarks/results/cpu-threads.json (``python -m benchmarks.cpu_threads``);
 - ``gradient-validity``: benchmarks/results/gradient-validity.json (``python -m benchmarks.gradient_validity``);
+- ``recomputation``: benchmarks/results/recomputation.json (``python -m benchmarks.recomputation``);
 - ``tuning-budgets-ex1-5s``, ``tuning-budgets-ex1-5s-multistart``, ``tuning-budgets-ex2-5s``,
   ``tuning-budgets-ex2-5s-starts``: benchmarks/results/tuning-budgets-ex1-5s.json, -multistart.json,
   tuning-budgets-ex2-5s.json and -starts.json (``python -m benchmarks.tuning_budgets``);
@@ -608,8 +609,8 @@ def gradient_validity_table(doc) -> str:
              f"‖a − b‖/‖b‖, FD = central differences in z at h = {h0:g} (`python -m benchmarks.gradient_validity`):", "",
              f"| model | t1 | steps | FD h = {h0:g} vs {h1:g} (is there a derivative at that scale?) | forward AD (ForwardMode) vs FD | "
              "reverse AD (RecursiveCheckpointAdjoint, default checkpoints) vs FD | reverse AD, every step checkpointed, vs FD | "
-             "objective from 3 compiled programs, spread |",
-             "|---|---|---|---|---|---|---|---|"]
+             "objective from 3 compiled programs, spread | `ctrljax/` as of |",
+             "|---|---|---|---|---|---|---|---|---|"]
     order = {v: i for i, v in enumerate(dict.fromkeys(r["variant"] for r in doc["rows"]))}   # as measured
     # rows without the every-step column were measured before the stage guard (ClosedLoop.flat_vector_field),
     # when reverse mode through the rate form was nan
@@ -618,8 +619,31 @@ def gradient_validity_table(doc) -> str:
         rev = ("NaN" if new else "NaN (before the stage guard)") if r["reverse_vs_fd"] != r["reverse_vs_fd"] else f"{r['reverse_vs_fd']:.1e}"
         every = f"{r['reverse_every_step_vs_fd']:.1e}" if new else "–"
         lines.append(f"| {r['variant']} | {r['t1']:g} s | {r['num_steps']:,} | " if new else f"| {r['variant']} | {r['t1']:g} s | – | ")
+        code = r.get("code")
+        code = (code["ctrljax_commit"] + (" + local changes" if code.get("ctrljax_dirty") else "")) if code else "not recorded (stop 35 or earlier)"
         lines[-1] += (f"{r['fd_self_consistency']:.1e} | {r['forward_vs_fd']:.1e} | {rev} | {every} | "
-                      f"{r['objective_spread']:.0e} |")
+                      f"{r['objective_spread']:.0e} | {code} |")
+    return "\n".join(lines)
+
+
+def recomputation_table(doc) -> str:
+    """benchmarks/recomputation.py: reverse mode's gradient by number of checkpoints, against one per step."""
+    ck = doc["few_checkpoints"]
+    losses = doc["rows"][0]["losses"]
+    lines = [f"Gradients of {len(losses)} losses ({'; '.join(losses)}) in scales of γ, δ, m, against reverse mode with one "
+             f"checkpoint per step (nothing recomputed): `=` bitwise equal, else the largest ‖a − b‖/‖b‖ over the "
+             f"losses (`python -m benchmarks.recomputation`, max_steps = {doc['max_steps']:,}):", "",
+             f"| workload | steps | diffrax's default checkpoints | {ck} checkpoints | forward mode (ForwardMode) |",
+             "|---|---|---|---|---|"]
+    names = {"none": "", "no-threshold": ", turning-point check without its noise threshold",
+             "no-turning": ", no turning-point check (u's error zero)"}
+    cell = lambda v: "=" if v["bitwise"] else f"{v['rel']:.1e}"
+    for r in doc["rows"]:
+        ex, hyst, t1 = r["workload"].split(":")
+        form = {"rate": "rate form (2)", "closed-form": "closed form (3)"}[hyst]
+        d = r["vs_every_step"]
+        lines.append(f"| {ex}, {form}, {float(t1):g} s{names[r['ablation']]} | {r['steps']:,} | {cell(d['default'])} | "
+                     f"{cell(d[str(ck)])} | {cell(d['forward'])} |")
     return "\n".join(lines)
 
 
@@ -1033,6 +1057,7 @@ def provenance_table(_=None) -> str:
 
 BUILDERS = {
     "gradient-validity": ("gradient-validity.json", gradient_validity_table),
+    "recomputation": ("recomputation.json", recomputation_table),
     "tuning-budgets-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_budgets_table),
     "tuning-gradients-ex1-1s": ("tuning-gradients-ex1-1s.json", tuning_gradients_table),
     "tune-ex1-5s": ("tune-ex1-5s/metrics.json", tune_run_table),

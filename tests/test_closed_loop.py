@@ -146,10 +146,11 @@ def test_solve_closed_loop_from_python_is_one_compiled_program():
 
 def test_reverse_mode_gradient_through_the_closed_form_agrees_with_forward_mode():
     """jax.grad (RecursiveCheckpointAdjoint) and jax.jacfwd (ForwardMode) differentiate the same
-    discrete solve, so they agree up to the decisions the closed form's turning-point check takes at
-    rounding level, which the reverse pass's recomputation can take otherwise: measured 8e-4
-    (relative to the largest entry) on this loss, against 3e-6 on the rate form (2), which has no such
-    decisions. Until stop 37 the closed form's wrapped solver ran its Runge-Kutta stages in diffrax's
+    discrete solve, so they agree up to what the reverse pass's recomputation changes: on the closed
+    form the recomputed steps are not the forward ones (benchmarks/recomputation.py), and here, with
+    the example's max_steps (1,413 checkpoints for ~2,000 steps), reverse mode recomputes a few of
+    them: measured 8e-4 (relative to the largest entry) on this loss, against 3e-6 on the rate form
+    (2), whose recomputation repeats the forward steps. Until stop 37 the closed form's wrapped solver ran its Runge-Kutta stages in diffrax's
     "bounded" loop under RecursiveCheckpointAdjoint (diffrax itself leaves them "checkpointed"), and
     the reverse gradient here was off by 2.8e-2; 5e-3 separates the two."""
     import diffrax
@@ -166,6 +167,37 @@ def test_reverse_mode_gradient_through_the_closed_form_agrees_with_forward_mode(
     forward = np.asarray(jax.jit(jax.jacfwd(lambda th: loss(th, diffrax.ForwardMode())))(theta))
     assert np.all(np.isfinite(reverse))
     assert np.max(np.abs(reverse - forward)) <= 5e-3 * np.max(np.abs(forward)), (reverse, forward)
+
+
+def test_reverse_mode_recomputation_repeats_the_forward_steps_on_the_rate_form():
+    """RecursiveCheckpointAdjoint with fewer checkpoints than steps recomputes the steps between them in
+    the backward pass, a differently compiled program. On the rate form (2) that program repeats the
+    forward steps, so the gradient does not depend on the number of checkpoints: bitwise equal on this
+    machine (benchmarks/recomputation.py). That has held since commit c612e2b (stop 34's vector field);
+    before it the recomputed steps were other ones and the gradient with diffrax's default checkpoints
+    was O(1) off at 0.3 s (stop 38's bisection), which is what made ``ctrljax tune`` keep one checkpoint
+    per step. It depends on how XLA compiles the field, so it is guarded here. Bound: two programs that
+    take the same steps and round differently give gradients of this loss ~6e-5 apart at 0.3 s (forward
+    against reverse mode, measured in stop 38), other steps O(1); 1e-3 separates them, as in
+    test_tune.py::test_reverse_mode_equals_forward_mode_when_nothing_is_recomputed. (On the closed
+    form (3) recomputation changes the gradient: docs/tuning.md, "Is the gradient right?".)"""
+    import diffrax
+
+    cfg = load_config("ex1-feasible", overrides=["hysteresis=rate"])
+    loop, p0, ts = make_loop(cfg), _params(cfg), jnp.linspace(0.0, 0.3, 31)
+
+    def loss(theta, checkpoints):
+        p = dict(p0, gamma=p0["gamma"] * theta[0], delta=p0["delta"] * theta[1], m=p0["m"] * theta[2])
+        adjoint = diffrax.RecursiveCheckpointAdjoint(checkpoints=checkpoints)
+        return jnp.sum(ctrljax.solve_closed_loop(loop, p, ts, adjoint=adjoint).y_end.cost[:, 2])   # ISE_normalised
+
+    theta = jnp.ones(3)
+    steps = int(ctrljax.solve_closed_loop(loop, p0, ts).num_steps)
+    assert steps > 2000
+    every = np.asarray(jax.jit(jax.grad(lambda th: loss(th, steps + 10)))(theta))
+    few = np.asarray(jax.jit(jax.grad(lambda th: loss(th, 5)))(theta))
+    assert np.all(np.isfinite(every)) and np.max(np.abs(every)) > 0
+    assert np.linalg.norm(few - every) <= 1e-3 * np.linalg.norm(every), (few, every)
 
 
 def test_controller_with_third_order_subsystem():

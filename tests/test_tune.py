@@ -258,7 +258,7 @@ def test_reverse_mode_equals_forward_mode_when_nothing_is_recomputed(tmp_path, c
     backward pass recomputes nothing and the two gradients agree. They are two compiled programs,
     whose step sequences differ by rounding: each gradient is that of a solve to rtol 1e-9, so they
     differ at ~1e-5 relative (measured 7.8e-6 at 1 s, 15 entries, benchmarks/tuning_gradients.py);
-    1e-3 allows that, while recomputation makes the error O(1) at 0.3 s (docs/tuning.md). Rate form
+    1e-3 allows that, while a recomputation that takes other steps makes the error O(1) (docs/tuning.md). Rate form
     (2) with the smooth joint, the model whose forward gradient matches central differences; before
     the stage guard of ``ClosedLoop.flat_vector_field`` its reverse gradient was nan.
 
@@ -266,7 +266,8 @@ def test_reverse_mode_equals_forward_mode_when_nothing_is_recomputed(tmp_path, c
     ``Problem.value_and_grad``'s (both size the checkpoints through ``Problem.prepare_gradient``):
     before that fix the loop ran with diffrax's default checkpoints, whose recomputed backward pass
     is wrong here (on ex2 at 20 s the first gradient norm was 4.3e7 against 0.90 checkpointed,
-    benchmarks/results/gradient-horizon.json). With explicit checkpoints below the steps the tuner warns."""
+    benchmarks/results/gradient-horizon.json; on this model the recomputation has repeated the forward
+    steps since commit c612e2b, test_closed_loop.py). With explicit checkpoints below the steps the tuner warns."""
     doc = cfg(tune__iterations=1)
     doc["tune"]["set"] = ["hysteresis=rate", "gain_joint=smooth"]
     doc["tune"]["adjoint"] = "forward"

@@ -48,7 +48,8 @@ def resolve_adjoint(kind: str, n_trainable: int) -> str:
 
 def checkpoints_for(steps: int) -> int:
     """Reverse-mode checkpoints for a solve of ``steps`` steps: one per step with 25 % headroom, so
-    the backward pass recomputes nothing."""
+    the backward pass recomputes nothing (right whether or not a recomputation would repeat the
+    forward steps: ``Problem._check_recomputation``)."""
     return int(1.25 * steps) + 1
 
 
@@ -264,9 +265,11 @@ class Problem:
         return int(np.max(self.objective(z, which)["num_steps"]))
 
     def _check_recomputation(self, steps: int) -> None:
-        """Warn (once) when reverse mode recomputes steps between checkpoints: the recomputation is a
-        differently compiled program, this loop's step sequence is sensitive to rounding, and the
-        gradient is then wrong (measured; docs/tuning.md, "Is the gradient right?")."""
+        """Warn (once) when reverse mode recomputes steps between checkpoints. The recomputation is a
+        differently compiled program, and the gradient is right only where it repeats the forward
+        steps exactly: it does on the rate form (2) of the examples (since commit c612e2b;
+        tests/test_closed_loop.py), it does not on the closed form (3), and for another plant or field
+        nothing says which (docs/tuning.md, "Is the gradient right?")."""
         ck = self.static.checkpoints
         if self.adjoint != "reverse" or steps <= ck or self._warned:
             return
@@ -274,10 +277,11 @@ class Problem:
         have = f"checkpoints = {ck}" if ck else "diffrax's default checkpoints"
         warnings.warn(
             f"[tune] adjoint = 'reverse' with {have}, but a training scenario took {steps} solver steps: the "
-            "backward pass recomputes steps between checkpoints, which on this loop makes the gradient wrong "
-            "(the recomputed steps differ by rounding from the original ones; docs/tuning.md, 'Is the "
-            f"gradient right?'). Fix: set [tune] checkpoints >= {checkpoints_for(steps)} (memory grows with it), "
-            "or 0 (one per step, sized automatically), or adjoint = 'forward'.", stacklevel=2)
+            "backward pass recomputes steps between checkpoints, and the gradient is right only where the "
+            "recomputed steps repeat the forward ones (measured: on the rate form (2) of the examples they do, on "
+            "the closed form (3) they do not; docs/tuning.md, 'Is the gradient right?'). Fix: set [tune] "
+            f"checkpoints >= {checkpoints_for(steps)} (memory grows with it), or 0 (one per step, sized "
+            "automatically), or adjoint = 'forward'.", stacklevel=2)
 
     def initial_norm(self, z0) -> np.ndarray:
         """Per-term normalisers: the initial parameters' mean terms on the training batch."""
