@@ -116,6 +116,12 @@ def flat_vector_field(w: Workload):
 
 
 def machine_info() -> dict:
+    """The machine and JAX setup a results file was measured on. ``x64`` is JAX's x64 mode once
+    ctrljax's numerics are loaded (they switch it on unless ``CTRLJAX_GLOBAL_X64=0``; the entry points
+    and ``solve_closed_loop`` compute in float64 either way). Files written before this read the flag
+    before the numerics had loaded and say ``false`` for runs that computed in float64."""
+    from ctrljax import _float64  # noqa: F401  (loads the numerics' x64 switch, as any ctrljax solve does)
+
     cpu = platform.processor() or "unknown"
     try:
         with open("/proc/cpuinfo") as fh:

@@ -1,0 +1,168 @@
+"""Is forward-mode AD through the solve the solution's sensitivity? The tangent against the forward
+sensitivity ODE solved under error control, and against central differences.
+``python -m benchmarks.tangent_error [--horizons 1.0] [--variants 0 1 2 3]``.
+
+AD through an adaptive solve (``jax.jacfwd`` + ``diffrax.ForwardMode``, and reverse mode, which
+computes the same discrete derivative) differentiates the Runge-Kutta steps that the *solution*
+chose: the step sizes are held fixed (diffrax stops their gradient) and the error control never
+sees the tangent. Where the tangent needs shorter steps than the solution, the discrete derivative
+is not the sensitivity of the ODE, however accurate the solution is. The independent method here
+integrates the sensitivity ODE itself, ``ds/dt = (df/dz) s + df/dtheta`` (one ``jax.jvp`` of
+``ClosedLoop.flat_vector_field`` per evaluation), together with the state in one
+``diffrax.diffeqsolve``, so that the same solver at the same tolerances controls the error of both.
+The derivative is along one direction, a common scale theta of the four step gains gamma (so
+``gamma = theta * gamma_0``, theta = 1), on the tuner's save grid (``t1 (k/80)^2``, the default
+``grid_power`` 2 and ``n_save`` 81 of ``sweeps/tune_ex1_feasible.toml``).
+
+Per model variant (``VARIANTS``; rate form (2) only: the closed form (3) moves its memory point
+between steps, which the augmented ODE would have to repeat for the tangent) and horizon, for each
+quantity the tuning objective reads (u and x_hat on the save grid, the cost integrals at t1), the
+relative error ``||a - b|| / ||b||`` of forward-mode AD and of the augmented sensitivity against
+central differences at h = 1e-4 (their agreement with h = 1e-5 says whether there is a derivative at
+that scale), the save point where AD's error in u is largest, and the solver steps of the solution
+and of the augmented solve. A sensitivity ODE has no term for a jump of the vector field on a
+surface the trajectory crosses (a saltation term); so where the augmented solve also misses the
+central differences, that is the cause, and where it matches them while AD does not, the cause is
+the tangent's unchecked error. Writes ``benchmarks/results/tangent-error.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+OUT = ROOT / "benchmarks" / "results" / "tangent-error.json"
+#: (label, --set overrides): the rate-form variants of benchmarks/gradient_validity.py
+VARIANTS = (
+    ("rate form (2), smooth joint (the tuner's model)", ["hysteresis=rate", "gain_joint=smooth"]),
+    ("rate form (2)", ["hysteresis=rate"]),
+    ("rate form (2), c_hat fixed at c", ["hysteresis=rate", "c_hat_law=fixed", "c_hat0=5"]),
+    ("rate form (2), linear gain (LF-PPC)", ["hysteresis=rate", "controller=lf-ppc"]),
+)
+H, H_CHECK = 1e-4, 1e-5
+N_SAVE, GRID_POWER = 81, 2.0
+MAX_STEPS = 2_000_000
+
+
+def _rel(a, b) -> float:
+    import numpy as np
+
+    a, b = np.asarray(a, dtype=float).ravel(), np.asarray(b, dtype=float).ravel()
+    return float(np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-300))
+
+
+def measure(example: str, sets: list, t1: float) -> dict:
+    import diffrax
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import ctrljax
+    from ctrljax.simulate import make_loop, make_solver, solve_closed_loop
+    from ctrljax.status import RunStatus
+
+    cfg = ctrljax.load_config(example).with_overrides(list(sets), t1=t1, n_save=N_SAVE)
+    loop, p0 = make_loop(cfg), {k: jnp.asarray(v) for k, v in cfg.params.items()}
+    if loop.options.hysteresis != "rate":
+        raise ValueError(f"sets {sets!r}: the augmented sensitivity needs hysteresis=rate (the closed form moves its "
+                         "memory point between steps)")
+    opt = loop.options
+    ts = jnp.asarray(t1 * np.linspace(0.0, 1.0, N_SAVE) ** GRID_POWER)
+    cost_names = ("int e^2", "int |e|", "int (e/mu)^2", "int v^2")
+
+    def quantities(u, x_hat, cost):
+        return {"u on the save grid": u, "x_hat on the save grid": x_hat,
+                **{f"{n} at t1": cost[:, k] for k, n in enumerate(cost_names) if k != 1}}
+
+    def solve(theta):
+        raw = solve_closed_loop(loop, dict(p0, gamma=p0["gamma"] * theta), ts, adjoint=diffrax.ForwardMode(), max_steps=MAX_STEPS)
+        return quantities(raw.ys.u, raw.ys.x_hat, raw.y_end.cost), raw.num_steps, raw.result
+
+    # the augmented solve: state z and tangent s = dz/dtheta under one error control
+    def setup(theta):
+        p = loop.prepare(dict(p0, gamma=p0["gamma"] * theta))
+        return p, loop.initial_state(p)
+
+    layout = loop.layout(setup(1.0)[1])
+    z0, s0 = jax.jvp(lambda th: layout.pack(setup(th)[1]), (1.0,), (1.0,))
+    n = z0.shape[0]
+
+    def rhs(t, w, args):
+        def f(z, th):
+            p, template = setup(th)
+            return loop.flat_vector_field(t, z, (p, template, layout))
+
+        dz, ds = jax.jvp(f, (w[:n], 1.0), (w[n:], 1.0))
+        return jnp.concatenate([dz, ds])
+
+    @jax.jit
+    def augmented():
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(rhs), make_solver(opt.solver),
+            0.0, t1, opt.dt0, jnp.concatenate([z0, s0]), saveat=diffrax.SaveAt(ts=ts),
+            stepsize_controller=diffrax.PIDController(rtol=opt.rtol, atol=opt.atol), max_steps=MAX_STEPS, throw=False)
+        template = setup(1.0)[1]
+        tang = jax.vmap(lambda w: layout.unpack(w[n:], template))(sol.ys)
+        end = layout.unpack(sol.ys[-1, n:], template)
+        return quantities(tang.u, tang.x_hat, end.cost), sol.stats["num_steps"], sol.result
+
+    t0 = time.perf_counter()
+    plain = jax.jit(solve)
+    base, steps, status = plain(1.0)
+    ad = jax.jit(jax.jacfwd(lambda th: solve(th)[0]))(1.0)
+    fd = {h: jax.tree_util.tree_map(lambda a, b: (a - b) / (2 * h), plain(1.0 + h)[0], plain(1.0 - h)[0]) for h in (H, H_CHECK)}
+    aug, aug_steps, aug_status = augmented()
+    per = {}
+    for name in base:
+        per[name] = {"fd_self_consistency": _rel(fd[H_CHECK][name], fd[H][name]),
+                     "ad_vs_fd": _rel(ad[name], fd[H][name]), "augmented_vs_fd": _rel(aug[name], fd[H][name])}
+    err_u = np.linalg.norm(np.asarray(ad["u on the save grid"]) - np.asarray(fd[H]["u on the save grid"]), axis=1)
+    k = int(np.argmax(err_u))
+    worst = {"index": k, "t": float(ts[k]), "u": np.asarray(base["u on the save grid"][k]).tolist(),
+             "ad": np.asarray(ad["u on the save grid"][k]).tolist(), "augmented": np.asarray(aug["u on the save grid"][k]).tolist(),
+             "fd": np.asarray(fd[H]["u on the save grid"][k]).tolist()}
+    everything = lambda d: np.concatenate([np.asarray(v).ravel() for v in d.values()])
+    return {"example": example, "sets": list(sets), "t1": t1, "steps": int(steps), "augmented_steps": int(aug_steps),
+            "status_ok": bool(int(status) == int(RunStatus.ok)),
+            "augmented_successful": bool(aug_status == diffrax.RESULTS.successful),
+            "per_quantity": per, "ad_vs_fd": _rel(everything(ad), everything(fd[H])),
+            "augmented_vs_fd": _rel(everything(aug), everything(fd[H])),
+            "worst_u_point_of_ad": worst, "seconds": time.perf_counter() - t0}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.tangent_error", description=__doc__.split("\n")[0])
+    ap.add_argument("--example", default="ex1-feasible")
+    ap.add_argument("--horizons", type=float, nargs="+", default=[1.0])
+    ap.add_argument("--variants", type=int, nargs="+", default=list(range(len(VARIANTS))), help="indices into VARIANTS")
+    ap.add_argument("--out", type=Path, default=OUT)
+    a = ap.parse_args(argv)
+    from benchmarks.common import code_provenance, machine_info
+    from ctrljax.io import atomic_write_text
+
+    for i in a.variants:
+        if not 0 <= i < len(VARIANTS):
+            ap.error(f"--variants: {i} is not an index into VARIANTS (0 to {len(VARIANTS) - 1})")
+    rows, t0 = [], time.perf_counter()
+    for i in a.variants:
+        label, sets = VARIANTS[i]
+        for t1 in a.horizons:
+            r = measure(a.example, sets, t1)
+            r["variant"] = label
+            rows.append(r)
+            print(f"{label}, {t1:g} s: AD vs FD {r['ad_vs_fd']:.1e}, augmented vs FD {r['augmented_vs_fd']:.1e} "
+                  f"({r['steps']:,} / {r['augmented_steps']:,} steps, {r['seconds']:.0f} s)", flush=True)
+            atomic_write_text(a.out, json.dumps({
+                "doc": __doc__, "h": H, "h_check": H_CHECK, "n_save": N_SAVE, "grid_power": GRID_POWER,
+                "machine": machine_info(), "code": code_provenance(), "wall_s": time.perf_counter() - t0, "rows": rows}, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
