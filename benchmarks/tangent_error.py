@@ -6,24 +6,26 @@ AD through an adaptive solve (``jax.jacfwd`` + ``diffrax.ForwardMode``, and reve
 computes the same discrete derivative) differentiates the Runge-Kutta steps that the *solution*
 chose: the step sizes are held fixed (diffrax stops their gradient) and the error control never
 sees the tangent. Where the tangent needs shorter steps than the solution, the discrete derivative
-is not the sensitivity of the ODE, however accurate the solution is. The independent method here
-integrates the sensitivity ODE itself, ``ds/dt = (df/dz) s + df/dtheta`` (one ``jax.jvp`` of
-``ClosedLoop.flat_vector_field`` per evaluation), together with the state in one
+is not the sensitivity of the ODE, however accurate the solution is. The independent method here,
+``ctrljax.solve_sensitivity``, integrates the sensitivity ODE itself, ``ds/dt = (df/dz) s + df/dtheta``
+(one ``jax.jvp`` of ``ClosedLoop.flat_vector_field`` per evaluation), together with the state in one
 ``diffrax.diffeqsolve``, so that the same solver at the same tolerances controls the error of both.
-The derivative is along one direction, a common scale theta of the four step gains gamma (so
-``gamma = theta * gamma_0``, theta = 1), on the tuner's save grid (``t1 (k/80)^2``, the default
+The derivative is along one direction, a common scale theta of the step gains gamma (so
+``gamma = theta * gamma_0`` at theta = 1; ``--gamma-index`` scales only those entries of the
+flattened gamma, e.g. ``2 3`` for the second output's two steps), on the tuner's save grid (``t1 (k/80)^2``, the default
 ``grid_power`` 2 and ``n_save`` 81 of ``sweeps/tune_ex1_feasible.toml``).
 
 Per model variant (``VARIANTS``; rate form (2) only: the closed form (3) moves its memory point
 between steps, which the augmented ODE would have to repeat for the tangent) and horizon, for each
-quantity the tuning objective reads (u and x_hat on the save grid, the cost integrals at t1), the
+quantity the tuning objective reads (u, x and x_hat on the save grid, the cost integrals at t1), the
 relative error ``||a - b|| / ||b||`` of forward-mode AD and of the augmented sensitivity against
 central differences at h = 1e-4 (their agreement with h = 1e-5 says whether there is a derivative at
 that scale), the save point where AD's error in u is largest, and the solver steps of the solution
 and of the augmented solve. A sensitivity ODE has no term for a jump of the vector field on a
 surface the trajectory crosses (a saltation term); so where the augmented solve also misses the
 central differences, that is the cause, and where it matches them while AD does not, the cause is
-the tangent's unchecked error. Writes ``benchmarks/results/tangent-error.json``.
+the tangent's unchecked error. Writes ``benchmarks/results/tangent-error.json`` (``--merge`` keeps its
+rows for other variants, horizons or directions).
 """
 
 from __future__ import annotations
@@ -57,60 +59,47 @@ def _rel(a, b) -> float:
     return float(np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-300))
 
 
-def measure(example: str, sets: list, t1: float) -> dict:
+def measure(example: str, sets: list, t1: float, gamma_index=None) -> dict:
     import diffrax
     import jax
     import jax.numpy as jnp
     import numpy as np
 
     import ctrljax
-    from ctrljax.simulate import make_loop, make_solver, solve_closed_loop
+    from ctrljax.sensitivity import solve_sensitivity
+    from ctrljax.simulate import make_loop, solve_closed_loop
     from ctrljax.status import RunStatus
 
     cfg = ctrljax.load_config(example).with_overrides(list(sets), t1=t1, n_save=N_SAVE)
     loop, p0 = make_loop(cfg), {k: jnp.asarray(v) for k, v in cfg.params.items()}
-    if loop.options.hysteresis != "rate":
-        raise ValueError(f"sets {sets!r}: the augmented sensitivity needs hysteresis=rate (the closed form moves its "
-                         "memory point between steps)")
-    opt = loop.options
     ts = jnp.asarray(t1 * np.linspace(0.0, 1.0, N_SAVE) ** GRID_POWER)
     cost_names = ("int e^2", "int |e|", "int (e/mu)^2", "int v^2")
 
-    def quantities(u, x_hat, cost):
-        return {"u on the save grid": u, "x_hat on the save grid": x_hat,
+    g0 = p0["gamma"]
+    if gamma_index is not None and not all(0 <= i < g0.size for i in gamma_index):
+        raise ValueError(f"--gamma-index {list(gamma_index)}: gamma of {example} has {g0.size} entries; "
+                         f"give flat indices from 0 to {g0.size - 1}")
+    sel = np.zeros(g0.size, bool)
+    sel[list(range(g0.size)) if gamma_index is None else list(gamma_index)] = True
+    sel = jnp.asarray(sel.reshape(g0.shape))
+
+    def scaled(theta):
+        return dict(p0, gamma=jnp.where(sel, g0 * theta, g0))
+
+    def quantities(u, x, x_hat, cost):
+        return {"u on the save grid": u, "x on the save grid": x, "x_hat on the save grid": x_hat,
                 **{f"{n} at t1": cost[:, k] for k, n in enumerate(cost_names) if k != 1}}
 
     def solve(theta):
-        raw = solve_closed_loop(loop, dict(p0, gamma=p0["gamma"] * theta), ts, adjoint=diffrax.ForwardMode(), max_steps=MAX_STEPS)
-        return quantities(raw.ys.u, raw.ys.x_hat, raw.y_end.cost), raw.num_steps, raw.result
+        raw = solve_closed_loop(loop, scaled(theta), ts, adjoint=diffrax.ForwardMode(), max_steps=MAX_STEPS)
+        return quantities(raw.ys.u, raw.ys.x, raw.ys.x_hat, raw.y_end.cost), raw.num_steps, raw.result
 
-    # the augmented solve: state z and tangent s = dz/dtheta under one error control
-    def setup(theta):
-        p = loop.prepare(dict(p0, gamma=p0["gamma"] * theta))
-        return p, loop.initial_state(p)
-
-    layout = loop.layout(setup(1.0)[1])
-    z0, s0 = jax.jvp(lambda th: layout.pack(setup(th)[1]), (1.0,), (1.0,))
-    n = z0.shape[0]
-
-    def rhs(t, w, args):
-        def f(z, th):
-            p, template = setup(th)
-            return loop.flat_vector_field(t, z, (p, template, layout))
-
-        dz, ds = jax.jvp(f, (w[:n], 1.0), (w[n:], 1.0))
-        return jnp.concatenate([dz, ds])
-
+    # the sensitivity ODE: state z and tangent s = dz/dtheta under one error control
     @jax.jit
     def augmented():
-        sol = diffrax.diffeqsolve(
-            diffrax.ODETerm(rhs), make_solver(opt.solver),
-            0.0, t1, opt.dt0, jnp.concatenate([z0, s0]), saveat=diffrax.SaveAt(ts=ts),
-            stepsize_controller=diffrax.PIDController(rtol=opt.rtol, atol=opt.atol), max_steps=MAX_STEPS, throw=False)
-        template = setup(1.0)[1]
-        tang = jax.vmap(lambda w: layout.unpack(w[n:], template))(sol.ys)
-        end = layout.unpack(sol.ys[-1, n:], template)
-        return quantities(tang.u, tang.x_hat, end.cost), sol.stats["num_steps"], sol.result
+        sen = solve_sensitivity(loop, p0, {"gamma": jnp.where(sel, g0, 0.0)}, ts, max_steps=MAX_STEPS)
+        end = jax.tree_util.tree_map(lambda a: a[-1], sen.dys)
+        return quantities(sen.dys.u, sen.dys.x, sen.dys.x_hat, end.cost), sen.num_steps, sen.successful
 
     t0 = time.perf_counter()
     plain = jax.jit(solve)
@@ -128,12 +117,18 @@ def measure(example: str, sets: list, t1: float) -> dict:
              "ad": np.asarray(ad["u on the save grid"][k]).tolist(), "augmented": np.asarray(aug["u on the save grid"][k]).tolist(),
              "fd": np.asarray(fd[H]["u on the save grid"][k]).tolist()}
     everything = lambda d: np.concatenate([np.asarray(v).ravel() for v in d.values()])
-    return {"example": example, "sets": list(sets), "t1": t1, "steps": int(steps), "augmented_steps": int(aug_steps),
-            "status_ok": bool(int(status) == int(RunStatus.ok)),
-            "augmented_successful": bool(aug_status == diffrax.RESULTS.successful),
+    return {"example": example, "sets": list(sets), "t1": t1, "direction": direction_label(gamma_index), "steps": int(steps), "augmented_steps": int(aug_steps),
+            "status_ok": bool(status == RunStatus.ok),
+            "augmented_successful": bool(aug_status),
             "per_quantity": per, "ad_vs_fd": _rel(everything(ad), everything(fd[H])),
             "augmented_vs_fd": _rel(everything(aug), everything(fd[H])),
             "worst_u_point_of_ad": worst, "seconds": time.perf_counter() - t0}
+
+
+def direction_label(gamma_index) -> str:
+    if gamma_index is None:
+        return "all gamma"
+    return "gamma entries " + ", ".join(str(i) for i in gamma_index)
 
 
 def main(argv=None) -> int:
@@ -141,7 +136,9 @@ def main(argv=None) -> int:
     ap.add_argument("--example", default="ex1-feasible")
     ap.add_argument("--horizons", type=float, nargs="+", default=[1.0])
     ap.add_argument("--variants", type=int, nargs="+", default=list(range(len(VARIANTS))), help="indices into VARIANTS")
+    ap.add_argument("--gamma-index", type=int, nargs="+", help="flat indices into gamma that theta scales (default: all)")
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--merge", action="store_true", help="keep the other rows of an existing --out")
     a = ap.parse_args(argv)
     from benchmarks.common import code_provenance, machine_info
     from ctrljax.io import atomic_write_text
@@ -150,12 +147,17 @@ def main(argv=None) -> int:
         if not 0 <= i < len(VARIANTS):
             ap.error(f"--variants: {i} is not an index into VARIANTS (0 to {len(VARIANTS) - 1})")
     rows, t0 = [], time.perf_counter()
+    if a.merge and a.out.exists():
+        rows = json.loads(a.out.read_text())["rows"]
     for i in a.variants:
         label, sets = VARIANTS[i]
         for t1 in a.horizons:
-            r = measure(a.example, sets, t1)
+            r = measure(a.example, sets, t1, a.gamma_index)
             r["variant"] = label
-            rows.append(r)
+            key = lambda x: (x["variant"], x["t1"], x.get("direction", "all gamma"))
+            rows = [x for x in rows if key(x) != key(r)] + [r]
+            rank = {v: k for k, (v, _) in enumerate(VARIANTS)}
+            rows.sort(key=lambda x: (x.get("direction", "all gamma") != "all gamma", rank.get(x["variant"], len(rank)), x["t1"]))
             print(f"{label}, {t1:g} s: AD vs FD {r['ad_vs_fd']:.1e}, augmented vs FD {r['augmented_vs_fd']:.1e} "
                   f"({r['steps']:,} / {r['augmented_steps']:,} steps, {r['seconds']:.0f} s)", flush=True)
             atomic_write_text(a.out, json.dumps({

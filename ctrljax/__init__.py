@@ -33,6 +33,7 @@ _EXPORTS = {
     "NonstrictFeedbackPlant": "plant",
     "RunStatus": "status", "STATUS_NAMES": "status", "STATUS_MESSAGES": "status",
     "RawSolution": "simulate", "SimulationResult": "simulate", "make_loop": "simulate",
+    "Sensitivity": "sensitivity", "solve_sensitivity": "sensitivity",
     "simulate": "simulate", "solve_closed_loop": "simulate",
     "METRIC_NAMES": "metrics", "run_metrics": "metrics", "variation_rate": "metrics",
     "load_results": "sweep", "load_sweep": "sweep", "run_sweep": "sweep",
@@ -42,7 +43,7 @@ _EXPORTS = {
 #: submodules reachable as attributes (``ctrljax.plots``, ``ctrljax.sweep``)
 _MODULES = (
     "analysis", "basis", "cli", "closed_loop", "config", "controller", "examples", "feasibility", "funnel", "gain",
-    "hysteresis", "io", "metrics", "notebook", "observer", "params", "plant", "plots", "sampling", "status", "sweep",
+    "hysteresis", "io", "metrics", "notebook", "observer", "params", "plant", "plots", "sampling", "sensitivity", "status", "sweep",
     "tuning",
 )
 #: a function that is also a module's name: the attribute is the function (the tuner's module is

@@ -28,6 +28,7 @@ README.md is replaced by the table NAME built from:
 - ``cpu-threads``: benchmarks/results/cpu-threads.json (``python -m benchmarks.cpu_threads``);
 - ``gradient-validity``: benchmarks/results/gradient-validity.json (``python -m benchmarks.gradient_validity``);
 - ``recomputation``: benchmarks/results/recomputation.json (``python -m benchmarks.recomputation``);
+- ``tangent-error``: benchmarks/results/tangent-error.json (``python -m benchmarks.tangent_error``);
 - ``tuning-budgets-ex1-5s``, ``tuning-budgets-ex1-5s-multistart``, ``tuning-budgets-ex2-5s``,
   ``tuning-budgets-ex2-5s-starts``: benchmarks/results/tuning-budgets-ex1-5s.json, -multistart.json,
   tuning-budgets-ex2-5s.json and -starts.json (``python -m benchmarks.tuning_budgets``);
@@ -647,6 +648,31 @@ def recomputation_table(doc) -> str:
     return "\n".join(lines)
 
 
+def tangent_error_table(doc) -> str:
+    """benchmarks/tangent_error.py: forward-mode AD and the error-controlled sensitivity ODE against central differences."""
+    h, hc = doc["h"], doc["h_check"]
+    lines = [f"Derivative along a common scale θ of the γ entries (all four unless the row says), on the tuner's save grid ({doc['n_save']} points, t1 (k/{doc['n_save'] - 1})^"
+             f"{doc['grid_power']:g}); ‖a − b‖/‖b‖ against central differences at h = {h:g} "
+             f"(`python -m benchmarks.tangent_error`; FD self-consistency: h = {hc:g} against {h:g}):", "",
+             "| model | t1 | steps: solve / sensitivity ODE | quantity | FD self-consistency | forward AD vs FD | sensitivity ODE vs FD |",
+             "|---|---|---|---|---|---|---|"]
+    for r in doc["rows"]:
+        first = True
+        for name, q in r["per_quantity"].items():
+            d = r.get("direction", "all gamma")
+            model = r["variant"] + ("" if d == "all gamma" else f"; θ scales {d} only")
+            head = (f"| {model} | {r['t1']:g} s | {r['steps']:,} / {r['augmented_steps']:,} " if first else "| | | ")
+            lines.append(f"{head}| {name} | {q['fd_self_consistency']:.1e} | {q['ad_vs_fd']:.1e} | {q['augmented_vs_fd']:.1e} |")
+            first = False
+    worst = [f"{r['variant']}, {r['t1']:g} s{'' if r.get('direction', 'all gamma') == 'all gamma' else ', ' + r['direction']}: t = {r['worst_u_point_of_ad']['t']:.3g} s, u = "
+             + ", ".join(f"{v:.4g}" for v in r["worst_u_point_of_ad"]["u"]) + "; du/dθ by AD "
+             + ", ".join(f"{v:.4g}" for v in r["worst_u_point_of_ad"]["ad"]) + ", by the sensitivity ODE "
+             + ", ".join(f"{v:.4g}" for v in r["worst_u_point_of_ad"]["augmented"]) + ", by FD "
+             + ", ".join(f"{v:.4g}" for v in r["worst_u_point_of_ad"]["fd"]) for r in doc["rows"]]
+    lines += ["", "Where AD's error in u is largest: " + "; ".join(worst) + "."]
+    return "\n".join(lines)
+
+
 def peak_u_line(doc) -> str:
     """max |u| of the default runs on the convergence study's fine grid, against the results table's."""
     parts = []
@@ -1058,6 +1084,7 @@ def provenance_table(_=None) -> str:
 BUILDERS = {
     "gradient-validity": ("gradient-validity.json", gradient_validity_table),
     "recomputation": ("recomputation.json", recomputation_table),
+    "tangent-error": ("tangent-error.json", tangent_error_table),
     "tuning-budgets-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_budgets_table),
     "tuning-gradients-ex1-1s": ("tuning-gradients-ex1-1s.json", tuning_gradients_table),
     "tune-ex1-5s": ("tune-ex1-5s/metrics.json", tune_run_table),
