@@ -107,10 +107,11 @@ def measure(example: str, sets: list, t1: float, gamma_index=None) -> dict:
     ad = jax.jit(jax.jacfwd(lambda th: solve(th)[0]))(1.0)
     fd = {h: jax.tree_util.tree_map(lambda a, b: (a - b) / (2 * h), plain(1.0 + h)[0], plain(1.0 - h)[0]) for h in (H, H_CHECK)}
     aug, aug_steps, aug_status = augmented()
+    reached = bool(aug_status)   # None below where the sensitivity solve stopped before t1 (its rows there are inf)
     per = {}
     for name in base:
-        per[name] = {"fd_self_consistency": _rel(fd[H_CHECK][name], fd[H][name]),
-                     "ad_vs_fd": _rel(ad[name], fd[H][name]), "augmented_vs_fd": _rel(aug[name], fd[H][name])}
+        per[name] = {"fd_self_consistency": _rel(fd[H_CHECK][name], fd[H][name]), "ad_vs_fd": _rel(ad[name], fd[H][name]),
+                     "augmented_vs_fd": _rel(aug[name], fd[H][name]) if reached else None}
     err_u = np.linalg.norm(np.asarray(ad["u on the save grid"]) - np.asarray(fd[H]["u on the save grid"]), axis=1)
     k = int(np.argmax(err_u))
     worst = {"index": k, "t": float(ts[k]), "u": np.asarray(base["u on the save grid"][k]).tolist(),
@@ -121,7 +122,7 @@ def measure(example: str, sets: list, t1: float, gamma_index=None) -> dict:
             "status_ok": bool(status == RunStatus.ok),
             "augmented_successful": bool(aug_status),
             "per_quantity": per, "ad_vs_fd": _rel(everything(ad), everything(fd[H])),
-            "augmented_vs_fd": _rel(everything(aug), everything(fd[H])),
+            "augmented_vs_fd": _rel(everything(aug), everything(fd[H])) if reached else None,
             "worst_u_point_of_ad": worst, "seconds": time.perf_counter() - t0}
 
 
@@ -158,7 +159,8 @@ def main(argv=None) -> int:
             rows = [x for x in rows if key(x) != key(r)] + [r]
             rank = {v: k for k, (v, _) in enumerate(VARIANTS)}
             rows.sort(key=lambda x: (x.get("direction", "all gamma") != "all gamma", rank.get(x["variant"], len(rank)), x["t1"]))
-            print(f"{label}, {t1:g} s: AD vs FD {r['ad_vs_fd']:.1e}, augmented vs FD {r['augmented_vs_fd']:.1e} "
+            aug = "stopped before t1" if r["augmented_vs_fd"] is None else f"{r['augmented_vs_fd']:.1e}"
+            print(f"{label}, {t1:g} s: AD vs FD {r['ad_vs_fd']:.1e}, sensitivity ODE vs FD {aug} "
                   f"({r['steps']:,} / {r['augmented_steps']:,} steps, {r['seconds']:.0f} s)", flush=True)
             atomic_write_text(a.out, json.dumps({
                 "doc": __doc__, "h": H, "h_check": H_CHECK, "n_save": N_SAVE, "grid_power": GRID_POWER,

@@ -67,11 +67,18 @@ def _tangent(params: dict, dparams: dict) -> dict:
 
 @eqx.filter_jit
 def solve_sensitivity(loop: ClosedLoop, params: dict, dparams: dict, ts: jax.Array, *,
-                      max_steps: Optional[int] = None) -> Sensitivity:
+                      max_steps: Optional[int] = None, stall_ratio: float = 0.0) -> Sensitivity:
     """The states of the closed loop at ``ts`` and their derivatives along the parameter direction
     ``dparams`` (a dict of some of ``params``' keys; the others are held), from the forward
     sensitivity ODE solved with the state under the loop's error control (module docstring).
-    Pure and vmappable; rate form (2) only."""
+    Pure and vmappable; rate form (2) only.
+
+    ``stall_ratio`` (static) is the stall check of ``solve_closed_loop``'s step-size controller,
+    off by default here: where the vector field's slope jumps (the printed gain joint of (20)) the
+    tangent's right-hand side jumps with it, and the joint solve passes the jump in steps far
+    shorter than the solution needs (measured: with the loop's ``stall_ratio`` the rate form with
+    the printed joint stalled after 5,755 steps, before t = 0.3 s, where the plain controller went on;
+    ``python -m benchmarks.tangent_error``). ``max_steps`` (static) bounds it instead."""
     require_float64("solve_sensitivity")
     opt = loop.options
     if opt.hysteresis != "rate":
@@ -103,7 +110,7 @@ def solve_sensitivity(loop: ClosedLoop, params: dict, dparams: dict, ts: jax.Arr
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(rhs), make_solver(opt.solver), t0=0.0, t1=ts[-1], dt0=opt.dt0,
         y0=jnp.concatenate([z0, s0]), args=(primal, tangent, y0, dy0), saveat=diffrax.SaveAt(ts=ts),
-        stepsize_controller=StallCheck(rtol=opt.rtol, atol=opt.atol, stall_ratio=opt.stall_ratio),
+        stepsize_controller=StallCheck(rtol=opt.rtol, atol=opt.atol, stall_ratio=stall_ratio),
         max_steps=opt.max_steps if max_steps is None else max_steps, throw=False,
     )
     ys = jax.vmap(lambda w: layout.unpack(w[:n], y0))(sol.ys)

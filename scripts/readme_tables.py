@@ -651,25 +651,25 @@ def recomputation_table(doc) -> str:
 def tangent_error_table(doc) -> str:
     """benchmarks/tangent_error.py: forward-mode AD and the error-controlled sensitivity ODE against central differences."""
     h, hc = doc["h"], doc["h_check"]
-    lines = [f"Derivative along a common scale θ of the γ entries (all four unless the row says), on the tuner's save grid ({doc['n_save']} points, t1 (k/{doc['n_save'] - 1})^"
-             f"{doc['grid_power']:g}); ‖a − b‖/‖b‖ against central differences at h = {h:g} "
-             f"(`python -m benchmarks.tangent_error`; FD self-consistency: h = {hc:g} against {h:g}):", "",
-             "| model | t1 | steps: solve / sensitivity ODE | quantity | FD self-consistency | forward AD vs FD | sensitivity ODE vs FD |",
-             "|---|---|---|---|---|---|---|"]
+    names = list(doc["rows"][0]["per_quantity"])
+    lines = [f"Derivative along a common scale θ of the γ entries (all four unless the row says), on the tuner's save grid "
+             f"({doc['n_save']} points, t1 (k/{doc['n_save'] - 1})^{doc['grid_power']:g}). Each cell: ‖a − b‖/‖b‖ of forward-mode "
+             f"AD / of the sensitivity ODE (`ctrljax.solve_sensitivity`) against central differences at h = {h:g}, and in brackets "
+             f"the differences' own disagreement, h = {hc:g} against {h:g} (`python -m benchmarks.tangent_error`):", "",
+             "| model | t1 | steps: solve / sensitivity ODE | " + " | ".join(names) + " |",
+             "|---|---|---|" + "---|" * len(names)]
+    label = lambda r: r["variant"] + ("" if r.get("direction", "all gamma") == "all gamma" else f"; θ scales {r['direction']} only")
     for r in doc["rows"]:
-        first = True
-        for name, q in r["per_quantity"].items():
-            d = r.get("direction", "all gamma")
-            model = r["variant"] + ("" if d == "all gamma" else f"; θ scales {d} only")
-            head = (f"| {model} | {r['t1']:g} s | {r['steps']:,} / {r['augmented_steps']:,} " if first else "| | | ")
-            lines.append(f"{head}| {name} | {q['fd_self_consistency']:.1e} | {q['ad_vs_fd']:.1e} | {q['augmented_vs_fd']:.1e} |")
-            first = False
-    worst = [f"{r['variant']}, {r['t1']:g} s{'' if r.get('direction', 'all gamma') == 'all gamma' else ', ' + r['direction']}: t = {r['worst_u_point_of_ad']['t']:.3g} s, u = "
-             + ", ".join(f"{v:.4g}" for v in r["worst_u_point_of_ad"]["u"]) + "; du/dθ by AD "
-             + ", ".join(f"{v:.4g}" for v in r["worst_u_point_of_ad"]["ad"]) + ", by the sensitivity ODE "
-             + ", ".join(f"{v:.4g}" for v in r["worst_u_point_of_ad"]["augmented"]) + ", by FD "
-             + ", ".join(f"{v:.4g}" for v in r["worst_u_point_of_ad"]["fd"]) for r in doc["rows"]]
-    lines += ["", "Where AD's error in u is largest: " + "; ".join(worst) + "."]
+        q = r["per_quantity"]
+        ode = lambda v: "stopped" if v is None else f"{v:.1e}"
+        cells = [f"{q[n]['ad_vs_fd']:.1e} / {ode(q[n]['augmented_vs_fd'])} ({q[n]['fd_self_consistency']:.0e})" for n in names]
+        lines.append(f"| {label(r)} | {r['t1']:g} s | {r['steps']:,} / {r['augmented_steps']:,} | " + " | ".join(cells) + " |")
+    fmt = lambda v: ", ".join(f"{x:.4g}" for x in v)
+    lines += ["", "The save point where AD's error in u is largest, and du/dθ there by each method:", "",
+              "| model | t1 | t | u | AD | sensitivity ODE | central differences |", "|---|---|---|---|---|---|---|"]
+    for r in doc["rows"]:
+        w = r["worst_u_point_of_ad"]
+        lines.append(f"| {label(r)} | {r['t1']:g} s | {w['t']:.3g} s | {fmt(w['u'])} | {fmt(w['ad'])} | {fmt(w['augmented'])} | {fmt(w['fd'])} |")
     return "\n".join(lines)
 
 
