@@ -44,25 +44,25 @@ class Sensitivity(eqx.Module):
     successful: jax.Array  # the joint solve reached ts[-1] (no event is checked: see the module docstring)
 
 
-def _tangent(params: dict, dparams: dict) -> dict:
+def _directions(params: dict, dparams: dict) -> tuple[dict, dict]:
+    """The real-valued parameters and their tangents (``dparams``' entries, zeros for the others)."""
     unknown = sorted(set(dparams) - set(params))
     if unknown:
         raise ValueError(f"solve_sensitivity: dparams has {unknown}, which are not parameters of the loop; "
                          f"use keys of params (e.g. {{'gamma': params['gamma']}} for a common scale of gamma)")
-    tangent = {}
+    primal, tangent = {}, {}
     for k, v in params.items():
         v = jnp.asarray(v)
-        if k not in dparams:
-            tangent[k] = jnp.zeros_like(v) if jnp.issubdtype(v.dtype, jnp.floating) else None
-            continue
-        d = jnp.asarray(dparams[k], dtype=v.dtype)
         if not jnp.issubdtype(v.dtype, jnp.floating):
-            raise ValueError(f"solve_sensitivity: dparams[{k!r}]: {k} is not a real-valued parameter ({v.dtype}); drop it from dparams")
+            if k in dparams:
+                raise ValueError(f"solve_sensitivity: dparams[{k!r}]: {k} is not a real-valued parameter ({v.dtype}); drop it from dparams")
+            continue
+        d = jnp.asarray(dparams[k], dtype=v.dtype) if k in dparams else jnp.zeros_like(v)
         if d.shape != v.shape:
             raise ValueError(f"solve_sensitivity: dparams[{k!r}] has shape {d.shape}, params[{k!r}] has {v.shape}; "
                              "give a direction of the parameter's own shape")
-        tangent[k] = d
-    return tangent
+        primal[k], tangent[k] = v, d
+    return primal, tangent
 
 
 @eqx.filter_jit
@@ -84,16 +84,12 @@ def solve_sensitivity(loop: ClosedLoop, params: dict, dparams: dict, ts: jax.Arr
     if opt.hysteresis != "rate":
         raise ValueError(f"solve_sensitivity: loop.options.hysteresis = {opt.hysteresis!r}; the sensitivity ODE needs "
                          "the rate form (2): build the loop with hysteresis='rate' (--set hysteresis=rate)")
-    tangent = _tangent(params, dparams)
-    real = [k for k in params if tangent[k] is not None]
-    fixed = {k: v for k, v in params.items() if tangent[k] is None}
-    primal = {k: jnp.asarray(params[k]) for k in real}
-    tangent = {k: tangent[k] for k in real}
+    primal, tangent = _directions(params, dparams)
+    # the run's constants of ``prepare`` (the sign of e(0), whether the start is infeasible) are piecewise
+    # constant in the parameters, so held at their values here, once, as solve_closed_loop computes them
+    prepared = loop.prepare(params)
 
-    def initial(p):
-        return loop.initial_state(loop.prepare({**fixed, **p}))
-
-    y0, dy0 = jax.jvp(initial, (primal,), (tangent,))
+    y0, dy0 = jax.jvp(lambda p: loop.initial_state({**prepared, **p}), (primal,), (tangent,))
     layout = loop.layout(y0)
     z0, s0 = layout.pack(y0), layout.pack(dy0)
     n = z0.shape[0]
@@ -102,7 +98,7 @@ def solve_sensitivity(loop: ClosedLoop, params: dict, dparams: dict, ts: jax.Arr
         p, dp, template, dtemplate = args   # the states the solver does not integrate are read from the template
 
         def field(z, q, y):
-            return loop.flat_vector_field(t, z, (loop.prepare({**fixed, **q}), y, layout))
+            return loop.flat_vector_field(t, z, ({**prepared, **q}, y, layout))
 
         dz, ds = jax.jvp(field, (w[:n], p, template), (w[n:], dp, dtemplate))
         return jnp.concatenate([dz, ds])
