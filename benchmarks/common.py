@@ -39,11 +39,11 @@ class Workload:
     ts: jax.Array
     z0: np.ndarray
     unravel: Callable
-    args: tuple = ()      # (prepared params, y0, StateLayout): the solver's own flat vector field arguments
+    args: tuple = ()      # ctrljax.closed_loop.FieldArgs: the solver's own flat vector field arguments
 
     @property
     def layout(self):
-        return self.args[2]
+        return self.args.layout
 
     def ravel(self, ys) -> np.ndarray:
         """States with a leading time axis -> (T, n) on the flat layout (the active leaves)."""
@@ -75,10 +75,9 @@ def make_workload(example: str, horizon: float, n_save: int | None = None, **opt
     ts = jnp.linspace(0.0, cfg.options.t1, cfg.options.n_save)
     prepared = loop.prepare(params)
     y0 = loop.initial_state(prepared)
-    layout = loop.layout(y0)  # the solver's flat state: the leaves the options integrate
-    unravel = lambda z: layout.unpack(jnp.asarray(z), y0)
-    return Workload(example, float(horizon), cfg, loop, params, ts, np.asarray(layout.pack(y0)), unravel,
-                    (prepared, y0, layout))
+    args = loop.field_args(prepared, y0)  # args.layout: the solver's flat state, the leaves the options integrate
+    unravel = lambda z: args.layout.unpack(jnp.asarray(z), y0)
+    return Workload(example, float(horizon), cfg, loop, params, ts, np.asarray(args.fallback), unravel, args)
 
 
 _FLAT_CACHE: dict = {}

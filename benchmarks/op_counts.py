@@ -53,9 +53,12 @@ def _loop(example: str, hysteresis: str):
 
 
 def _flat_args(loop, params):
-    """The flat field's arguments (prepared params, y0, layout) (trees since issue 12)."""
+    """The flat field's arguments: (prepared params, y0, layout) on the trees of issue 12, and their
+    ``FieldArgs`` (with the stage guard's fallback state) where the loop builds them."""
     prepared = loop.prepare(params)
     y0 = loop.initial_state(prepared)
+    if hasattr(loop, "field_args"):
+        return loop.field_args(prepared, y0)
     return prepared, y0, loop.layout(y0)
 
 
@@ -107,21 +110,22 @@ def guard_wall(fields: dict, z0) -> dict:
 
 def guard_variants(example: str = "ex1-feasible", hysteresis: str = "closed-form", time_them: bool = False) -> dict:
     """Counts of the flat field without the stage guard of ``ClosedLoop.flat_vector_field``, with
-    only its input ``where`` (a stage beyond STAGE_LIMIT replaced by y0), only its output ``where``
+    only its input ``where`` (a stage beyond STAGE_LIMIT replaced by y0, ``FieldArgs.fallback``), only its output ``where``
     (nan derivative there), and with both (the field itself)."""
     import jax.numpy as jnp
 
     from ctrljax.closed_loop import STAGE_LIMIT
 
     loop, raw = _loop(example, hysteresis)
-    params, y0, layout = _flat_args(loop, raw)
+    args = _flat_args(loop, raw)
+    params, y0, layout, fallback = args
     usable = lambda z: jnp.all(jnp.abs(z[: layout.span("cost").start]) < STAGE_LIMIT)
     rates = lambda t, z: layout.pack(loop._rates(t, layout.unpack(z, y0), params))
     fields = {
         "none": rates,
-        "input": lambda t, z: rates(t, jnp.where(usable(z), z, layout.pack(y0))),
+        "input": lambda t, z: rates(t, jnp.where(usable(z), z, fallback)),
         "output": lambda t, z: jnp.where(usable(z), rates(t, z), jnp.nan),
-        "both": lambda t, z: loop.flat_vector_field(t, z, (params, y0, layout)),
+        "both": lambda t, z: loop.flat_vector_field(t, z, args),
     }
     out = {name: {k: v for k, v in counts(f, layout.pack(y0)).items() if k not in ("most_common", "by_source")} for name, f in fields.items()}
     if time_them:
@@ -164,8 +168,10 @@ def _op_lines(lowered):
 
 def counts(f, z0) -> dict:
     import jax
+    import jax.numpy as jnp
 
-    lowered = jax.jit(f).lower(0.0, z0)
+    # t as the solver passes it: a float64 array, not a weakly typed Python number (which adds converts)
+    lowered = jax.jit(f).lower(jnp.zeros((), z0.dtype), z0)
     kinds, sources = collections.Counter(), collections.Counter()
     for op, source in _op_lines(lowered):
         kinds[op] += 1

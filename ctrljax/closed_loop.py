@@ -37,10 +37,11 @@ from .controller import ENERGY_LAWS, ControlTerms, control_law, c_hat_floor_rate
 from .funnel import funnel_bounds, performance_mu
 from .hysteresis import backlash_from_memory, backlash_rate
 from .observer import observer_rhs
+from .padding import select
 from .params import Options
 from .plant import NonstrictFeedbackPlant
 
-__all__ = ["State", "StateLayout", "ClosedLoop", "MemoryRefresh", "BLOWUP_THRESHOLD"]
+__all__ = ["State", "StateLayout", "FieldArgs", "ClosedLoop", "MemoryRefresh", "BLOWUP_THRESHOLD"]
 
 #: States beyond this magnitude are treated as non-finite (the run has diverged).
 BLOWUP_THRESHOLD = 1e8
@@ -134,6 +135,11 @@ class ClosedLoop(eqx.Module):
         names = self.active_leaves()
         return StateLayout(names=names, shapes=tuple(tuple(getattr(y0, n).shape) for n in names))
 
+    def field_args(self, params, y0: State) -> "FieldArgs":
+        """The ``args`` of ``flat_vector_field`` for ``params = prepare(params)`` and the initial state y0."""
+        layout = self.layout(y0)
+        return FieldArgs(params=params, template=y0, layout=layout, fallback=layout.pack(y0))
+
     # ---- control ---------------------------------------------------------------------
     def control(self, t, y: State, params) -> ControlTerms:
         yd, yd_dot = self.reference(t, params)
@@ -220,7 +226,7 @@ class ClosedLoop(eqx.Module):
         return jax.tree_util.tree_map(lambda a: jnp.where(frozen, 0.0, a), self._rates(t, y, params))
 
     def flat_vector_field(self, t, z, args):
-        """The vector field on the solver's flat state: ``args = (prepare(params), y0, layout)``.
+        """The vector field on the solver's flat state; ``args`` is a :class:`FieldArgs` (``field_args``).
 
         A trial step far too long for this stiff loop (the first one from ``dt0``, or one after a
         large step-size increase) can carry a stage state to inf or nan. The step is rejected, but
@@ -229,16 +235,17 @@ class ClosedLoop(eqx.Module):
         (measured: ``jax.grad`` through ``RecursiveCheckpointAdjoint`` was nan on the rate form (2)
         at any horizon). So a stage state that no accepted step can continue from (beyond
         ``STAGE_LIMIT`` or non-finite; the cost integrals, which the law never reads, excepted) is
-        replaced by y0 before the law is evaluated, and its derivative is set to nan: diffrax's
+        replaced by y0 (``args.fallback``) before the law is evaluated, and its derivative is set to nan: diffrax's
         step-size controller reads a nan step as one into a region where the vector field is not
         defined (error inf, scale from y0) and shrinks the step by its ``factormin``. (An inf
         derivative is not that: an inf candidate makes the error scale inf/inf = nan, and the next
         step size nan, which stalled a Tsit5 run at max_steps, measured.)"""
-        params, template, layout = args
+        params, template, layout, fallback = args
         usable = jnp.all(jnp.abs(layout.without_cost(z)) < STAGE_LIMIT)  # False for nan / inf
-        y = layout.unpack(jnp.where(usable, z, layout.pack(template)), template)
-        dz = jnp.where(usable, layout.pack(self._rates(t, y, params)), jnp.nan)
-        return jnp.where(self.infeasible_start(params), 0.0, dz)
+        y = layout.unpack(select(usable, z, fallback), template)
+        # an unusable stage: nan; an infeasible start (a status, not a run): zero
+        frozen = self.infeasible_start(params)
+        return select(usable & ~frozen, layout.pack(self._rates(t, y, params)), select(frozen, 0.0, jnp.nan))
 
     def _rates(self, t, y: State, params) -> State:
         if self.options.hysteresis == "rate":
@@ -255,7 +262,7 @@ class ClosedLoop(eqx.Module):
         dx, dz = self.plant.dynamics(t, y.x, y.u, y.z, params)
         exists, last = step_masks(self.orders, self.plant.max_order)
         c_eff = jnp.maximum(y.c_hat, params["c_hat_min"])
-        nn = observer_nn_terms(y, params, self.orders)
+        nn = observer_nn_terms(y, params, self.orders, terms.rbf_exponent)
         dx_hat = observer_rhs(y.x_hat, y.x[:, 0], c_eff * terms.v, nn, params["l"], exists, last)  # (7)
         e = terms.e
         F = e / terms.mu  # the funnel use: read by the funnel-balance law and integrated as (e/mu)^2
@@ -358,6 +365,16 @@ class StateLayout(eqx.Module):
         return State(**leaves)
 
 
+class FieldArgs(NamedTuple):
+    """The ``args`` of ``ClosedLoop.flat_vector_field``, of the solve's events and of ``MemoryRefresh``
+    (``ClosedLoop.field_args``)."""
+
+    params: dict          # ClosedLoop.prepare(params)
+    template: State       # y0: the leaves the solver does not integrate are read from it
+    layout: StateLayout   # the solver's flat state
+    fallback: jax.Array   # layout.pack(y0): what the stage guard evaluates the law at instead of an unusable stage
+
+
 def _ulp(z):
     """The spacing of float64 at each entry of z."""
     return jnp.abs(jnp.nextafter(z, jnp.inf) - z)
@@ -372,7 +389,7 @@ class MemoryRefresh(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolve
     """Wraps a diffrax solver; after each step, moves the hysteresis memory point of the
     closed form (3) to the step's end (``ClosedLoop.refresh_memory``).
 
-    It runs on the flat state of ``ClosedLoop.flat_vector_field`` (``args = (params, y0, layout)``).
+    It runs on the flat state of ``ClosedLoop.flat_vector_field`` (``args``: a :class:`FieldArgs`).
     Inside a step the memory leaves have zero derivative, so the wrapped solver, its error
     estimate and its dense output see a fixed memory point; a rejected step is discarded with
     its refresh. At the step's end u = H(v; old memory) equals u of the new memory point, so the
@@ -442,7 +459,7 @@ class MemoryRefresh(diffrax.AbstractAdaptiveSolver, diffrax.AbstractWrappedSolve
         y1, y_error, dense_info, solver_state, result = self.solver.step(
             terms, t0, t1, y0, args, solver_state, made_jump
         )
-        params, template, layout = args
+        params, template, layout = args.params, args.template, args.layout
         unpack = lambda z: layout.unpack(z, template)
         # v at the step's end, and its rounding noise (below) as the derivative of v along the state's
         # ulps with alternating signs: one forward-mode evaluation gives both. The noise is a threshold,

@@ -65,7 +65,7 @@ import numpy as np
 from .funnel import error_transform, performance_mu
 from .gain import gain_C_f_h
 from .observer import lyapunov_P
-from .padding import step_masks, where_mask
+from .padding import select, step_masks, where_mask
 
 __all__ = ["ControlTerms", "control_law", "c_hat_rate", "c_hat_floor_rate", "observer_nn_terms", "step_masks",
            "ENERGY_LAWS"]
@@ -84,6 +84,7 @@ class ControlTerms(NamedTuple):
     W_dot: jax.Array         # (N, n_max, p) NN adaptive laws (30),(40),(50),(58)
     bracket: jax.Array       # (N,) the bracket of (57), v = bracket / c_hat
     mu: jax.Array = None     # mu(t) of the performance function (15), also for LF-DSC (its cost ISE_normalised reads e/mu)
+    rbf_exponent: jax.Array = None  # (N, n_max, p) log S(x_hat_bar_j) (``_rbf_exponents``); the observer's NN term reads it too
 
 
 def _squared_distances(x, exists, centres):
@@ -91,10 +92,11 @@ def _squared_distances(x, exists, centres):
     return where_mask(exists[..., None], (x[..., None] - centres) ** 2)
 
 
-def _cumulative_rbf(x, exists, centres, width):
-    """S(x_bar_j) for every (m, j) at once, (N, n_max, p): x_bar_j = (x_1..x_j) of subsystem m and
-    scalar centres, so ||x_bar_j - c_q (1..1)||^2 is a running sum over j (Section 2.2)."""
-    return jnp.exp(-jnp.cumsum(_squared_distances(x, exists, centres), axis=1) / width**2)
+def _rbf_exponents(x, exists, centres, width):
+    """log S(x_bar_j) = -||x_bar_j - c_q (1..1)||^2 / width^2 for every (m, j) at once, (N, n_max, p):
+    x_bar_j = (x_1..x_j) of subsystem m and scalar centres, so the distance is a running sum over j
+    (Section 2.2). Column n_max - 1 holds subsystem m's whole x_bar (the padding adds zero)."""
+    return -jnp.cumsum(_squared_distances(x, exists, centres), axis=1) / width**2
 
 
 def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTerms:
@@ -122,11 +124,12 @@ def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTe
         s1, g, phi, F_phi_dot, F = e, jnp.ones_like(e), jnp.ones_like(e), jnp.zeros_like(e), jnp.zeros_like(e)
         mu, _ = performance_mu(t, params["mu0"], params["mu_inf"], params["a"])
 
-    s = where_mask(exists, jnp.where(first, s1[:, None], x_hat - c_f))   # s_1 (22); s_j = x_hat_j - c_j
+    s = where_mask(exists, select(first, s1[:, None], x_hat - c_f))   # s_1 (22); s_j = x_hat_j - c_j
     # C_f at every step; C_h+ is read at steps j >= 2 only, where X_j needs it (columns 1: below)
     Cf, Ch = gain_C_f_h(s, o, m_bar, kind, params["joint_width"])
     Cf1, Cf_hi, Ch_hi = Cf[:, 0], Cf[:, 1:], Ch[:, 1:]
-    S = _cumulative_rbf(x_hat, exists, params["rbf_centres"], params["rbf_width"])
+    rbf_exponent = _rbf_exponents(x_hat, exists, params["rbf_centres"], params["rbf_width"])
+    S = jnp.exp(rbf_exponent)
     nn = jnp.einsum("mjp,mjp->mj", W, S)                                    # W_j^T S(x_hat_bar_j)
     # step 1, (29)
     step1_den = g if options.step1_term == "consistent" else g**2  # E1
@@ -135,14 +138,14 @@ def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTe
     # steps 2..n: (39),(49) and the bracket of (57), all but dc_j/dt;
     # X_j = C_f(s_{j-1}) / (g^[j=2] C_h+(s_j))
     second = np.arange(1, n_max) == 1
-    X = Cf[:, :-1] / (jnp.where(second, g[:, None], 1.0) * Ch_hi)
+    X = Cf[:, :-1] / (select(second, g[:, None], 1.0) * Ch_hi)
     last_hi = last[:, 1:]
     stab = -gamma[:, 1:] * (Cf_hi + s[:, 1:] / mg[:, 1:])
-    rest = jnp.where(last_hi, -0.5, -(1.0 + tau / 2.0)) * Cf_hi - l[:, 1:] * x_tilde_1 - nn[:, 1:] - X
+    rest = select(last_hi, -0.5, -(1.0 + tau / 2.0)) * Cf_hi - l[:, 1:] * x_tilde_1 - nn[:, 1:] - X
     if options.last_step == "consistent":
         B, c_sign = stab + rest, None
     else:  # E2: every term but the gamma term of (57) flipped, dc_n/dt included
-        B, c_sign = jnp.where(last_hi, stab - rest, stab + rest), np.where(last_hi, -1.0, 1.0)
+        B, c_sign = select(last_hi, stab - rest, stab + rest), np.where(last_hi, -1.0, 1.0)
     alpha, c_dot = [B1], [jnp.zeros_like(e)]
     for j in range(1, n_max):  # the DSC chain (32),(42),(52)
         c_dot.append((alpha[-1] - c_f[:, j]) / varpi[:, j])
@@ -151,7 +154,7 @@ def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTe
     c_dot = where_mask(exists, c_dot)
     last_col = np.asarray(orders) - 1                                         # the bracket is alpha at j = n_m
     bracket = alpha[:, -1] if np.all(last_col == n_max - 1) else alpha[np.arange(len(orders)), last_col]
-    g_col = jnp.where(first, g[:, None], 1.0)                                # g divides step 1's law (30)
+    g_col = select(first, g[:, None], 1.0)                                # g divides step 1's law (30)
     W_dot = where_mask(exists[..., None], (delta * Cf / g_col)[..., None] * S - r[..., None] * W)  # (30),(40),(50),(58)
     c_eff = jnp.maximum(y.c_hat, params["c_hat_min"])
     return ControlTerms(
@@ -159,19 +162,23 @@ def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTe
         e=e,
         F=F,
         s=s,
-        alpha=jnp.where(exists & ~last, alpha, 0.0),
+        alpha=select(exists & ~last, alpha, 0.0),
         c_filter_dot=c_dot,
         W_dot=W_dot,
         bracket=bracket,
         mu=mu,
+        rbf_exponent=rbf_exponent,
     )
 
 
-def observer_nn_terms(y, params, orders):
-    """W_{m,j}^T S(X_hat) of the observer (7), X_hat = all observer states stacked, as (N, n_max)."""
+def observer_nn_terms(y, params, orders, rbf_exponent=None):
+    """W_{m,j}^T S(X_hat) of the observer (7), X_hat = all observer states stacked, as (N, n_max).
+    ``rbf_exponent``: the control law's ``ControlTerms.rbf_exponent`` at the same state, whose last
+    columns sum to log S(X_hat) (computed from y when not given)."""
     exists, _ = step_masks(orders, y.x_hat.shape[1])
-    d2 = jnp.sum(_squared_distances(y.x_hat, exists, params["rbf_centres"]), axis=(0, 1))
-    S = jnp.exp(-d2 / params["rbf_width"] ** 2)
+    if rbf_exponent is None:
+        rbf_exponent = _rbf_exponents(y.x_hat, exists, params["rbf_centres"], params["rbf_width"])
+    S = jnp.exp(jnp.sum(rbf_exponent[:, -1], axis=0))
     return where_mask(exists, y.W @ S)
 
 
@@ -198,7 +205,7 @@ def c_hat_rate(y, params, terms: ControlTerms, orders, options, funnel_use=None)
             [jnp.linalg.norm(lyapunov_P(params["l"][m, :n], params["Q_scale"]), 2) ** 2 for m, n in enumerate(orders)]
         )
         raw = -params["eps"] * params["q"] * c_hat * P_norm2 * v**2 - params["a_c"] * c_hat
-        return jnp.where((c_hat <= lo) & (raw < 0), 0.0, raw), zero, no_P
+        return select((c_hat <= lo) & (raw < 0), 0.0, raw), zero, no_P
     if options.c_hat_law in ENERGY_LAWS:
         # c_hat grows while v's normalised high-frequency energy exceeds kappa_c ...
         rel = params["gamma_c"] * jnp.maximum(y.hf_energy - params["kappa_c"], 0.0)
@@ -210,7 +217,7 @@ def c_hat_rate(y, params, terms: ControlTerms, orders, options, funnel_use=None)
         if options.c_hat_law == "funnel-floor":  # the floor remembers where the loop chattered
             lo = jnp.maximum(lo, y.c_hat_floor)
         blocked = ((c_hat <= lo) & (raw < 0)) | ((c_hat >= hi) & (raw > 0))
-        return jnp.where(blocked, 0.0, raw), zero, no_P
+        return select(blocked, 0.0, raw), zero, no_P
     x_tilde_1 = y.x[:, 0] - y.x_hat[:, 0]
     leak = params["sigma_c"] * (c_hat - params["c_hat0"])
     dd, dP = zero, no_P
@@ -231,4 +238,4 @@ def c_hat_rate(y, params, terms: ControlTerms, orders, options, funnel_use=None)
         else:
             raw = params["gamma_c"] * (z - c_hat * phi) * phi / (1.0 + phi**2) - leak
     blocked = ((c_hat <= lo) & (raw < 0)) | ((c_hat >= hi) & (raw > 0))
-    return jnp.where(blocked, 0.0, raw), dd, dP
+    return select(blocked, 0.0, raw), dd, dP

@@ -10,17 +10,21 @@ so that d s_1/dt = (de/dt - F dphi/dt) / g.
 
 from __future__ import annotations
 
-import jax.numpy as jnp
 from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from .padding import select
 
 __all__ = ["performance_mu", "funnel_bounds", "error_transform", "ErrorTransform"]
 
 
 def performance_mu(t, mu0, mu_inf, a):
     """mu(t) and d mu/dt of eq. (15)."""
-    decay = jnp.exp(-a * t)
-    mu = (mu0 - mu_inf) * decay + mu_inf
-    mu_dot = -a * (mu0 - mu_inf) * decay
+    minus_a, span = -a, mu0 - mu_inf
+    decay = jnp.exp(minus_a * t)
+    mu = span * decay + mu_inf
+    mu_dot = minus_a * span * decay
     return mu, mu_dot
 
 
@@ -29,17 +33,15 @@ def funnel_bounds(t, e0_sign, mu0, mu_inf, a, k):
 
     ``e0_sign`` is +1 when e(0) >= 0 and -1 when e(0) < 0.
     """
-    return _bounds(*performance_mu(t, mu0, mu_inf, a), e0_sign, k)
+    mu, mu_dot = performance_mu(t, mu0, mu_inf, a)
+    up, lo = _bound_factors(e0_sign, k)
+    return up * mu, lo * mu, up * mu_dot, lo * mu_dot
 
 
-def _bounds(mu, mu_dot, e0_sign, k):
-    """``funnel_bounds`` from mu(t) and d mu/dt."""
+def _bound_factors(e0_sign, k):
+    """(upper, lower) bound of (16)/(17) as multiples of mu: (1, -k) when e(0) >= 0, (k, -1) when e(0) < 0."""
     positive = e0_sign >= 0
-    upper = jnp.where(positive, mu, k * mu)
-    lower = jnp.where(positive, -k * mu, -mu)
-    upper_dot = jnp.where(positive, mu_dot, k * mu_dot)
-    lower_dot = jnp.where(positive, -k * mu_dot, -mu_dot)
-    return upper, lower, upper_dot, lower_dot
+    return select(positive, 1.0, k), select(positive, -k, -1.0)
 
 
 class ErrorTransform(NamedTuple):
@@ -54,10 +56,9 @@ class ErrorTransform(NamedTuple):
 def error_transform(e, t, e0_sign, mu0, mu_inf, a, k) -> ErrorTransform:
     """Transformation of e to s_1, eqs. (18),(22)."""
     mu, mu_dot = performance_mu(t, mu0, mu_inf, a)
-    upper, lower, upper_dot, lower_dot = _bounds(mu, mu_dot, e0_sign, k)
-    nonneg = e >= 0
-    phi = jnp.where(nonneg, upper, lower)
-    phi_dot = jnp.where(nonneg, upper_dot, lower_dot)
+    up, lo = _bound_factors(e0_sign, k)
+    side = select(e >= 0, up, lo)  # phi / mu
+    phi, phi_dot = side * mu, side * mu_dot
     F = e / phi
     s1 = F / (1.0 - F)
     g = (1.0 - F) ** 2 * phi

@@ -7,7 +7,7 @@
     C_h+(i) = C_f(i)/i  (i != 0),  2  (i = 0)                                      (21)
 
 The printed (20) states the outer branch for |i| < m_bar and (21) divides C_d by i;
-both are errata (E3 in docs/errata). Every branch is written with ``jnp.where`` on
+both are errata (E3 in docs/errata). Every branch is written with ``select`` (``jnp.where``) on
 arguments that are finite in both branches, so forward- and reverse-mode derivatives
 are finite at i = 0 and at |i| = m_bar.
 
@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .padding import select
+
 __all__ = ["gain_C", "gain_C_d", "gain_C_f", "gain_C_h_plus", "gain_C_f_h", "GAIN_KINDS"]
 
 GAIN_KINDS = ("nonlinear", "smooth", "linear")
@@ -48,16 +50,16 @@ def _C_and_C_d(i, o, m_bar, kind, width):
     inside = a <= m_bar
     if kind == "smooth":
         w = width
-        x = jnp.where(a > m_bar, a - m_bar, 0.0)
+        x = select(inside, 0.0, a - m_bar)
         on = x <= w
         k = jnp.sqrt(ln_o / (2.0 * w))
-        on_ramp = jnp.arctan(jnp.where(on, x, w) * k) / k                  # int_0^min(x,w) ds / (1 + a s^2/(2w))
-        beyond = jnp.log1p(ln_o * (jnp.where(x > w, x, w) - w) / (1.0 + ln_o * w / 2.0)) / ln_o
-        C = jnp.where(inside, i, jnp.sign(i) * (m_bar + on_ramp + beyond))   # beyond = 0 on the ramp
-        return C, 1.0 / (1.0 + ln_o * jnp.where(on, x**2 / (2.0 * w), x - w / 2.0)), inside
-    excess = ln_o * (jnp.where(a > m_bar, a, m_bar) - m_bar)
-    C = jnp.where(inside, i, jnp.sign(i) * (jnp.log1p(excess) / ln_o + m_bar))
-    return C, jnp.where(inside, 1.0, 1.0 / (1.0 + excess)), inside
+        on_ramp = jnp.arctan(select(on, x, w) * k) / k                  # int_0^min(x,w) ds / (1 + a s^2/(2w))
+        beyond = jnp.log1p(ln_o * (select(on, w, x) - w) / (1.0 + ln_o * w / 2.0)) / ln_o
+        C = select(inside, i, jnp.sign(i) * (m_bar + on_ramp + beyond))   # beyond = 0 on the ramp
+        return C, 1.0 / (1.0 + ln_o * select(on, x**2 / (2.0 * w), x - w / 2.0)), inside
+    excess = ln_o * (select(inside, m_bar, a) - m_bar)
+    C = select(inside, i, jnp.sign(i) * (jnp.log1p(excess) / ln_o + m_bar))
+    return C, select(inside, 1.0, 1.0 / (1.0 + excess)), inside
 
 
 def gain_C(i, o, m_bar, kind: str = "nonlinear", width=None):
@@ -94,4 +96,4 @@ def gain_C_f_h(i, o, m_bar, kind: str = "nonlinear", width=None):
         return 2.0 * i, 2.0 * jnp.ones_like(i)
     C, C_d, inside = _C_and_C_d(i, o, m_bar, kind, width)
     Cf = C_d * i + C
-    return Cf, jnp.where(inside, 2.0, Cf / jnp.where(inside, 1.0, i))
+    return Cf, select(inside, 2.0, Cf / select(inside, 1.0, i))

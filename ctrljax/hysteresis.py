@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .padding import select
+
 __all__ = ["backlash_rate", "backlash_closed_form", "backlash_from_memory", "backlash_reversal_slope"]
 
 
@@ -34,9 +36,14 @@ def backlash_rate(v, v_dot, u, rho, c, D):
 
 def backlash_closed_form(v, v0, u0, rho, c, D, direction):
     """u(v) of eq. (3) on a monotone segment starting at (v0, u0); direction = sign(dv/dt)."""
-    s = jnp.sign(direction)
-    x = -rho * s * (v - v0)
-    return c * v + (u0 - c * v0) * jnp.exp(x) - (D - c) / (rho * s) * jnp.expm1(x)
+    return _closed_form(v, v0, u0, rho, c, D, jnp.sign(direction))
+
+
+def _closed_form(v, v0, u0, rho, c, D, s):
+    """(3) for s = sign(dv/dt), exactly +1 or -1."""
+    rho_s = rho * s
+    x = -rho_s * (v - v0)
+    return c * v + (u0 - c * v0) * jnp.exp(x) - (D - c) / rho_s * jnp.expm1(x)
 
 
 def backlash_from_memory(v, v_mem, u_mem, rho, c, D):
@@ -48,7 +55,7 @@ def backlash_from_memory(v, v_mem, u_mem, rho, c, D):
     turns back is followed segment by segment; this replaces the rate |dv/dt| of (2) by
     differences of v, which the control law gives directly.
     """
-    return backlash_closed_form(v, v_mem, u_mem, rho, c, D, jnp.where(v >= v_mem, 1.0, -1.0))
+    return _closed_form(v, v_mem, u_mem, rho, c, D, select(v >= v_mem, 1.0, -1.0))
 
 
 def backlash_reversal_slope(v, u, direction, rho, c, D):

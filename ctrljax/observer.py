@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import jax.numpy as jnp
 
-from .padding import where_mask
+from .padding import select, where_mask
 
 __all__ = ["observer_matrix", "is_hurwitz", "lyapunov_P", "observer_rhs"]
 
@@ -55,5 +55,5 @@ def observer_rhs(x_hat, y, c_hat_v, nn_terms, l, exists=None, last=None):
         last = jnp.arange(x_hat.shape[-1]) == x_hat.shape[-1] - 1
     x_tilde_1 = jnp.asarray(y) - x_hat[..., 0]
     shifted = jnp.concatenate([x_hat[..., 1:], jnp.zeros_like(x_hat[..., :1])], axis=-1)
-    rhs = shifted + l * x_tilde_1[..., None] + nn_terms + jnp.where(last, jnp.asarray(c_hat_v)[..., None], 0.0)
+    rhs = shifted + l * x_tilde_1[..., None] + nn_terms + select(last, jnp.asarray(c_hat_v)[..., None], 0.0)
     return rhs if exists is None else where_mask(exists, rhs)

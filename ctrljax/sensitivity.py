@@ -98,7 +98,7 @@ def solve_sensitivity(loop: ClosedLoop, params: dict, dparams: dict, ts: jax.Arr
         p, dp, template, dtemplate = args   # the states the solver does not integrate are read from the template
 
         def field(z, q, y):
-            return loop.flat_vector_field(t, z, ({**prepared, **q}, y, layout))
+            return loop.flat_vector_field(t, z, loop.field_args({**prepared, **q}, y))
 
         dz, ds = jax.jvp(field, (w[:n], p, template), (w[n:], dp, dtemplate))
         return jnp.concatenate([dz, ds])

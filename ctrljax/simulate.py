@@ -158,7 +158,7 @@ def solve_closed_loop(
         t1=ts[-1],
         dt0=opt.dt0,
         y0=z0,
-        args=(params, y0, layout),
+        args=loop.field_args(params, y0),
         saveat=diffrax.SaveAt(ts=save_ts, t1=True),
         stepsize_controller=StallCheck(rtol=opt.rtol, atol=opt.atol, stall_ratio=opt.stall_ratio),
         max_steps=opt.max_steps if max_steps is None else max_steps,

@@ -50,7 +50,7 @@ def test_a_stage_state_no_step_can_use_fails_the_step_with_finite_partials(hyste
     y0 = jax.jit(loop.initial_state)(params)
     layout = loop.layout(y0)
     z0 = layout.pack(y0)
-    field = jax.jit(lambda z, gamma: loop.flat_vector_field(0.0, z, (dict(params, gamma=gamma), y0, layout)))
+    field = jax.jit(lambda z, gamma: loop.flat_vector_field(0.0, z, loop.field_args(dict(params, gamma=gamma), y0)))
     reference = field(z0, params["gamma"])
     assert np.all(np.isfinite(np.asarray(reference)))
     i = layout.span("x").start
