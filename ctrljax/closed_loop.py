@@ -112,9 +112,16 @@ class ClosedLoop(eqx.Module):
         return jnp.any(jnp.abs(self.initial_error(params)) >= params["mu0"])
 
     def prepare(self, params) -> dict:
-        """``params`` plus the run's constants that depend on y_d(0) (the sign of e(0), whether the
-        start is infeasible), computed once instead of in every vector-field evaluation."""
+        """``params`` plus the run's constants, computed once instead of in every vector-field
+        evaluation: the plant's derived constants (``with_plant_constants``) and those that depend on
+        y_d(0) (the sign of e(0), whether the start is infeasible; piecewise constant in the parameters)."""
+        params = self.with_plant_constants(params)
         return dict(params, _e0_sign=self.initial_error_sign(params), _infeasible=self.infeasible_start(params))
+
+    def with_plant_constants(self, params) -> dict:
+        """``params`` with the plant's derived constants (``NonstrictFeedbackPlant.constants``) computed
+        from them; smooth in the parameters, so a derivative along them must recompute these."""
+        return params if self.plant.constants is None else dict(params, **self.plant.constants(params))
 
     def active_leaves(self) -> tuple:
         """The State leaves the solver integrates under these options; the others keep their
@@ -261,7 +268,7 @@ class ClosedLoop(eqx.Module):
     def _rates_without_u(self, t, y: State, params, terms: ControlTerms) -> State:
         dx, dz = self.plant.dynamics(t, y.x, y.u, y.z, params)
         exists, last = step_masks(self.orders, self.plant.max_order)
-        c_eff = jnp.maximum(y.c_hat, params["c_hat_min"])
+        c_eff = terms.c_eff
         nn = observer_nn_terms(y, params, self.orders, terms.rbf_exponent)
         dx_hat = observer_rhs(y.x_hat, y.x[:, 0], c_eff * terms.v, nn, params["l"], exists, last)  # (7)
         e = terms.e
@@ -272,8 +279,9 @@ class ClosedLoop(eqx.Module):
         # the energy laws (ENERGY_LAWS): v_lp low-passes v at omega_c; hf_energy averages
         # q = v_hf^2/(1 + v_hf^2), v_hf = v - v_lp, at the same rate (both held constant under the other laws)
         if law in ENERGY_LAWS:
-            v_hf2 = (terms.v - y.v_lp) ** 2
-            dv_lp = params["omega_c"] * (terms.v - y.v_lp)
+            v_hf = terms.v - y.v_lp
+            v_hf2 = v_hf**2
+            dv_lp = params["omega_c"] * v_hf
             d_energy = params["omega_c"] * (v_hf2 / (1.0 + v_hf2) - y.hf_energy)
         else:
             dv_lp, d_energy = zeros(y.v_lp), zeros(y.hf_energy)

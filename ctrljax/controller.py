@@ -85,6 +85,7 @@ class ControlTerms(NamedTuple):
     bracket: jax.Array       # (N,) the bracket of (57), v = bracket / c_hat
     mu: jax.Array = None     # mu(t) of the performance function (15), also for LF-DSC (its cost ISE_normalised reads e/mu)
     rbf_exponent: jax.Array = None  # (N, n_max, p) log S(x_hat_bar_j) (``_rbf_exponents``); the observer's NN term reads it too
+    c_eff: jax.Array = None  # (N,) max(c_hat, c_hat_min), the slope estimate v divides by (57) and the observer (7) multiplies
 
 
 def _squared_distances(x, exists, centres):
@@ -114,8 +115,9 @@ def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTe
     gamma, mg, delta, r = params["gamma"], params["m"], params["delta"], params["r"]
     l, varpi = params["l"], params["varpi"]
     x_hat, W, c_f = y.x_hat, y.W, y.c_filter
-    e = y.x[:, 0] - yd
-    x_tilde_1 = (y.x[:, 0] - x_hat[:, 0])[:, None]
+    y_out = y.x[:, 0]
+    e = y_out - yd
+    x_tilde_1 = (y_out - x_hat[:, 0])[:, None]
 
     if options.ppc:  # (18),(22)
         tr = error_transform(e, t, e0_sign, params["mu0"], params["mu_inf"], params["a"], params["k"])
@@ -168,6 +170,7 @@ def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTe
         bracket=bracket,
         mu=mu,
         rbf_exponent=rbf_exponent,
+        c_eff=c_eff,
     )
 
 
@@ -216,8 +219,7 @@ def c_hat_rate(y, params, terms: ControlTerms, orders, options, funnel_use=None)
         raw = c_hat * rel
         if options.c_hat_law == "funnel-floor":  # the floor remembers where the loop chattered
             lo = jnp.maximum(lo, y.c_hat_floor)
-        blocked = ((c_hat <= lo) & (raw < 0)) | ((c_hat >= hi) & (raw > 0))
-        return select(blocked, 0.0, raw), zero, no_P
+        return _projected(raw, c_hat, lo, hi), zero, no_P
     x_tilde_1 = y.x[:, 0] - y.x_hat[:, 0]
     leak = params["sigma_c"] * (c_hat - params["c_hat0"])
     dd, dP = zero, no_P
@@ -237,5 +239,10 @@ def c_hat_rate(y, params, terms: ControlTerms, orders, options, funnel_use=None)
             dP = -jnp.einsum("ni,nj->nij", Pr, Pr) / m2[:, None, None]
         else:
             raw = params["gamma_c"] * (z - c_hat * phi) * phi / (1.0 + phi**2) - leak
-    blocked = ((c_hat <= lo) & (raw < 0)) | ((c_hat >= hi) & (raw > 0))
-    return select(blocked, 0.0, raw), dd, dP
+    return _projected(raw, c_hat, lo, hi), dd, dP
+
+
+def _projected(raw, c_hat, lo, hi):
+    """The c_hat rate ``raw``, or 0 where it would push c_hat out of [lo, hi]: a decreasing rate at the
+    floor, an increasing one at the ceiling (a zero rate stays zero either way)."""
+    return select(select(raw < 0, c_hat <= lo, c_hat >= hi), 0.0, raw)

@@ -35,12 +35,14 @@ class Example:
 # --------------------------------------------------------------------------- Example 1 (70)
 def _ex1_f(t, xs, z, params):
     (x11, x12), (x21, x22) = xs
-    p = x11 * x12 * x21 * x22
-    f11 = 1.0 - jnp.cos(p) + x11
-    f12 = 2.0 * x11 * jnp.cos(x11 * x12) + p * jnp.exp(x12)
-    f21 = 2.0 - jnp.cos(p) + 3.0 * p          # E7: printed "2 ? cos p" read as 2 - cos p
-    f22 = x21 * x22 * jnp.exp(x22) + x11 * x12 * x22
-    return [jnp.stack([f11, f12]), jnp.stack([f21, f22])]
+    x11_x12 = x11 * x12
+    p = x11_x12 * x21 * x22
+    cos_p = jnp.cos(p)
+    f11 = 1.0 - cos_p + x11
+    f12 = 2.0 * x11 * jnp.cos(x11_x12) + p * jnp.exp(x12)
+    f21 = 2.0 - cos_p + 3.0 * p          # E7: printed "2 ? cos p" read as 2 - cos p
+    f22 = x21 * x22 * jnp.exp(x22) + x11_x12 * x22
+    return jnp.stack([f11, f12, f21, f22]).reshape(2, 2)
 
 
 def _ex1_reference(t, params):
@@ -51,9 +53,8 @@ def _ex1_reference(t, params):
 
 
 def _sine_disturbance(t, params):
-    """d_{m,j}(t) = d_amp[m,j] sin t (the paper prints no disturbance for Example 1)."""
-    amp, sin_t = params["d_amp"], jnp.sin(t)
-    return [amp[0, :2] * sin_t, amp[1, :2] * sin_t]
+    """d_{m,j}(t) = d_amp[m,j] sin t (the paper prints no disturbance for Example 1), as one (2, 2) array."""
+    return params["d_amp"][:, :2] * jnp.sin(t)
 
 
 EX1_PLANT = NonstrictFeedbackPlant(
@@ -63,6 +64,20 @@ EX1_PLANT = NonstrictFeedbackPlant(
 
 # --------------------------------------------------------------------------- Example 2 (71)
 def _ce150_constants(params):
+    """I and m g l_c of (71): from ``params`` where ``ClosedLoop.prepare`` put them
+    (``EX2_PLANT.constants``), else from the geometry."""
+    if "_ce150_inertia" in params:
+        return params["_ce150_inertia"], params["_ce150_mglc"]
+    return _ce150_geometry(params)
+
+
+def _ce150_prepared(params):
+    """The derived constants of Example 2, once per run (``NonstrictFeedbackPlant.constants``)."""
+    inertia, mglc = _ce150_geometry(params)
+    return {"_ce150_inertia": inertia, "_ce150_mglc": mglc}
+
+
+def _ce150_geometry(params):
     """I and m g l_c of (71) from the (assumed) geometry, NOTES section 10."""
     L1, L2, l1, l2 = params["L1"], params["L2"], params["l1"], params["l2"]
     m1, m2, ml, grav = params["m1"], params["m2"], params["m_l"], params["g_acc"]
@@ -82,27 +97,41 @@ def _lugre(omega, z, params):
     return z_dot, s0 * z + s1 * z_dot + s2 * omega
 
 
+def _ex2_signals(xs, z, params):
+    """What f, b and internal of Example 2 share at one state: (dz/dt, T_f) of the LuGre friction and
+    (cos, sin) of the elevation; from ``params`` where ``dynamics`` put them (``EX2_PLANT.shared``),
+    else computed."""
+    if "_ex2_signals" in params:
+        return params["_ex2_signals"]
+    theta = xs[1][0]
+    return (*_lugre(jnp.stack([xs[0][1], xs[1][1]]), z, params), jnp.cos(theta), jnp.sin(theta))
+
+
+def _ex2_shared(t, xs, z, params):
+    """``NonstrictFeedbackPlant.shared`` of Example 2: its signals once per evaluation."""
+    return {"_ex2_signals": _ex2_signals(xs, z, params)}
+
+
 def _ex2_f(t, xs, z, params):
-    (phi, phi_dot), (theta, theta_dot) = xs
+    (_, phi_dot), (_, theta_dot) = xs
     inertia, mglc = _ce150_constants(params)
-    _, (T_az, T_el) = _lugre(jnp.stack([phi_dot, theta_dot]), z, params)
-    cos, sin = jnp.cos(theta), jnp.sin(theta)
+    _, T_f, cos, sin = _ex2_signals(xs, z, params)
+    T_az, T_el = -T_f / inertia
     # azimuth: I cos^2 th phi'' - 2 I cos th sin th th' phi' = tau1 - T_f1, u1 = tau1 / I
-    f12 = (-T_az / inertia) / cos**2 + 2.0 * (sin / cos) * theta_dot * phi_dot
+    f12 = T_az / cos**2 + 2.0 * (sin / cos) * theta_dot * phi_dot
     # elevation: I th'' + I cos th sin th phi'^2 + m g l_c cos th = tau2 - T_f2, u2 = tau2 / I
-    f22 = -T_el / inertia - cos * sin * phi_dot**2 - (mglc / inertia) * cos
-    zero = jnp.zeros_like(phi)
-    return [jnp.stack([zero, f12]), jnp.stack([zero, f22])]
+    f22 = T_el - cos * sin * phi_dot**2 - (mglc / inertia) * cos
+    return jnp.concatenate([jnp.zeros((2, 1)), jnp.stack([f12, f22])[:, None]], axis=1)  # f_{m,1} = 0
 
 
 def _ex2_b(t, xs, z, params):
     """Input gains: u_m is torque / I, so the azimuth keeps 1/cos^2(theta) >= 1 (unknown to the controller)."""
-    theta = xs[1][0]
-    return jnp.stack([1.0 / jnp.cos(theta) ** 2, jnp.ones_like(theta)])
+    cos = _ex2_signals(xs, z, params)[2]
+    return jnp.stack([1.0 / cos**2, jnp.ones_like(cos)])
 
 
 def _ex2_internal(t, xs, z, params):
-    return _lugre(jnp.stack([xs[0][1], xs[1][1]]), z, params)[0]
+    return _ex2_signals(xs, z, params)[0]
 
 
 def _ex2_reference(t, params):
@@ -110,9 +139,8 @@ def _ex2_reference(t, params):
 
 
 def _ex2_disturbance(t, params):
-    """d_{1,2} = 0.01 cos t, d_{2,2} = 0.02 sin t (paper), as d_amp times cos t / sin t."""
-    amp = params["d_amp"]
-    return [amp[0, :2] * jnp.cos(t), amp[1, :2] * jnp.sin(t)]
+    """d_{1,2} = 0.01 cos t, d_{2,2} = 0.02 sin t (paper), as d_amp times cos t / sin t, one (2, 2) array."""
+    return params["d_amp"][:, :2] * jnp.stack([jnp.cos(t), jnp.sin(t)])[:, None]
 
 
 EX2_PLANT = NonstrictFeedbackPlant(
@@ -124,6 +152,8 @@ EX2_PLANT = NonstrictFeedbackPlant(
     internal=_ex2_internal,
     num_internal=2,
     name="ex2",
+    constants=_ce150_prepared,
+    shared=_ex2_shared,
 )
 
 _AXES = "(azimuth, elevation)"

@@ -60,6 +60,7 @@ def error_transform(e, t, e0_sign, mu0, mu_inf, a, k) -> ErrorTransform:
     side = select(e >= 0, up, lo)  # phi / mu
     phi, phi_dot = side * mu, side * mu_dot
     F = e / phi
-    s1 = F / (1.0 - F)
-    g = (1.0 - F) ** 2 * phi
+    one_minus_F = 1.0 - F
+    s1 = F / one_minus_F
+    g = one_minus_F**2 * phi
     return ErrorTransform(F=F, s1=s1, phi=phi, phi_dot=phi_dot, g=g, mu=mu)

@@ -46,7 +46,9 @@ def _C_and_C_d(i, o, m_bar, kind, width):
     The outer branch's argument is written as an excess over 1, ln(o) (|i| - m_bar) with |i| clamped
     to >= m_bar, so that log1p keeps full precision next to the joint point; the smooth kind's
     excess x = |i| - m_bar (0 inside) enters through its Huber ramp r(x) (module docstring)."""
-    a, ln_o = jnp.abs(i), jnp.log(o)
+    shape = jnp.broadcast_shapes(jnp.shape(i), jnp.shape(m_bar), jnp.shape(o))
+    a = jnp.broadcast_to(jnp.abs(i), shape)
+    m_bar, ln_o = jnp.broadcast_to(m_bar, shape), jnp.broadcast_to(jnp.log(o), shape)  # once, not at every use
     inside = a <= m_bar
     if kind == "smooth":
         w = width
@@ -59,7 +61,8 @@ def _C_and_C_d(i, o, m_bar, kind, width):
         return C, 1.0 / (1.0 + ln_o * select(on, x**2 / (2.0 * w), x - w / 2.0)), inside
     excess = ln_o * (select(inside, m_bar, a) - m_bar)
     C = select(inside, i, jnp.sign(i) * (jnp.log1p(excess) / ln_o + m_bar))
-    return C, select(inside, 1.0, 1.0 / (1.0 + excess)), inside
+    one = jnp.ones(shape)
+    return C, select(inside, one, one / (one + excess)), inside
 
 
 def gain_C(i, o, m_bar, kind: str = "nonlinear", width=None):
@@ -96,4 +99,4 @@ def gain_C_f_h(i, o, m_bar, kind: str = "nonlinear", width=None):
         return 2.0 * i, 2.0 * jnp.ones_like(i)
     C, C_d, inside = _C_and_C_d(i, o, m_bar, kind, width)
     Cf = C_d * i + C
-    return Cf, select(inside, 2.0, Cf / select(inside, 1.0, i))
+    return Cf, select(inside, 2.0, Cf / select(inside, C_d, i))  # C_d = 1 inside

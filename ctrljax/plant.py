@@ -26,12 +26,21 @@ class NonstrictFeedbackPlant(eqx.Module):
 
     Arguments (all callables are pure JAX functions):
       orders: n_m for each subsystem (each >= 2).
-      f(t, xs, z, params) -> sequence of N arrays, f_m of shape (n_m,)   [unknown to the controller]
-      d(t, params) -> sequence of N arrays of shape (n_m,)                [disturbances]
+      f(t, xs, z, params) -> sequence of N arrays, f_m of shape (n_m,), or one (N, n_max) array in
+                      the padded layout                                  [unknown to the controller]
+      d(t, params) -> sequence of N arrays of shape (n_m,), or one (N, n_max) array whose row m
+                      starts with d_m (the padded layout)                [disturbances]
       b(t, xs, z, params) -> (N,) input gains (default 1)
-      internal(t, xs, z, params) -> (dz/dt, extra f terms) for plant-internal states, or None
+      internal(t, xs, z, params) -> dz/dt of the plant-internal states, or None
       num_internal: size of z.
       reference(t, params) -> (N,) y_d(t).
+      constants(params) -> dict of derived constants of the plant's parameters (e.g. an inertia from
+        the geometry), added to ``params`` once per run by ``ClosedLoop.prepare`` instead of being
+        recomputed in every evaluation; f, b and internal read them from ``params`` (and should
+        compute them where they are absent: callers with raw parameters, e.g. a feasibility check).
+      shared(t, xs, z, params) -> dict of what f, b and internal share at one state (e.g. a friction
+        torque), computed once per evaluation by ``dynamics`` and added to the ``params`` they get
+        (the same rule: they compute it where it is absent).
     ``xs`` is a tuple of the subsystem state vectors x_m (unpadded).
     """
 
@@ -43,6 +52,8 @@ class NonstrictFeedbackPlant(eqx.Module):
     internal: Optional[Callable] = eqx.field(static=True, default=None)
     num_internal: int = eqx.field(static=True, default=0)
     name: str = eqx.field(static=True, default="plant")
+    constants: Optional[Callable] = eqx.field(static=True, default=None)
+    shared: Optional[Callable] = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         if len(self.orders) == 0 or any(int(n) < 2 for n in self.orders):
@@ -62,17 +73,22 @@ class NonstrictFeedbackPlant(eqx.Module):
         """(dx/dt, dz/dt) of eq. (1) on the padded state: ``x`` and dx/dt are (N, n_max), step j of
         subsystem m in column j-1, zero beyond n_m; the plant's callables see the unpadded x_m."""
         xs = tuple(x[m, :n] for m, n in enumerate(self.orders))
+        if self.shared is not None:
+            params = dict(params, **self.shared(t, xs, z, params))
         f = self.f(t, xs, z, params)
-        d = self.d(t, params) if self.d is not None else [jnp.zeros_like(x_m) for x_m in xs]
+        f_rows = isinstance(f, (list, tuple))
+        d = self.d(t, params) if self.d is not None else jnp.zeros_like(x)  # rows d_m, or (N, n_max)
+        rows_given = isinstance(d, (list, tuple))
         b = self.b(t, xs, z, params) if self.b is not None else jnp.ones((len(xs),))
         dz = jnp.zeros((self.num_internal,))
         if self.internal is not None:
             dz = self.internal(t, xs, z, params)
         if all(n == self.max_order for n in self.orders):  # no padding: one array operation
             chain = jnp.concatenate([x[:, 1:], (b * u)[:, None]], axis=1)   # x_{m,j+1}, and b_m u_m at j = n_m
-            return chain + jnp.stack(f) + jnp.stack(d), dz
+            return chain + (jnp.stack(f) if f_rows else f) + (jnp.stack(d) if rows_given else d), dz
         rows = []
         for m, x_m in enumerate(xs):
             chain = jnp.concatenate([x_m[1:], (b[m] * u[m])[None]])
-            rows.append(jnp.pad(chain + f[m] + d[m], (0, self.max_order - x_m.shape[0])))
+            f_m, d_m = (f[m] if f_rows else f[m, :x_m.shape[0]]), (d[m] if rows_given else d[m, :x_m.shape[0]])
+            rows.append(jnp.pad(chain + f_m + d_m, (0, self.max_order - x_m.shape[0])))
         return jnp.stack(rows), dz

@@ -85,8 +85,10 @@ def solve_sensitivity(loop: ClosedLoop, params: dict, dparams: dict, ts: jax.Arr
         raise ValueError(f"solve_sensitivity: loop.options.hysteresis = {opt.hysteresis!r}; the sensitivity ODE needs "
                          "the rate form (2): build the loop with hysteresis='rate' (--set hysteresis=rate)")
     primal, tangent = _directions(params, dparams)
-    # the run's constants of ``prepare`` (the sign of e(0), whether the start is infeasible) are piecewise
-    # constant in the parameters, so held at their values here, once, as solve_closed_loop computes them
+    # the run's constants of ``prepare`` that depend on y_d(0) (the sign of e(0), whether the start is
+    # infeasible) are piecewise constant in the parameters, so held at their values here, once, as
+    # solve_closed_loop computes them; the plant's derived constants are smooth in them, so recomputed
+    # from the parameters inside the field, where the tangent sees them
     prepared = loop.prepare(params)
 
     y0, dy0 = jax.jvp(lambda p: loop.initial_state({**prepared, **p}), (primal,), (tangent,))
@@ -98,7 +100,7 @@ def solve_sensitivity(loop: ClosedLoop, params: dict, dparams: dict, ts: jax.Arr
         p, dp, template, dtemplate = args   # the states the solver does not integrate are read from the template
 
         def field(z, q, y):
-            return loop.flat_vector_field(t, z, loop.field_args({**prepared, **q}, y))
+            return loop.flat_vector_field(t, z, loop.field_args(loop.with_plant_constants({**prepared, **q}), y))
 
         dz, ds = jax.jvp(field, (w[:n], p, template), (w[n:], dp, dtemplate))
         return jnp.concatenate([dz, ds])
