@@ -269,7 +269,7 @@ class ClosedLoop(eqx.Module):
         dx, dz = self.plant.dynamics(t, y.x, y.u, y.z, params)
         exists, last = step_masks(self.orders, self.plant.max_order)
         c_eff = terms.c_eff
-        nn = observer_nn_terms(y, params, self.orders, terms.rbf_exponent)
+        nn = observer_nn_terms(y, params, self.orders, terms.rbf_sq)
         dx_hat = observer_rhs(y.x_hat, y.x[:, 0], c_eff * terms.v, nn, params["l"], exists, last)  # (7)
         e = terms.e
         F = e / terms.mu  # the funnel use: read by the funnel-balance law and integrated as (e/mu)^2

@@ -84,7 +84,7 @@ class ControlTerms(NamedTuple):
     W_dot: jax.Array         # (N, n_max, p) NN adaptive laws (30),(40),(50),(58)
     bracket: jax.Array       # (N,) the bracket of (57), v = bracket / c_hat
     mu: jax.Array = None     # mu(t) of the performance function (15), also for LF-DSC (its cost ISE_normalised reads e/mu)
-    rbf_exponent: jax.Array = None  # (N, n_max, p) log S(x_hat_bar_j) (``_rbf_exponents``); the observer's NN term reads it too
+    rbf_sq: jax.Array = None  # (N, n_max, p) (x_hat_{m,j} - c_q)^2, 0 on the padding; the observer's NN term reads it too
     c_eff: jax.Array = None  # (N,) max(c_hat, c_hat_min), the slope estimate v divides by (57) and the observer (7) multiplies
 
 
@@ -93,11 +93,11 @@ def _squared_distances(x, exists, centres):
     return where_mask(exists[..., None], (x[..., None] - centres) ** 2)
 
 
-def _rbf_exponents(x, exists, centres, width):
-    """log S(x_bar_j) = -||x_bar_j - c_q (1..1)||^2 / width^2 for every (m, j) at once, (N, n_max, p):
-    x_bar_j = (x_1..x_j) of subsystem m and scalar centres, so the distance is a running sum over j
-    (Section 2.2). Column n_max - 1 holds subsystem m's whole x_bar (the padding adds zero)."""
-    return -jnp.cumsum(_squared_distances(x, exists, centres), axis=1) / width**2
+def _cumulative_rbf(sq, width):
+    """S(x_bar_j) for every (m, j) at once, (N, n_max, p), from the squared distances ``sq``
+    (``_squared_distances``): x_bar_j = (x_1..x_j) of subsystem m and scalar centres, so
+    ||x_bar_j - c_q (1..1)||^2 is a running sum over j (Section 2.2)."""
+    return jnp.exp(-jnp.cumsum(sq, axis=1) / width**2)
 
 
 def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTerms:
@@ -130,8 +130,8 @@ def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTe
     # C_f at every step; C_h+ is read at steps j >= 2 only, where X_j needs it (columns 1: below)
     Cf, Ch = gain_C_f_h(s, o, m_bar, kind, params["joint_width"])
     Cf1, Cf_hi, Ch_hi = Cf[:, 0], Cf[:, 1:], Ch[:, 1:]
-    rbf_exponent = _rbf_exponents(x_hat, exists, params["rbf_centres"], params["rbf_width"])
-    S = jnp.exp(rbf_exponent)
+    rbf_sq = _squared_distances(x_hat, exists, params["rbf_centres"])
+    S = _cumulative_rbf(rbf_sq, params["rbf_width"])
     nn = jnp.einsum("mjp,mjp->mj", W, S)                                    # W_j^T S(x_hat_bar_j)
     # step 1, (29)
     step1_den = g if options.step1_term == "consistent" else g**2  # E1
@@ -169,19 +169,20 @@ def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTe
         W_dot=W_dot,
         bracket=bracket,
         mu=mu,
-        rbf_exponent=rbf_exponent,
+        rbf_sq=rbf_sq,
         c_eff=c_eff,
     )
 
 
-def observer_nn_terms(y, params, orders, rbf_exponent=None):
+def observer_nn_terms(y, params, orders, rbf_sq=None):
     """W_{m,j}^T S(X_hat) of the observer (7), X_hat = all observer states stacked, as (N, n_max).
-    ``rbf_exponent``: the control law's ``ControlTerms.rbf_exponent`` at the same state, whose last
-    columns sum to log S(X_hat) (computed from y when not given)."""
+    ``rbf_sq``: the control law's ``ControlTerms.rbf_sq`` at the same state (computed from y when not
+    given). (Summing the law's running sums instead, their last column, made the field vmapped over
+    256 states 12 % slower on CPU: benchmarks/README.md.)"""
     exists, _ = step_masks(orders, y.x_hat.shape[1])
-    if rbf_exponent is None:
-        rbf_exponent = _rbf_exponents(y.x_hat, exists, params["rbf_centres"], params["rbf_width"])
-    S = jnp.exp(jnp.sum(rbf_exponent[:, -1], axis=0))
+    if rbf_sq is None:
+        rbf_sq = _squared_distances(y.x_hat, exists, params["rbf_centres"])
+    S = jnp.exp(-jnp.sum(rbf_sq, axis=(0, 1)) / params["rbf_width"] ** 2)
     return where_mask(exists, y.W @ S)
 
 
