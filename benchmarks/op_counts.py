@@ -22,7 +22,8 @@ change in the machine's load reaches all of them alike.
 Works on this tree and on the tree before the vectorisation (commit be35277, where the state was a
 raveled PyTree): ``git worktree add /tmp/old be35277 && PYTHONPATH=/tmp/old python
 benchmarks/op_counts.py --label before`` run from this repository (as a script, so that ``ctrljax``
-is the old tree's). Results go to
+is the old tree's). ``--against REV`` times the current default field against commit REV's in one
+process (REV's ``ctrljax`` imported under another name), interleaved round by round. Results go to
 ``benchmarks/results/op-counts.json`` under the label (default ``after``), with the commit.
 """
 
@@ -136,6 +137,58 @@ def guard_variants(example: str = "ex1-feasible", hysteresis: str = "closed-form
     return {"workload": f"{example} / {hysteresis}", **out}
 
 
+def _tree_package(rev: str):
+    """``ctrljax`` at commit ``rev`` of this repository, imported under another name (``ctrljax_<rev>``)
+    so that it can run in the same process as the current tree (its modules import each other
+    relatively; its data files are read from the installed ``ctrljax``)."""
+    import importlib
+    import io
+    import tarfile
+    import tempfile
+
+    name = "ctrljax_" + "".join(c if c.isalnum() else "_" for c in rev)
+    tmp = Path(tempfile.mkdtemp(prefix="ctrljax-tree-"))
+    blob = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "ctrljax"], capture_output=True, check=True).stdout
+    tarfile.open(fileobj=io.BytesIO(blob)).extractall(tmp)
+    (tmp / "ctrljax").rename(tmp / name)
+    sys.path.insert(0, str(tmp))
+    return importlib.import_module(name)
+
+
+def _default_field(pkg, example: str):
+    """(f(t, z), z0) of ``example``'s default (closed-form) flat field in package ``pkg`` (a ctrljax)."""
+    import jax.numpy as jnp
+
+    cfg = pkg.load_config(example).with_overrides([], hysteresis="closed-form")
+    loop = pkg.make_loop(cfg)
+    params = loop.prepare({k: jnp.asarray(v) for k, v in cfg.params.items()})
+    y0 = loop.initial_state(params)
+    if hasattr(loop, "field_args"):
+        args = loop.field_args(params, y0)
+        return (lambda t, z: loop.flat_vector_field(t, z, args)), args.fallback
+    layout = loop.layout(y0)
+    return (lambda t, z: loop.flat_vector_field(t, z, (params, y0, layout))), layout.pack(y0)
+
+
+def against(rev: str) -> dict:
+    """Wall time of each example's default field in this tree and at commit ``rev``, interleaved in
+    one process (``guard_wall``), and both trees' op counts: what a change of the field costs or saves."""
+    import ctrljax
+
+    old = _tree_package(rev)
+    rows = {}
+    for example in ("ex1-feasible", "ex2"):
+        f_old, _ = _default_field(old, example)
+        f_new, z0 = _default_field(ctrljax, example)
+        wall = guard_wall({"rev": f_old, "tree": f_new}, z0)
+        rows[example] = {
+            "rev": {**wall["rev"], "stablehlo_ops": counts(f_old, z0)["stablehlo_ops"]},
+            "tree": {**wall["tree"], "stablehlo_ops": counts(f_new, z0)["stablehlo_ops"]},
+        }
+        print("against", rev, example, rows[example], flush=True)
+    return {"rev": rev, "chain": CHAIN, "lanes": LANES, "lane_chain": LANE_CHAIN, "repeats": REPEATS, "rows": rows}
+
+
 def _source_file(loc: str, locs: dict, depth: int = 0) -> str:
     """The innermost ``ctrljax/`` file of a StableHLO location (``#locN``, resolved through ``locs``:
     names, fused and call-site locations), or "(other)" where no ctrljax frame is recorded."""
@@ -199,6 +252,7 @@ def main(argv=None) -> int:
     ap.add_argument("--label", default="after")
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--time", action="store_true", help="also time the stage guard's variants (a quiet machine, ~1 min)")
+    ap.add_argument("--against", metavar="REV", help="also time the default field against commit REV's, in one process (~2 min)")
     a = ap.parse_args(argv)
     import ctrljax
 
@@ -216,6 +270,8 @@ def main(argv=None) -> int:
 
     if hasattr(cl, "STAGE_LIMIT"):  # the trees since the stage guard
         doc[a.label]["stage_guard"] = guard_variants(time_them=a.time)
+    if a.against:
+        doc[a.label]["against"] = against(a.against)
         print(a.label, "stage guard", doc[a.label]["stage_guard"], flush=True)
     from ctrljax.io import atomic_write_text
 

@@ -137,6 +137,8 @@ def run(mode: str = "full", out_dir: Path = RESULTS, horizon: float | None = Non
 
     if cfg["vf"] and peak is not None:
         res["vector_field"] = _section(res, "vector_field", S.vector_field_cost, make_workload(ex, 0.1), peak["gflops"])
+    if cfg["vf"]:
+        res["op_counts"] = _section(res, "op_counts", S.op_counts_vs_baseline)
     if cfg["grad"]:
         # the formulation the tuner differentiates (the default closed form (3)): reverse mode through
         # the rate form (2) gives NaN (benchmarks/README.md, "Gradients")
@@ -218,6 +220,10 @@ def targets(res) -> list[dict]:
         v = vf["ratio_to_floor_constants"]
         out.append({"target": "cost per vector-field evaluation within 5x of the floor (fused loop, one lane; issue 6)",
                     "value": v, "unit": "x the floor", "met": v <= 5})
+    for ex, r in ((res.get("op_counts") or {}).get("rows") or {}).items():
+        out.append({"target": f"StableHLO ops per evaluation of the default vector field at least 5x below the baseline ({ex}; "
+                              f"baseline {r['baseline_ops']:,}: {r['baseline']})",
+                    "value": r["reduction"], "unit": f"x fewer ({r['stablehlo_ops']} ops)", "met": r["reduction"] >= 5})
     comp = [c["contenders"]["ctrljax (one run)"]["compile_s"] for c in conts if "ctrljax (one run)" in c["contenders"]]
     if comp:
         v = max(comp)

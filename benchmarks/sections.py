@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import resource
 import time
 
@@ -74,12 +75,12 @@ def vector_field_cost(w: Workload, peak_gflops: float, n_evals: int = 2000, lane
     transcendentals = float(ca.get("transcendentals", 0.0))
     hlo_ops = sum(1 for line in jax.jit(f).lower(0.0, w.z0).as_text().splitlines() if " = " in line)
     counts = hlo_counts(compiled.as_text())
-    loop, layout = w.loop, w.layout
+    loop = w.loop
 
     def chain(params, z0):
         # each evaluation feeds the next (tiny Euler step), so nothing can be hoisted or skipped
         prepared = loop.prepare(params)
-        args = (prepared, loop.initial_state(prepared), layout)
+        args = loop.field_args(prepared, loop.initial_state(prepared))
 
         def body(i, z):
             t = i.astype(jnp.float64) * 1e-6
@@ -134,6 +135,22 @@ def vector_field_cost(w: Workload, peak_gflops: float, n_evals: int = 2000, lane
     # per lane against the floor: both over the whole machine (the peak is an all-core matmul)
     out["ratio_to_floor_per_lane"] = out["us_per_lane_eval"] / floor_us
     return out
+
+
+def op_counts_vs_baseline() -> dict:
+    """StableHLO ops per evaluation of each example's default flat vector field (the closed form (3)),
+    counted as ``benchmarks.op_counts`` counts them, against that script's baseline rows in
+    benchmarks/results/op-counts.json (label "before": the tree before the vectorisation of issue 12,
+    whose default was the rate form (2), counted by the same function)."""
+    from . import op_counts as oc
+
+    base = json.loads(oc.OUT.read_text())["before"]
+    rows = {}
+    for ex in ("ex1-feasible", "ex2"):
+        n = oc.counts(*oc.flat_field(ex, "closed-form"))["stablehlo_ops"]
+        b = base["rows"][f"{ex} / rate"]["stablehlo_ops"]
+        rows[ex] = {"stablehlo_ops": n, "baseline_ops": b, "baseline": f"{base['commit']}, rate form (2)", "reduction": b / n}
+    return {"rows": rows}
 
 
 # ---------------------------------------------------------------------------------------------

@@ -451,6 +451,13 @@ def op_counts_table(doc) -> str:
         cell = lambda q, digits=4: f"{_g(b[q], digits)} → {_g(a[q], digits)} ({b[q] / a[q]:.2g}x)"
         lines.append(f"| {k} | {cell('stablehlo_ops')} | {cell('arithmetic_ops')} | {cell('fusions')} | "
                      f"{_g(b['flops'], 4)} → {_g(a['flops'], 4)} | {b['state_size']} → {a['state_size']} |")
+    defaults = [(k.split(" / ")[0], before["rows"][k.replace("closed-form", "rate")], a) for k, a in after["rows"].items()
+                if k.endswith("closed-form") and k.replace("closed-form", "rate") in before["rows"]]
+    if defaults:
+        lines += ["", "Each default field against the default before (issue 12's count: the rate form (2) was the default at "
+                  f"{before['commit']}, the closed form (3) is now): "
+                  + "; ".join(f"{ex} {b['stablehlo_ops']} → {a['stablehlo_ops']} ({b['stablehlo_ops'] / a['stablehlo_ops']:.2f}x)"
+                              for ex, b, a in defaults) + "."]
     for k, a in after["rows"].items():
         if "by_source" in a and k.endswith("closed-form"):
             lines += ["", f"Where the after field's ops come from, {k} (StableHLO ops per file of `ctrljax/`): "
@@ -467,6 +474,15 @@ def op_counts_table(doc) -> str:
                       f"a {tm['lane_chain']}-long chain vmapped over {tm['lanes']} states; best of {tm['repeats']} interleaved rounds): "
                       + "; ".join(f"{label[k]} {rel(k, 'us_per_eval')} per evaluation, {rel(k, 'us_per_lane_eval')} per lane" for k in label)
                       + " (in brackets: against the field without the guard)."]
+    ag = after.get("against")
+    if ag:
+        lines += ["", f"Against commit `{ag['rev']}` (`--against {ag['rev']}`: both trees' default field, closed form, in one process, "
+                  f"interleaved; chain of {ag['chain']:,} evaluations / per lane of {ag['lanes']} states, best of {ag['repeats']}): "
+                  + "; ".join(f"{ex} {r['rev']['stablehlo_ops']} → {r['tree']['stablehlo_ops']} ops, "
+                              f"{r['rev']['us_per_eval']:.3g} → {r['tree']['us_per_eval']:.3g} µs per evaluation "
+                              f"({r['tree']['us_per_eval'] / r['rev']['us_per_eval'] - 1:+.0%}), "
+                              f"{r['rev']['us_per_lane_eval']:.3g} → {r['tree']['us_per_lane_eval']:.3g} µs per lane "
+                              f"({r['tree']['us_per_lane_eval'] / r['rev']['us_per_lane_eval'] - 1:+.0%})" for ex, r in ag["rows"].items()) + "."]
     return "\n".join(lines)
 
 
