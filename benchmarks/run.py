@@ -22,7 +22,7 @@ import ctrljax  # noqa: F401  (enables float64)
 from ctrljax.io import atomic_write_text
 
 from . import sections as S
-from .common import machine_info, machine_tag, make_workload
+from .common import code_provenance, machine_info, machine_tag, make_workload
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -87,7 +87,7 @@ def run(mode: str = "full", out_dir: Path = RESULTS, horizon: float | None = Non
     start = time.perf_counter()
     info = machine_info()
     res = {"mode": mode, "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "machine": info,
-           "settings": {k: v for k, v in cfg.items()}}
+           "code": code_provenance(), "settings": {k: v for k, v in cfg.items()}}
     print(f"# ctrljax benchmarks ({mode}) on {info['cpu_model']} x{info['cpu_cores']}, jax {info['jax_version']}, "
           f"{info['device_kind']}", flush=True)
     peak = _section(res, "peak_flops", S.peak_flops, cfg["matmul_n"])
