@@ -94,6 +94,8 @@ def test_targets_summary():
         "vector_field": {"ratio_to_floor_per_lane": 2.5, "lane_batch": 256, "ratio_to_floor_constants": 50.0},
         "gradients": {"reverse_RecursiveCheckpointAdjoint": {"compile_s": 25.0, "ratio_to_forward": 4.0},
                       "forward_mode_ForwardMode": {"compile_s": 15.0, "ratio_to_forward": 6.0}},
+        "op_counts": {"rows": {"ex1-feasible": {"stablehlo_ops": 400, "baseline_ops": 2000, "baseline": "b", "reduction": 5.0},
+                               "ex2": {"stablehlo_ops": 500, "baseline_ops": 2000, "baseline": "b", "reduction": 4.0}}},
     }
     t = {e["target"].split(" (")[0] if e["target"].startswith(("single", "compile <= 20")) else e["target"]: e
          for e in bench_run.targets(res)}
@@ -105,6 +107,8 @@ def test_targets_summary():
     assert c["met"]
     d = [e for e in bench_run.targets(res) if e["target"].startswith("compile")]
     assert [e["met"] for e in d] == [False, False, True]  # simulate 12 s > 10; reverse 25 s > 20; forward mode 15 s
+    ops = [e for e in bench_run.targets(res) if e["target"].startswith("StableHLO ops")]
+    assert [(e["value"], e["met"]) for e in ops] == [(5.0, True), (4.0, False)]  # at least 5x fewer
 
 
 def test_hlo_counts():
