@@ -43,14 +43,15 @@ DATA_OPS = {"stablehlo.constant", "stablehlo.broadcast_in_dim", "stablehlo.resha
             "stablehlo.slice", "stablehlo.concatenate", "call", "func.return", "stablehlo.return"}
 
 
-def _loop(example: str, hysteresis: str):
-    """(loop, params as jnp arrays) of the installed ctrljax."""
+def _loop(example: str, hysteresis: str, pkg=None):
+    """(loop, params as jnp arrays) of the installed ctrljax, or of ``pkg`` (another tree's, ``_tree_package``)."""
     import jax.numpy as jnp
 
-    import ctrljax
+    if pkg is None:
+        import ctrljax as pkg
 
-    cfg = ctrljax.load_config(example).with_overrides([], hysteresis=hysteresis)
-    return ctrljax.make_loop(cfg), {k: jnp.asarray(v) for k, v in cfg.params.items()}
+    cfg = pkg.load_config(example).with_overrides([], hysteresis=hysteresis)
+    return pkg.make_loop(cfg), {k: jnp.asarray(v) for k, v in cfg.params.items()}
 
 
 def _flat_args(loop, params):
@@ -63,9 +64,9 @@ def _flat_args(loop, params):
     return prepared, y0, loop.layout(y0)
 
 
-def flat_field(example: str, hysteresis: str):
-    """(f(t, z), z0) on the flat state of the installed ctrljax (the raveled State before issue 12)."""
-    loop, params = _loop(example, hysteresis)
+def flat_field(example: str, hysteresis: str, pkg=None):
+    """(f(t, z), z0) on the flat state of the installed ctrljax or of ``pkg`` (the raveled State before issue 12)."""
+    loop, params = _loop(example, hysteresis, pkg)
     if hasattr(loop, "flat_vector_field"):
         args = _flat_args(loop, params)
         return (lambda t, z: loop.flat_vector_field(t, z, args)), args[2].pack(args[1])
@@ -155,31 +156,14 @@ def _tree_package(rev: str):
     return importlib.import_module(name)
 
 
-def _default_field(pkg, example: str):
-    """(f(t, z), z0) of ``example``'s default (closed-form) flat field in package ``pkg`` (a ctrljax)."""
-    import jax.numpy as jnp
-
-    cfg = pkg.load_config(example).with_overrides([], hysteresis="closed-form")
-    loop = pkg.make_loop(cfg)
-    params = loop.prepare({k: jnp.asarray(v) for k, v in cfg.params.items()})
-    y0 = loop.initial_state(params)
-    if hasattr(loop, "field_args"):
-        args = loop.field_args(params, y0)
-        return (lambda t, z: loop.flat_vector_field(t, z, args)), args.fallback
-    layout = loop.layout(y0)
-    return (lambda t, z: loop.flat_vector_field(t, z, (params, y0, layout))), layout.pack(y0)
-
-
 def against(rev: str) -> dict:
     """Wall time of each example's default field in this tree and at commit ``rev``, interleaved in
     one process (``guard_wall``), and both trees' op counts: what a change of the field costs or saves."""
-    import ctrljax
-
     old = _tree_package(rev)
     rows = {}
     for example in ("ex1-feasible", "ex2"):
-        f_old, _ = _default_field(old, example)
-        f_new, z0 = _default_field(ctrljax, example)
+        f_old, _ = flat_field(example, "closed-form", old)
+        f_new, z0 = flat_field(example, "closed-form")
         wall = guard_wall({"rev": f_old, "tree": f_new}, z0)
         rows[example] = {
             "rev": {**wall["rev"], "stablehlo_ops": counts(f_old, z0)["stablehlo_ops"]},

@@ -65,7 +65,7 @@ import numpy as np
 from .funnel import error_transform, performance_mu
 from .gain import gain_C_f_h
 from .observer import lyapunov_P
-from .padding import select, step_masks, where_mask
+from .padding import select, step_masks
 
 __all__ = ["ControlTerms", "control_law", "c_hat_rate", "c_hat_floor_rate", "observer_nn_terms", "step_masks",
            "ENERGY_LAWS"]
@@ -90,7 +90,7 @@ class ControlTerms(NamedTuple):
 
 def _squared_distances(x, exists, centres):
     """(x_{m,j} - c_q)^2 for every existing step and scalar centre, 0 on the padding, (N, n_max, p)."""
-    return where_mask(exists[..., None], (x[..., None] - centres) ** 2)
+    return select(exists[..., None], (x[..., None] - centres) ** 2, 0.0)
 
 
 def _cumulative_rbf(sq, width):
@@ -126,7 +126,7 @@ def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTe
         s1, g, phi, F_phi_dot, F = e, jnp.ones_like(e), jnp.ones_like(e), jnp.zeros_like(e), jnp.zeros_like(e)
         mu, _ = performance_mu(t, params["mu0"], params["mu_inf"], params["a"])
 
-    s = where_mask(exists, select(first, s1[:, None], x_hat - c_f))   # s_1 (22); s_j = x_hat_j - c_j
+    s = select(exists, select(first, s1[:, None], x_hat - c_f), 0.0)   # s_1 (22); s_j = x_hat_j - c_j
     # C_f at every step; C_h+ is read at steps j >= 2 only, where X_j needs it (columns 1: below)
     Cf, Ch = gain_C_f_h(s, o, m_bar, kind, params["joint_width"])
     Cf1, Cf_hi, Ch_hi = Cf[:, 0], Cf[:, 1:], Ch[:, 1:]
@@ -153,11 +153,11 @@ def control_law(t, y, params, orders, options, yd, yd_dot, e0_sign) -> ControlTe
         c_dot.append((alpha[-1] - c_f[:, j]) / varpi[:, j])
         alpha.append(B[:, j - 1] + (c_dot[-1] if c_sign is None else c_sign[:, j - 1] * c_dot[-1]))
     alpha, c_dot = jnp.stack(alpha, axis=1), jnp.stack(c_dot, axis=1)
-    c_dot = where_mask(exists, c_dot)
+    c_dot = select(exists, c_dot, 0.0)
     last_col = np.asarray(orders) - 1                                         # the bracket is alpha at j = n_m
     bracket = alpha[:, -1] if np.all(last_col == n_max - 1) else alpha[np.arange(len(orders)), last_col]
     g_col = select(first, g[:, None], 1.0)                                # g divides step 1's law (30)
-    W_dot = where_mask(exists[..., None], (delta * Cf / g_col)[..., None] * S - r[..., None] * W)  # (30),(40),(50),(58)
+    W_dot = select(exists[..., None], (delta * Cf / g_col)[..., None] * S - r[..., None] * W, 0.0)  # (30),(40),(50),(58)
     c_eff = jnp.maximum(y.c_hat, params["c_hat_min"])
     return ControlTerms(
         v=bracket / c_eff,
@@ -183,7 +183,7 @@ def observer_nn_terms(y, params, orders, rbf_sq=None):
     if rbf_sq is None:
         rbf_sq = _squared_distances(y.x_hat, exists, params["rbf_centres"])
     S = jnp.exp(-jnp.sum(rbf_sq, axis=(0, 1)) / params["rbf_width"] ** 2)
-    return where_mask(exists, y.W @ S)
+    return select(exists, y.W @ S, 0.0)
 
 
 def c_hat_floor_rate(y, params, options):

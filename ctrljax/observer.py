@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import jax.numpy as jnp
 
-from .padding import select, where_mask
+from .padding import select
 
 __all__ = ["observer_matrix", "is_hurwitz", "lyapunov_P", "observer_rhs"]
 
@@ -56,4 +56,4 @@ def observer_rhs(x_hat, y, c_hat_v, nn_terms, l, exists=None, last=None):
     x_tilde_1 = jnp.asarray(y) - x_hat[..., 0]
     shifted = jnp.concatenate([x_hat[..., 1:], jnp.zeros_like(x_hat[..., :1])], axis=-1)
     rhs = shifted + l * x_tilde_1[..., None] + nn_terms + select(last, jnp.asarray(c_hat_v)[..., None], 0.0)
-    return rhs if exists is None else where_mask(exists, rhs)
+    return rhs if exists is None else select(exists, rhs, 0.0)

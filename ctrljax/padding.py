@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-__all__ = ["step_masks", "where_mask", "select"]
+__all__ = ["step_masks", "select"]
 
 
 def step_masks(orders, n_max):
@@ -53,8 +53,3 @@ def select(cond, a, b):
         cond = jnp.broadcast_to(cond, shape)
     return lax.select(cond, full(a), full(b))
 
-
-def where_mask(mask: np.ndarray, a, fill=0.0):
-    """``jnp.where(mask, a, fill)`` for a numpy ``mask`` (``select``): ``a``, broadcast to the
-    result's shape, when the mask is all True."""
-    return select(mask, a, fill)

@@ -78,17 +78,17 @@ class NonstrictFeedbackPlant(eqx.Module):
         f = self.f(t, xs, z, params)
         f_rows = isinstance(f, (list, tuple))
         d = self.d(t, params) if self.d is not None else jnp.zeros_like(x)  # rows d_m, or (N, n_max)
-        rows_given = isinstance(d, (list, tuple))
+        d_rows = isinstance(d, (list, tuple))
         b = self.b(t, xs, z, params) if self.b is not None else jnp.ones((len(xs),))
         dz = jnp.zeros((self.num_internal,))
         if self.internal is not None:
             dz = self.internal(t, xs, z, params)
         if all(n == self.max_order for n in self.orders):  # no padding: one array operation
             chain = jnp.concatenate([x[:, 1:], (b * u)[:, None]], axis=1)   # x_{m,j+1}, and b_m u_m at j = n_m
-            return chain + (jnp.stack(f) if f_rows else f) + (jnp.stack(d) if rows_given else d), dz
+            return chain + (jnp.stack(f) if f_rows else f) + (jnp.stack(d) if d_rows else d), dz
         rows = []
         for m, x_m in enumerate(xs):
             chain = jnp.concatenate([x_m[1:], (b[m] * u[m])[None]])
-            f_m, d_m = (f[m] if f_rows else f[m, :x_m.shape[0]]), (d[m] if rows_given else d[m, :x_m.shape[0]])
+            f_m, d_m = (f[m] if f_rows else f[m, :x_m.shape[0]]), (d[m] if d_rows else d[m, :x_m.shape[0]])
             rows.append(jnp.pad(chain + f_m + d_m, (0, self.max_order - x_m.shape[0])))
         return jnp.stack(rows), dz

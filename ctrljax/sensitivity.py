@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 
 from ._float64 import require_float64
-from .closed_loop import ClosedLoop, State
+from .closed_loop import ClosedLoop, FieldArgs, State
 from .simulate import StallCheck, make_solver
 
 
@@ -90,24 +90,26 @@ def solve_sensitivity(loop: ClosedLoop, params: dict, dparams: dict, ts: jax.Arr
     # solve_closed_loop computes them; the plant's derived constants are smooth in them, so recomputed
     # from the parameters inside the field, where the tangent sees them
     prepared = loop.prepare(params)
+    at = lambda q: loop.with_plant_constants({**prepared, **q})   # the parameters q with their plant constants
 
-    y0, dy0 = jax.jvp(lambda p: loop.initial_state({**prepared, **p}), (primal,), (tangent,))
+    y0, dy0 = jax.jvp(lambda p: loop.initial_state(at(p)), (primal,), (tangent,))
     layout = loop.layout(y0)
     z0, s0 = layout.pack(y0), layout.pack(dy0)
     n = z0.shape[0]
 
     def rhs(t, w, args):
-        p, dp, template, dtemplate = args   # the states the solver does not integrate are read from the template
+        # the states the solver does not integrate are read from the template; z0 is the stage guard's fallback
+        p, dp, template, dtemplate, fallback, dfallback = args
 
-        def field(z, q, y):
-            return loop.flat_vector_field(t, z, loop.field_args(loop.with_plant_constants({**prepared, **q}), y))
+        def field(z, q, y, zf):
+            return loop.flat_vector_field(t, z, FieldArgs(params=at(q), template=y, layout=layout, fallback=zf))
 
-        dz, ds = jax.jvp(field, (w[:n], p, template), (w[n:], dp, dtemplate))
+        dz, ds = jax.jvp(field, (w[:n], p, template, fallback), (w[n:], dp, dtemplate, dfallback))
         return jnp.concatenate([dz, ds])
 
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(rhs), make_solver(opt.solver), t0=0.0, t1=ts[-1], dt0=opt.dt0,
-        y0=jnp.concatenate([z0, s0]), args=(primal, tangent, y0, dy0), saveat=diffrax.SaveAt(ts=ts),
+        y0=jnp.concatenate([z0, s0]), args=(primal, tangent, y0, dy0, z0, s0), saveat=diffrax.SaveAt(ts=ts),
         stepsize_controller=StallCheck(rtol=opt.rtol, atol=opt.atol, stall_ratio=stall_ratio),
         max_steps=opt.max_steps if max_steps is None else max_steps, throw=False,
     )
