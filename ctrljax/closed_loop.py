@@ -142,6 +142,23 @@ class ClosedLoop(eqx.Module):
         names = self.active_leaves()
         return StateLayout(names=names, shapes=tuple(tuple(getattr(y0, n).shape) for n in names))
 
+    def atol(self, params, layout: "StateLayout"):
+        """The solver's absolute tolerance per entry of the flat state: ``options.atol``, or under
+        ``tol_scale = "law"`` atol + rtol s for the chatter detector's filters, with s the scale at
+        which the c_hat law reads them: kappa_c for the energy E (its dead zone) and 1 for v_lp (v_hf =
+        v - v_lp enters q = v_hf^2/(1 + v_hf^2), which bends at |v_hf| = 1). The step-size controller
+        then measures their error against atol + rtol (s + |y|) instead of atol + rtol |y|: E is
+        ~1e-3 while v is smooth, so with atol alone its error was held to ~1e-11 and set the step.
+        Measured: benchmarks/README.md, "Error scale of the chatter detector"."""
+        opt = self.options
+        if opt.tol_scale == "state" or "hf_energy" not in layout.names:
+            return opt.atol
+        n = sum(layout.sizes)
+        scale = jnp.zeros((n,))
+        scale = scale.at[layout.span("hf_energy")].set(jnp.broadcast_to(params["kappa_c"], (len(self.orders),)))
+        scale = scale.at[layout.span("v_lp")].set(1.0)
+        return opt.atol + opt.rtol * scale
+
     def field_args(self, params, y0: State) -> "FieldArgs":
         """The ``args`` of ``flat_vector_field`` for ``params = prepare(params)`` and the initial state y0."""
         layout = self.layout(y0)

@@ -104,6 +104,7 @@ READINGS = ("consistent", "printed")
 HYSTERESIS_FORMS = ("closed-form", "rate")
 GAIN_JOINTS = ("printed", "smooth")
 SOLVERS = ("tsit5", "dopri5", "dopri8", "kvaerno5", "kvaerno4", "bosh3")
+TOL_SCALES = ("state", "law")
 
 
 MAX_STEPS_LIMIT = 1_000_000_000   # int32-safe bound on the solver's step counter
@@ -123,6 +124,7 @@ class Options:
     solver: str = "tsit5"
     rtol: float = 1e-6
     atol: float = 1e-8
+    tol_scale: str = "state"           # state: every state's error against atol + rtol |y|; law: the chatter detector's filters against the law's scales
     max_steps: int = 2_000_000
     t1: float = 20.0
     n_save: int = 2001
@@ -138,6 +140,7 @@ class Options:
         _choice("solver", self.solver, SOLVERS)
         _choice("hysteresis", self.hysteresis, HYSTERESIS_FORMS)
         _choice("gain_joint", self.gain_joint, GAIN_JOINTS)
+        _choice("tol_scale", self.tol_scale, TOL_SCALES)
         for name, example in (("rtol", "1e-9"), ("atol", "1e-11"), ("t1", "20"), ("dt0", "1e-4"), ("e_max", "10")):
             val = getattr(self, name)
             if not (isinstance(val, (int, float)) and not isinstance(val, bool) and val > 0 and np.isfinite(val)):
@@ -176,6 +179,8 @@ OPTION_MEANINGS = {
     "solver": "diffrax solver: " + " | ".join(SOLVERS),
     "rtol": "solver relative tolerance",
     "atol": "solver absolute tolerance",
+    "tol_scale": ("error scale of the chatter detector's filters: state (atol + rtol |y|, as every state) | law (atol + "
+                  "rtol (|y| + s), s = kappa_c for hf_energy and 1 for v_lp, the scales at which the c_hat law reads them)"),
     "max_steps": "maximum solver steps",
     "t1": "horizon in seconds",
     "n_save": "number of saved time points",

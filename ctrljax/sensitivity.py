@@ -107,10 +107,12 @@ def solve_sensitivity(loop: ClosedLoop, params: dict, dparams: dict, ts: jax.Arr
         dz, ds = jax.jvp(field, (w[:n], p, template, fallback), (w[n:], dp, dtemplate, dfallback))
         return jnp.concatenate([dz, ds])
 
+    # the tangent's error is measured against atol + rtol |s|, as before tol_scale existed
+    atol = jnp.concatenate([jnp.broadcast_to(loop.atol(at(primal), layout), (n,)), jnp.full((n,), opt.atol)])
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(rhs), make_solver(opt.solver), t0=0.0, t1=ts[-1], dt0=opt.dt0,
         y0=jnp.concatenate([z0, s0]), args=(primal, tangent, y0, dy0, z0, s0), saveat=diffrax.SaveAt(ts=ts),
-        stepsize_controller=StallCheck(rtol=opt.rtol, atol=opt.atol, stall_ratio=stall_ratio),
+        stepsize_controller=StallCheck(rtol=opt.rtol, atol=atol, stall_ratio=stall_ratio),
         max_steps=opt.max_steps if max_steps is None else max_steps, throw=False,
     )
     ys = jax.vmap(lambda w: layout.unpack(w[:n], y0))(sol.ys)

@@ -160,7 +160,7 @@ def solve_closed_loop(
         y0=z0,
         args=loop.field_args(params, y0),
         saveat=diffrax.SaveAt(ts=save_ts, t1=True),
-        stepsize_controller=StallCheck(rtol=opt.rtol, atol=opt.atol, stall_ratio=opt.stall_ratio),
+        stepsize_controller=StallCheck(rtol=opt.rtol, atol=loop.atol(params, layout), stall_ratio=opt.stall_ratio),
         max_steps=opt.max_steps if max_steps is None else max_steps,
         event=event,
         throw=False,

@@ -1,0 +1,206 @@
+"""What sets the default's step? Which states' error estimates, how the error grows with the step,
+what a per-state error scale buys, and what an implicit solver does (issue 10, item 4).
+
+Three measurements per example (closed form (3), the default solver and tolerances):
+
+1. **Error shares.** Along the default run, from ``--window`` (t0, t1) = (3, 4) s: every accepted
+   step is taken again from its start state with the same solver and step length, and its error
+   estimate is divided by the controller's scale, atol_i + rtol max(|y0_i|, |y1_i|) (``ClosedLoop.atol``).
+   Per State leaf: its share of the summed squared scaled error (diffrax's RMS norm decides the
+   step), and the number of steps in which it holds the largest entry. At a few of those states
+   the norm is also taken for step lengths from 5e-5 to 5e-3 s, with its log-log slope where it
+   crosses 1 (the order of the error in h that the step size controller sees).
+2. **Horizon runs.** 20 s of the default and of ``tol_scale=law`` (the chatter detector's filters
+   against the scales at which the c_hat law reads them, ``ClosedLoop.atol``): steps, and the
+   errors against ``ref-closed-form`` of ``benchmarks/convergence.py`` (Dopri8, rtol 1e-10,
+   1 ms grid; its ``errors``), plus that reference rerun with ``tol_scale=law``.
+3. **Implicit probes.** From the default run's state at t = 3 s, 0.5 s with the default's solver
+   (Dopri8) and with diffrax's Kvaerno5 under its default root finder (``VeryChord``: one Jacobian
+   per step) and under ``optimistix.Newton`` (a Jacobian per iteration), at rtol 1e-6 and at the
+   default's rtol, through ``MemoryRefresh`` as the default runs, at most ``--probe-steps`` steps;
+   for the default (c_hat adaptive) and for the oracle (``c_hat_law=fixed c_hat0=5``).
+
+    python -m benchmarks.step_limits [--examples ex1-feasible ex2] [--horizon 20] [--quick]
+
+Writes ``benchmarks/results/step-limits.json``; ``scripts/readme_tables.py`` renders it in
+benchmarks/README.md ("What sets the step"). ``--quick`` (2 s horizon, 300 probe steps, no
+Newton probe) is what the test suite runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+import ctrljax
+from ctrljax.closed_loop import MemoryRefresh
+from ctrljax.io import atomic_write_text
+from ctrljax.simulate import StallCheck, make_solver
+
+from . import convergence
+from .common import code_provenance, machine_info, make_workload
+
+RESULTS = Path(__file__).resolve().parent / "results"
+ORACLE = ("c_hat_law=fixed", "c_hat0=5")
+STEP_LENGTHS = np.geomspace(5e-5, 5e-3, 11)
+
+
+def _solver(name: str, newton_tol: float | None = None):
+    """The solver as ``solve_closed_loop`` runs it on the closed form: wrapped in MemoryRefresh,
+    with the Runge-Kutta stage loop set as diffrax sets it for RecursiveCheckpointAdjoint."""
+    s = make_solver(name)
+    if newton_tol is not None:
+        s = eqx.tree_at(lambda s: s.root_finder, s, optx.Newton(rtol=newton_tol, atol=newton_tol * 1e-2))
+    if getattr(s, "scan_kind", "set") is None:
+        s = eqx.tree_at(lambda s: s.scan_kind, s, "checkpointed", is_leaf=lambda x: x is None)
+    return s
+
+
+def _loop_parts(example: str, sets=()):
+    cfg = ctrljax.load_config(example, None, list(sets))
+    loop = ctrljax.make_loop(cfg)
+    params = loop.prepare({k: jnp.asarray(v) for k, v in cfg.params.items()})
+    y0 = loop.initial_state(params)
+    args = loop.field_args(params, y0)
+    return loop, args
+
+
+def solve_from(loop, args, z0, t0: float, t1: float, solver, rtol: float, atol, max_steps: int):
+    """One solve of the flat closed loop from (t0, z0), saving every step: (step times, states,
+    stats, result, wall seconds with compile)."""
+    start = time.perf_counter()
+    sol = eqx.filter_jit(lambda z: diffrax.diffeqsolve(
+        diffrax.ODETerm(loop.flat_vector_field), MemoryRefresh(solver, loop), t0, t1, 1e-4, z, args=args,
+        saveat=diffrax.SaveAt(t0=True, steps=True), stepsize_controller=StallCheck(rtol=rtol, atol=atol),
+        max_steps=max_steps, throw=False))(z0)
+    jax.block_until_ready(sol.ys)
+    wall = time.perf_counter() - start
+    keep = np.isfinite(np.asarray(sol.ts))
+    return (np.asarray(sol.ts)[keep], np.asarray(sol.ys)[keep], {k: int(v) for k, v in sol.stats.items()},
+            sol.result == diffrax.RESULTS.successful, wall)
+
+
+def state_at(loop, args, t: float):
+    """The default run's flat state at time t (the default solver and tolerances)."""
+    o = loop.options
+    ts, zs, _, ok, _ = solve_from(loop, args, args.fallback, 0.0, t, _solver(o.solver), o.rtol,
+                                  loop.atol(args.params, args.layout), o.max_steps)
+    if not bool(ok):
+        raise RuntimeError(f"{loop.options} did not reach t = {t}")
+    return zs[-1]
+
+
+def error_shares(example: str, window=(3.0, 4.0), n_lengths: int = 3) -> dict:
+    loop, args = _loop_parts(example)
+    o, layout = loop.options, args.layout
+    solver = _solver(o.solver)
+    term = diffrax.ODETerm(loop.flat_vector_field)
+    atol = loop.atol(args.params, layout)
+    z = state_at(loop, args, window[0])
+    ts, zs, stats, ok, _ = solve_from(loop, args, z, window[0], window[1], solver, o.rtol, atol, 200_000)
+    wrapped = MemoryRefresh(solver, loop)
+
+    def scaled(t0, t1, z0):
+        state = wrapped.init(term, t0, t1, z0, args)
+        z1, err, _, _, _ = wrapped.step(term, t0, t1, z0, args, state, False)
+        return err / (atol + o.rtol * jnp.maximum(jnp.abs(z0), jnp.abs(z1)))
+
+    E = np.asarray(jax.jit(jax.vmap(scaled))(jnp.asarray(ts[:-1]), jnp.asarray(ts[1:]), jnp.asarray(zs[:-1])))
+    total = float(np.sum(E**2))
+    leaves = {}
+    dominant = np.argmax(np.abs(E), axis=1)
+    for name in layout.names:
+        sl = layout.span(name)
+        idx = np.arange(E.shape[1])[sl]
+        leaves[name] = {"share": float(np.sum(E[:, sl] ** 2) / total),
+                        "steps_largest": int(np.sum((dominant >= idx[0]) & (dominant <= idx[-1])))}
+    norm_at = jax.jit(lambda t0, h, z0: jnp.sqrt(jnp.mean(scaled(t0, t0 + h, z0) ** 2)))
+    lengths = []
+    for k in np.linspace(0, len(ts) - 2, n_lengths).astype(int):
+        norms = [float(norm_at(jnp.asarray(ts[k]), jnp.asarray(h), jnp.asarray(zs[k]))) for h in STEP_LENGTHS]
+        lg = np.log(np.maximum(norms, 1e-300))
+        i = int(np.clip(np.searchsorted(lg, 0.0), 1, len(lg) - 1))   # the first length whose norm exceeds 1
+        slope = float((lg[i] - lg[i - 1]) / np.log(STEP_LENGTHS[i] / STEP_LENGTHS[i - 1]))
+        lengths.append({"t": float(ts[k]), "step_taken": float(ts[k + 1] - ts[k]), "norms": norms, "slope_at_1": slope})
+    h = np.diff(ts)
+    return {"window": list(window), "steps": int(len(h)), "rejected": stats["num_rejected_steps"],
+            "median_step": float(np.median(h)), "leaves": leaves, "step_lengths": STEP_LENGTHS.tolist(),
+            "norm_vs_length": lengths}
+
+
+def horizon_runs(example: str, horizon: float) -> dict:
+    ref = convergence.run(example, convergence.REFERENCES["ref-closed-form"], horizon)
+    out = {"reference": convergence.summary(ref), "runs": {}}
+    for name, sets in (("default", []), ("tol_scale=law", ["tol_scale=law"]),
+                       ("ref-closed-form, tol_scale=law", convergence.REFERENCES["ref-closed-form"] + ["tol_scale=law"])):
+        r = convergence.run(example, sets, horizon)
+        row = convergence.summary(r)
+        if r.status == "ok":
+            row["vs_ref_closed_form"] = convergence.errors(r, ref)
+        out["runs"][name] = row
+        print(f"  {example} {name}: {r.status}, {row['num_steps']:,} steps", flush=True)
+    return out
+
+
+def implicit_probes(example: str, t0: float = 3.0, length: float = 0.5, max_steps: int = 3000, newton: bool = True) -> dict:
+    out = {}
+    for case, sets in (("default", ()), ("oracle", ORACLE)):
+        loop, args = _loop_parts(example, sets)
+        o = loop.options
+        z = state_at(loop, args, t0)
+        rows = []
+        for rtol in sorted({1e-6, o.rtol}, reverse=True):
+            atol = loop.atol(args.params, args.layout) * (rtol / o.rtol)   # atol/rtol as the default's
+            cands = [("dopri8", _solver("dopri8")), ("kvaerno5, VeryChord", _solver("kvaerno5"))]
+            if newton:
+                cands.append(("kvaerno5, Newton", _solver("kvaerno5", newton_tol=rtol * 1e-2)))
+            for name, solver in cands:
+                ts, _, stats, ok, wall = solve_from(loop, args, z, t0, t0 + length, solver, rtol, atol, max_steps)
+                h = np.diff(ts)
+                rows.append({"solver": name, "rtol": rtol, "steps": stats["num_steps"], "rejected": stats["num_rejected_steps"],
+                             "reached": float(ts[-1]), "finished": bool(ok), "median_step": float(np.median(h)) if len(h) else None,
+                             "wall_s_with_compile": wall})
+                print(f"  {example} {case} {name} rtol {rtol:g}: {stats['num_steps']} steps to t = {ts[-1]:.4f}", flush=True)
+        out[case] = {"sets": list(sets), "t0": t0, "t1": t0 + length, "max_steps": max_steps, "rows": rows}
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--examples", nargs="+", default=["ex1-feasible", "ex2"])
+    ap.add_argument("--horizon", type=float, default=20.0)
+    ap.add_argument("--window", type=float, nargs=2, default=(3.0, 4.0))
+    ap.add_argument("--probe-steps", type=int, default=3000)
+    ap.add_argument("--quick", action="store_true", help="2 s horizon, a 0.2 s window, 300 probe steps, no Newton probe")
+    ap.add_argument("--out", type=Path, default=RESULTS / "step-limits.json")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.horizon, args.window, args.probe_steps = 2.0, (1.0, 1.2), 300
+    doc = {"doc": __doc__, "code": code_provenance(), "machine": machine_info(), "horizon_s": args.horizon,
+           "examples": {}}
+    for ex in args.examples:
+        d = {"error_shares": error_shares(ex, tuple(args.window), n_lengths=1 if args.quick else 3)}
+        top = sorted(d["error_shares"]["leaves"].items(), key=lambda kv: -kv[1]["share"])[:3]
+        print(f"{ex}: error shares " + ", ".join(f"{k} {v['share']:.3f}" for k, v in top), flush=True)
+        d["horizon_runs"] = horizon_runs(ex, args.horizon)
+        d["implicit_probes"] = implicit_probes(ex, t0=min(3.0, args.window[0]), length=0.5 if not args.quick else 0.05,
+                                               max_steps=args.probe_steps, newton=not args.quick)
+        doc["examples"][ex] = d
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(args.out, json.dumps(doc, indent=1) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
