@@ -13,18 +13,21 @@ Three measurements per example (closed form (3), the default solver and toleranc
 2. **Horizon runs.** 20 s of the default and of ``tol_scale=law`` (the chatter detector's filters
    against the scales at which the c_hat law reads them, ``ClosedLoop.atol``): steps, and the
    errors against ``ref-closed-form`` of ``benchmarks/convergence.py`` (Dopri8, rtol 1e-10,
-   1 ms grid; its ``errors``), plus that reference rerun with ``tol_scale=law``.
+   1 ms grid; its ``errors``), plus that reference rerun with ``tol_scale=law``. And the first
+   second alone (the initial transient, before ex1-feasible's burst) against Dopri8 at rtol 1e-11:
+   the default, ``tol_scale=law`` and rtol 1e-10.
 3. **Implicit probes.** From the default run's state at t = 3 s, 0.5 s with the default's solver
    (Dopri8) and with diffrax's Kvaerno5 under its default root finder (``VeryChord``: one Jacobian
    per step) and under ``optimistix.Newton`` (a Jacobian per iteration), at rtol 1e-6 and at the
    default's rtol, through ``MemoryRefresh`` as the default runs, at most ``--probe-steps`` steps;
-   for the default (c_hat adaptive) and for the oracle (``c_hat_law=fixed c_hat0=5``).
+   for the default (c_hat adaptive) and for the oracle (``c_hat_law=fixed c_hat0=5``); wall time of a
+   second, compiled call.
 
     python -m benchmarks.step_limits [--examples ex1-feasible ex2] [--horizon 20] [--quick]
 
 Writes ``benchmarks/results/step-limits.json``; ``scripts/readme_tables.py`` renders it in
 benchmarks/README.md ("What sets the step"). ``--quick`` (2 s horizon, 300 probe steps, no
-Newton probe) is what the test suite runs.
+Newton probe; write it elsewhere with ``--out``) checks the script in about two minutes.
 """
 
 from __future__ import annotations
@@ -75,16 +78,17 @@ def _loop_parts(example: str, sets=()):
     return loop, args
 
 
-def solve_from(loop, args, z0, t0: float, t1: float, solver, rtol: float, atol, max_steps: int):
+def solve_from(loop, args, z0, t0: float, t1: float, solver, rtol: float, atol, max_steps: int, warm: bool = False):
     """One solve of the flat closed loop from (t0, z0), saving every step: (step times, states,
-    stats, result, wall seconds with compile)."""
-    start = time.perf_counter()
-    sol = eqx.filter_jit(lambda z: diffrax.diffeqsolve(
+    stats, result, wall seconds: of the first call, compile included, or with ``warm`` of a second call)."""
+    solve = eqx.filter_jit(lambda z: diffrax.diffeqsolve(
         diffrax.ODETerm(loop.flat_vector_field), MemoryRefresh(solver, loop), t0, t1, 1e-4, z, args=args,
         saveat=diffrax.SaveAt(t0=True, steps=True), stepsize_controller=StallCheck(rtol=rtol, atol=atol),
-        max_steps=max_steps, throw=False))(z0)
-    jax.block_until_ready(sol.ys)
-    wall = time.perf_counter() - start
+        max_steps=max_steps, throw=False))
+    for _ in range(2 if warm else 1):
+        start = time.perf_counter()
+        sol = jax.block_until_ready(solve(z0))
+        wall = time.perf_counter() - start
     keep = np.isfinite(np.asarray(sol.ts))
     return (np.asarray(sol.ts)[keep], np.asarray(sol.ys)[keep], {k: int(v) for k, v in sol.stats.items()},
             sol.result == diffrax.RESULTS.successful, wall)
@@ -152,6 +156,28 @@ def horizon_runs(example: str, horizon: float) -> dict:
     return out
 
 
+def first_second(example: str, horizon: float = 1.0) -> dict:
+    """The initial transient: the default, ``tol_scale=law`` and rtol 1e-10 against Dopri8 at rtol 1e-11
+    over the first ``horizon`` s (ex1-feasible's one burst starts at 1.05 s), max-norm errors of
+    x, x_hat, u and c_hat relative to the reference's max, on a 10 ms grid."""
+    tight = ["rtol=1e-11", "atol=1e-13", "stall_ratio=0"]
+    ts = jnp.linspace(0.0, horizon, int(round(horizon * 100)) + 1)
+    sols = {}
+    for name, sets in (("reference (rtol 1e-11)", tight), ("default", []), ("tol_scale=law", ["tol_scale=law"]),
+                       ("rtol 1e-10", ["rtol=1e-10", "atol=1e-12"])):
+        cfg = ctrljax.load_config(example, None, sets)
+        sols[name] = ctrljax.solve_closed_loop(ctrljax.make_loop(cfg), {k: jnp.asarray(v) for k, v in cfg.params.items()}, ts)
+    ref = sols.pop("reference (rtol 1e-11)")
+    out = {"horizon_s": horizon, "reference_steps": int(ref.num_steps), "runs": {}}
+    for name, sol in sols.items():
+        row = {"status": ctrljax.STATUS_NAMES[int(sol.status)], "num_steps": int(sol.num_steps)}
+        for leaf in ("x", "x_hat", "u", "c_hat"):
+            r = np.asarray(getattr(ref.ys, leaf))
+            row[f"{leaf}_max"] = float(np.max(np.abs(np.asarray(getattr(sol.ys, leaf)) - r)) / np.max(np.abs(r)))
+        out["runs"][name] = row
+    return out
+
+
 def implicit_probes(example: str, t0: float = 3.0, length: float = 0.5, max_steps: int = 3000, newton: bool = True) -> dict:
     out = {}
     for case, sets in (("default", ()), ("oracle", ORACLE)):
@@ -165,11 +191,11 @@ def implicit_probes(example: str, t0: float = 3.0, length: float = 0.5, max_step
             if newton:
                 cands.append(("kvaerno5, Newton", _solver("kvaerno5", newton_tol=rtol * 1e-2)))
             for name, solver in cands:
-                ts, _, stats, ok, wall = solve_from(loop, args, z, t0, t0 + length, solver, rtol, atol, max_steps)
+                ts, _, stats, ok, wall = solve_from(loop, args, z, t0, t0 + length, solver, rtol, atol, max_steps, warm=True)
                 h = np.diff(ts)
                 rows.append({"solver": name, "rtol": rtol, "steps": stats["num_steps"], "rejected": stats["num_rejected_steps"],
                              "reached": float(ts[-1]), "finished": bool(ok), "median_step": float(np.median(h)) if len(h) else None,
-                             "wall_s_with_compile": wall})
+                             "wall_s": wall})
                 print(f"  {example} {case} {name} rtol {rtol:g}: {stats['num_steps']} steps to t = {ts[-1]:.4f}", flush=True)
         out[case] = {"sets": list(sets), "t0": t0, "t1": t0 + length, "max_steps": max_steps, "rows": rows}
     return out
@@ -193,6 +219,7 @@ def main(argv=None) -> int:
         top = sorted(d["error_shares"]["leaves"].items(), key=lambda kv: -kv[1]["share"])[:3]
         print(f"{ex}: error shares " + ", ".join(f"{k} {v['share']:.3f}" for k, v in top), flush=True)
         d["horizon_runs"] = horizon_runs(ex, args.horizon)
+        d["first_second"] = first_second(ex, 1.0 if not args.quick else 0.2)
         d["implicit_probes"] = implicit_probes(ex, t0=min(3.0, args.window[0]), length=0.5 if not args.quick else 0.05,
                                                max_steps=args.probe_steps, newton=not args.quick)
         doc["examples"][ex] = d

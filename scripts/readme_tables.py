@@ -12,6 +12,7 @@ README.md is replaced by the table NAME built from:
 - ``smoothness``: benchmarks/results/smoothness-map.json (``python -m benchmarks.smoothness_map``);
 - ``stiffness``: benchmarks/results/stiffness-bound.json (``python -m benchmarks.stiffness_bound``);
   ``stiffness-monotone``: stiffness-bound-monotone.json (the same with ``--set D=2.5 --out ...``);
+- ``step-limits``: benchmarks/results/step-limits.json (``python -m benchmarks.step_limits``);
 - ``robustness-unknown-hysteresis``, ``robustness-previous-default``, ``robustness-eps-half``:
   benchmarks/results/robustness-unknown-hysteresis.json, -hf-energy.json and -eps-half.json
   (``python sweeps/make_robustness_unknown_hysteresis.py --collect DIR`` after the sweep);
@@ -282,6 +283,59 @@ def stiffness_table(doc) -> str:
         example = d["example"] + "".join(f", `{x}`" for x in d.get("sets", []))
         lines.append(f"| {example} | {d['solver']}, {d['rtol']:g} | {d['default_steps']:,} | {d['N_min_dopri8']:,.0f} | "
                      f"{d['N_min_tsit5']:,.0f} | {d['fast_time_constants']:,.0f} | {late:,.0f} | {probe} |")
+    return "\n".join(lines)
+
+
+def step_limits_table(doc) -> str:
+    sig = ("y", "e", "v", "u", "x_hat")
+    lines = ["Error shares along the default run (each accepted step taken again; share of the summed squared scaled error, "
+             "and in brackets the steps in which the leaf holds the largest entry):", "",
+             "| example | window | steps (rejected) | median step | leaves (share ≥ 0.1 %) | slope of the error norm in h where it crosses 1 |",
+             "|" + "---|" * 6]
+    for ex, d in doc["examples"].items():
+        s = d["error_shares"]
+        leaves = sorted(((k, v) for k, v in s["leaves"].items() if v["share"] >= 1e-3), key=lambda kv: -kv[1]["share"])
+        cells = ", ".join(f"{k} {v['share']:.3f} ({v['steps_largest']:,})" for k, v in leaves)
+        slopes = ", ".join(f"{r['slope_at_1']:.1f}" for r in s["norm_vs_length"])
+        lines.append(f"| {ex} | [{s['window'][0]:g}, {s['window'][1]:g}] s | {s['steps']:,} ({s['rejected']:,}) | "
+                     f"{s['median_step']:.2e} s | {cells} | {slopes} |")
+    lines += ["", f"{doc['horizon_s']:g} s runs against `ref-closed-form` (Dopri8, rtol 1e-10; max-norm errors on a 1 ms grid as in the convergence table):", "",
+              "| example | run | status | steps | " + " | ".join(sig) + " | costs |", "|" + "---|" * (5 + len(sig))]
+    for ex, d in doc["examples"].items():
+        ref = d["horizon_runs"]["reference"]
+        lines.append(f"| {ex} | `ref-closed-form` | {ref['status']} | {ref['num_steps']:,} | " + " | ".join("–" for _ in sig) + " | – |")
+        for name, r in d["horizon_runs"]["runs"].items():
+            e = r.get("vs_ref_closed_form")
+            cells = [f"{e[k + '_max']:.1e}" for k in sig] + [f"{e['cost_max']:.1e}"] if e else ["–"] * (len(sig) + 1)
+            lines.append(f"| {ex} | {name} | {r['status']} | {r['num_steps']:,} | " + " | ".join(cells) + " |")
+    fs = next(iter(doc["examples"].values()))["first_second"]
+    lines += ["", f"The initial transient: the first {fs['horizon_s']:g} s against Dopri8 at rtol 1e-11 (max-norm errors relative "
+              "to the reference's max, 10 ms grid):", "",
+              "| example | run | status | steps (reference's) | x | x_hat | u | c_hat |", "|" + "---|" * 8]
+    for ex, d in doc["examples"].items():
+        f = d["first_second"]
+        for name, r in f["runs"].items():
+            lines.append(f"| {ex} | {name} | {r['status']} | {r['num_steps']:,} ({f['reference_steps']:,}) | "
+                         + " | ".join(f"{r[k + '_max']:.1e}" for k in ("x", "x_hat", "u", "c_hat")) + " |")
+    first = next(iter(next(iter(doc["examples"].values()))["implicit_probes"].values()))
+    lines += ["", f"Implicit probes from the default run's state at t = {first['t0']:g} s to {first['t1']:g} s, through `MemoryRefresh`, "
+              f"at most {first['max_steps']:,} steps (steps, rejected in brackets, and the median step; a run that stopped "
+              "at its step budget says where; wall time of a compiled call):", ""]
+    solvers = ("dopri8", "kvaerno5, VeryChord", "kvaerno5, Newton")
+    lines += ["| example | c_hat | rtol | " + " | ".join(solvers) + " |", "|" + "---|" * (3 + len(solvers))]
+    for ex, d in doc["examples"].items():
+        for case, c in d["implicit_probes"].items():
+            for rtol in sorted({r["rtol"] for r in c["rows"]}, reverse=True):
+                cells = []
+                for name in solvers:
+                    r = next((r for r in c["rows"] if r["solver"] == name and r["rtol"] == rtol), None)
+                    if r is None:
+                        cells.append("–")
+                        continue
+                    where = "" if r["finished"] else f", stopped at t = {r['reached']:.4f} s"
+                    cells.append(f"{r['steps']:,} ({r['rejected']:,}), {r['median_step']:.1e} s, {r['wall_s']:.2g} s wall{where}")
+                label = "adaptive (default)" if case == "default" else "oracle, " + " ".join(f"`{x}`" for x in c["sets"])
+                lines.append(f"| {ex} | {label} | {rtol:g} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -1150,6 +1204,7 @@ BUILDERS = {
     "smoothness-adaptive": ("smoothness-map-adaptive.json", smoothness_table),
     "stiffness": ("stiffness-bound.json", stiffness_table),
     "stiffness-monotone": ("stiffness-bound-monotone.json", stiffness_table),
+    "step-limits": ("step-limits.json", step_limits_table),
     "robustness-unknown-hysteresis": ("robustness-unknown-hysteresis.json", robustness_table),
     "robustness-previous-default": ("robustness-unknown-hysteresis-hf-energy.json", robustness_summary_line),
     "robustness-eps-half": ("robustness-unknown-hysteresis-eps-half.json", robustness_summary_line),
