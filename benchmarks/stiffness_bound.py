@@ -7,9 +7,10 @@ No explicit Runge-Kutta step longer than h_max(t) is stable there, so
 N_min = int_0^T dt / h_max(t) bounds the number of accepted steps from below, whatever the
 tolerance. Also int_0^T max_i |lambda_i| dt, the number of time constants of the fastest mode in
 the horizon: where the solution has content on that time scale (the loop acts at its own
-bandwidth), an accurate solver needs about one step per time constant, stable or not. Printed next to the steps the run took. Implicit solvers are not bounded this way,
-but diffrax's Kvaerno5 is measured on the same run from t = 3 s: its Newton iteration does not
-converge at useful steps (the control law's sensitivity to y is ~1e7: NOTES E5), see the output.
+bandwidth), an accurate solver needs about one step per time constant, stable or not. Printed next to the steps the run took. Implicit solvers are not bounded this way;
+they are measured from the same run's state at t = 3 s by ``benchmarks/step_limits.py`` (through
+``MemoryRefresh``, as the default runs; the results files before stop 41 also hold an older probe,
+``implicit_probe``, of Kvaerno5 on the field with the memory point held).
 
     python -m benchmarks.stiffness_bound [--examples ex1-feasible ex2] [--dt 0.1] [--set D=2.5 --out FILE.json]
 
@@ -21,10 +22,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
-import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -107,26 +106,7 @@ def run(example: str, dt: float, solver_names=("dopri8", "tsit5"), sets=()) -> d
     # how many time constants of the fastest mode the horizon holds: an accurate solve of a
     # solution that has content on that time scale needs about one step per time constant
     out["fast_time_constants"] = float(np.trapezoid([r["max_abs_eig"] for r in rows], t))
-    out["implicit_probe"] = implicit_probe(loop, params, y_at(int(round(3.0 / dt))), 3.0)
     return out
-
-
-def implicit_probe(loop, params, y0, t0, t1=3.5, max_steps=5000):
-    """Kvaerno5 from the default run's state at t0: steps, result, smallest and median step."""
-    solver = diffrax.Kvaerno5()
-    start = time.perf_counter()
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(loop.vector_field), solver, t0, t1, 1e-4, y0, args=params,
-        saveat=diffrax.SaveAt(steps=True),
-        stepsize_controller=diffrax.PIDController(rtol=loop.options.rtol, atol=loop.options.atol),
-        max_steps=max_steps, throw=False)
-    ts = np.asarray(sol.ts)
-    ts = ts[np.isfinite(ts)]
-    h = np.diff(np.concatenate([[t0], ts]))
-    return {"solver": "kvaerno5 (rate-free closed-form vector field, memory point held)", "t0": t0, "t1": t1,
-            "num_steps": int(sol.stats["num_steps"]), "num_accepted": int(sol.stats["num_accepted_steps"]),
-            "result": str(sol.result), "reached_t": float(ts[-1]) if len(ts) else t0,
-            "median_step": float(np.median(h)) if len(h) else None, "wall_s": time.perf_counter() - start}
 
 
 def figure(docs):
@@ -159,7 +139,7 @@ def main(argv=None) -> int:
         d = run(ex, args.dt, sets=args.sets)
         docs.append(d)
         print(f"{ex}: default {d['default_steps']:,} steps; stability bound N_min dopri8 {d['N_min_dopri8']:,.0f}, "
-              f"tsit5 {d['N_min_tsit5']:,.0f}; kvaerno5 probe: {d['implicit_probe']}", flush=True)
+              f"tsit5 {d['N_min_tsit5']:,.0f}", flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out, json.dumps({"doc": __doc__, "code": code_provenance(), "sets": args.sets, "examples": docs}, indent=1) + "\n")
     save_figure(figure(docs), args.out.with_suffix(".png"))

@@ -275,14 +275,12 @@ def smoothness_table(doc) -> str:
 
 def stiffness_table(doc) -> str:
     lines = ["| example | default run (solver, rtol) | steps taken | stability bound N_min, Dopri8 | N_min, Tsit5 "
-             "| ∫ max\\|λ\\| dt (fast time constants) | max \\|λ\\| after 1 s | Kvaerno5 from t = 3 s |", "|" + "---|" * 8]
+             "| ∫ max\\|λ\\| dt (fast time constants) | max \\|λ\\| after 1 s |", "|" + "---|" * 7]
     for d in doc["examples"]:
         late = max(r["max_abs_eig"] for r in d["rows"] if r["t"] >= 1.0)
-        p = d["implicit_probe"]
-        probe = f"{p['num_steps']:,} steps reach t = {p['reached_t']:.4g} s (median step {p['median_step']:.1e} s)"
         example = d["example"] + "".join(f", `{x}`" for x in d.get("sets", []))
         lines.append(f"| {example} | {d['solver']}, {d['rtol']:g} | {d['default_steps']:,} | {d['N_min_dopri8']:,.0f} | "
-                     f"{d['N_min_tsit5']:,.0f} | {d['fast_time_constants']:,.0f} | {late:,.0f} | {probe} |")
+                     f"{d['N_min_tsit5']:,.0f} | {d['fast_time_constants']:,.0f} | {late:,.0f} |")
     return "\n".join(lines)
 
 
