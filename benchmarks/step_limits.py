@@ -104,8 +104,8 @@ def state_at(loop, args, t: float):
     return zs[-1]
 
 
-def error_shares(example: str, window=(3.0, 4.0), n_lengths: int = 3) -> dict:
-    loop, args = _loop_parts(example)
+def error_shares(example: str, window=(3.0, 4.0), n_lengths: int = 3, sets=()) -> dict:
+    loop, args = _loop_parts(example, sets)
     o, layout = loop.options, args.layout
     solver = _solver(o.solver)
     term = diffrax.ODETerm(loop.flat_vector_field)
@@ -137,7 +137,10 @@ def error_shares(example: str, window=(3.0, 4.0), n_lengths: int = 3) -> dict:
         slope = float((lg[i] - lg[i - 1]) / np.log(STEP_LENGTHS[i] / STEP_LENGTHS[i - 1]))
         lengths.append({"t": float(ts[k]), "step_taken": float(ts[k + 1] - ts[k]), "norms": norms, "slope_at_1": slope})
     h = np.diff(ts)
-    return {"window": list(window), "steps": int(len(h)), "rejected": stats["num_rejected_steps"],
+    # each retaken step is one the controller accepted, so its RMS scaled error is at most 1 (a check
+    # that the retaking reproduces the solver's own error estimate)
+    replayed = float(np.max(np.sqrt(np.mean(E**2, axis=1))))
+    return {"window": list(window), "steps": int(len(h)), "rejected": stats["num_rejected_steps"], "replayed_norm_max": replayed,
             "median_step": float(np.median(h)), "leaves": leaves, "step_lengths": STEP_LENGTHS.tolist(),
             "norm_vs_length": lengths}
 

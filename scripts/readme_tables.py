@@ -74,7 +74,7 @@ RESULTS = ROOT / "benchmarks" / "results"
 README = ROOT / "README.md"
 DOCUMENTS = (README, ROOT / "benchmarks" / "README.md", ROOT / "docs" / "tuning.md")
 #: the quick benchmark run the bench-targets block reports (rename when a newer run replaces it)
-BENCH_QUICK = "cpu-amd_epyc-2c-2026-12-22-stop40.json"
+BENCH_QUICK = "cpu-amd_epyc-2c-2026-12-23-stop41.json"
 
 
 def _g(x, digits=3):

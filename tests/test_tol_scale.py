@@ -53,3 +53,17 @@ def test_sensitivity_under_the_law_scale_integrates_the_same_state():
     for name in ("x", "x_hat", "hf_energy"):
         a, b = np.ravel(np.asarray(getattr(sen.ys, name))), np.ravel(np.asarray(getattr(raw.ys, name)))
         assert np.linalg.norm(a - b) <= 1e3 * loop.options.rtol * np.linalg.norm(b), name
+
+
+@pytest.mark.parametrize("scale", ["state", "law"])
+def test_retaken_steps_reproduce_the_controllers_error_estimate(scale):
+    """benchmarks.step_limits.error_shares retakes every accepted step of a window from its start
+    state: each was accepted, so its RMS scaled error is at most 1 (to rounding: the retaken step is
+    compiled in another program), and the leaves' shares of the squared error sum to 1."""
+    from benchmarks.step_limits import error_shares
+
+    d = error_shares("ex1-feasible", window=(0.5, 0.52), n_lengths=1, sets=[f"tol_scale={scale}"])
+    assert d["steps"] > 10
+    assert d["replayed_norm_max"] <= 1.0 + 1e-9
+    assert abs(sum(v["share"] for v in d["leaves"].values()) - 1.0) < 1e-12
+    assert sum(v["steps_largest"] for v in d["leaves"].values()) == d["steps"]
