@@ -149,7 +149,7 @@ class ClosedLoop(eqx.Module):
         v - v_lp enters q = v_hf^2/(1 + v_hf^2), which bends at |v_hf| = 1). The step-size controller
         then measures their error against atol + rtol (s + |y|) instead of atol + rtol |y|: E is
         ~1e-3 while v is smooth, so with atol alone its error was held to ~1e-11 and set the step.
-        Measured: benchmarks/README.md, "Error scale of the chatter detector"."""
+        Measured: ``python -m benchmarks.step_limits`` (benchmarks/README.md, "What sets the step")."""
         opt = self.options
         if opt.tol_scale == "state" or "hf_energy" not in layout.names:
             return opt.atol
