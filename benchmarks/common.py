@@ -58,7 +58,7 @@ class Workload:
         return self.cfg.options.atol
 
 
-def make_workload(example: str, horizon: float, n_save: int | None = None, **option_changes) -> Workload:
+def make_workload(example: str, horizon: float, n_save: int | None = None, sets=(), **option_changes) -> Workload:
     """Default controller and solver of ``example``, horizon ``horizon`` s, save grid every 10 ms.
 
     The hysteresis is the rate form (2) unless ``hysteresis=`` says otherwise: the Python
@@ -69,7 +69,7 @@ def make_workload(example: str, horizon: float, n_save: int | None = None, **opt
     option_changes.setdefault("hysteresis", "rate")
     if n_save is None:
         n_save = max(int(round(horizon * 100)) + 1, 3)
-    cfg = ctrljax.load_config(example).with_overrides([], t1=float(horizon), n_save=int(n_save), **option_changes)
+    cfg = ctrljax.load_config(example).with_overrides(list(sets), t1=float(horizon), n_save=int(n_save), **option_changes)
     loop = ctrljax.make_loop(cfg)
     params = {k: jnp.asarray(v) for k, v in cfg.params.items()}
     ts = jnp.linspace(0.0, cfg.options.t1, cfg.options.n_save)

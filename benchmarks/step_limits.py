@@ -46,9 +46,8 @@ import numpy as np
 import optimistix as optx
 
 import ctrljax
-from ctrljax.closed_loop import MemoryRefresh
 from ctrljax.io import atomic_write_text
-from ctrljax.simulate import StallCheck, make_solver
+from ctrljax.simulate import StallCheck, closed_form_solver, make_solver
 
 from . import convergence
 from .common import code_provenance, machine_info, make_workload
@@ -59,30 +58,24 @@ STEP_LENGTHS = np.geomspace(5e-5, 5e-3, 11)
 
 
 def _solver(name: str, newton_tol: float | None = None):
-    """The solver as ``solve_closed_loop`` runs it on the closed form: wrapped in MemoryRefresh,
-    with the Runge-Kutta stage loop set as diffrax sets it for RecursiveCheckpointAdjoint."""
+    """diffrax's solver ``name``; for an implicit one with ``newton_tol``, ``optimistix.Newton`` (a
+    Jacobian per iteration) as its root finder instead of diffrax's ``VeryChord``."""
     s = make_solver(name)
     if newton_tol is not None:
         s = eqx.tree_at(lambda s: s.root_finder, s, optx.Newton(rtol=newton_tol, atol=newton_tol * 1e-2))
-    if getattr(s, "scan_kind", "set") is None:
-        s = eqx.tree_at(lambda s: s.scan_kind, s, "checkpointed", is_leaf=lambda x: x is None)
     return s
 
 
 def _loop_parts(example: str, sets=()):
-    cfg = ctrljax.load_config(example, None, list(sets))
-    loop = ctrljax.make_loop(cfg)
-    params = loop.prepare({k: jnp.asarray(v) for k, v in cfg.params.items()})
-    y0 = loop.initial_state(params)
-    args = loop.field_args(params, y0)
-    return loop, args
+    w = make_workload(example, 1.0, sets=sets, hysteresis="closed-form")
+    return w.loop, w.args
 
 
 def solve_from(loop, args, z0, t0: float, t1: float, solver, rtol: float, atol, max_steps: int, warm: bool = False):
     """One solve of the flat closed loop from (t0, z0), saving every step: (step times, states,
     stats, result, wall seconds: of the first call, compile included, or with ``warm`` of a second call)."""
     solve = eqx.filter_jit(lambda z: diffrax.diffeqsolve(
-        diffrax.ODETerm(loop.flat_vector_field), MemoryRefresh(solver, loop), t0, t1, 1e-4, z, args=args,
+        diffrax.ODETerm(loop.flat_vector_field), closed_form_solver(solver, loop), t0, t1, 1e-4, z, args=args,
         saveat=diffrax.SaveAt(t0=True, steps=True), stepsize_controller=StallCheck(rtol=rtol, atol=atol),
         max_steps=max_steps, throw=False))
     for _ in range(2 if warm else 1):
@@ -95,7 +88,9 @@ def solve_from(loop, args, z0, t0: float, t1: float, solver, rtol: float, atol, 
 
 
 def state_at(loop, args, t: float):
-    """The default run's flat state at time t (the default solver and tolerances)."""
+    """The default run's flat state at time t (the default solver and tolerances; without
+    solve_closed_loop's events, whose program rounds differently, so the state after ex1's burst
+    would be another one)."""
     o = loop.options
     ts, zs, _, ok, _ = solve_from(loop, args, args.fallback, 0.0, t, _solver(o.solver), o.rtol,
                                   loop.atol(args.params, args.layout), o.max_steps)
@@ -111,8 +106,8 @@ def error_shares(example: str, window=(3.0, 4.0), n_lengths: int = 3, sets=()) -
     term = diffrax.ODETerm(loop.flat_vector_field)
     atol = loop.atol(args.params, layout)
     z = state_at(loop, args, window[0])
-    ts, zs, stats, ok, _ = solve_from(loop, args, z, window[0], window[1], solver, o.rtol, atol, 200_000)
-    wrapped = MemoryRefresh(solver, loop)
+    ts, zs, stats, _, _ = solve_from(loop, args, z, window[0], window[1], solver, o.rtol, atol, 200_000)
+    wrapped = closed_form_solver(solver, loop)
 
     def scaled(t0, t1, z0):
         state = wrapped.init(term, t0, t1, z0, args)

@@ -31,6 +31,7 @@ __all__ = [
     "RawSolution",
     "make_loop",
     "make_solver",
+    "closed_form_solver",
     "StallCheck",
     "solve_closed_loop",
     "simulate",
@@ -86,6 +87,24 @@ def make_solver(name: str):
     }[name]()
 
 
+def closed_form_solver(solver, loop: ClosedLoop, adjoint=None) -> MemoryRefresh:
+    """``solver`` as the closed form (3) runs it: wrapped in ``MemoryRefresh``, with its Runge-Kutta
+    stage loop set for ``adjoint`` (None: diffrax's default, RecursiveCheckpointAdjoint).
+
+    diffrax picks the stage loop from the adjoint by editing the solver's `scan_kind`, which a
+    wrapper does not have: set it on the wrapped solver as diffrax would (diffrax 0.7 `_adjoint.py`):
+    "lax" under ForwardMode, "bounded" under DirectAdjoint, and under every other adjoint
+    (RecursiveCheckpointAdjoint) it leaves None, which the step runs as "checkpointed". (Until stop 37
+    RecursiveCheckpointAdjoint got "bounded" here: reverse-mode gradients through the closed form then
+    took 2.8x as long and differed from forward-mode AD of the same solve by 3-5 %;
+    tests/test_closed_loop.py, benchmarks/README.md.)"""
+    if getattr(solver, "scan_kind", "set") is None:
+        kind = ("lax" if isinstance(adjoint, diffrax.ForwardMode)
+                else "bounded" if isinstance(adjoint, diffrax.DirectAdjoint) else "checkpointed")
+        solver = eqx.tree_at(lambda s: s.scan_kind, solver, kind, is_leaf=lambda x: x is None)
+    return MemoryRefresh(solver, loop)
+
+
 def make_loop(cfg: Config) -> ClosedLoop:
     """The closed loop for ``cfg``. Horizon and save-grid size are carried by ``ts``, not by the
     loop, so they are reset to canonical values here: runs that differ only in t1 share one compile."""
@@ -135,18 +154,7 @@ def solve_closed_loop(
     )
     solver = make_solver(opt.solver)
     if opt.hysteresis == "closed-form":
-        # diffrax picks the Runge-Kutta stage loop from the adjoint by editing the solver's
-        # `scan_kind`, which a wrapper does not have: set it on the wrapped solver as diffrax would
-        # (diffrax 0.7 `_adjoint.py`): "lax" under ForwardMode, "bounded" under DirectAdjoint, and
-        # under every other adjoint (RecursiveCheckpointAdjoint) it leaves None, which the step runs
-        # as "checkpointed". (Until stop 37 RecursiveCheckpointAdjoint got "bounded" here: reverse-mode
-        # gradients through the closed form then took 2.8x as long and differed from forward-mode AD
-        # of the same solve by 3-5 %; tests/test_closed_loop.py, benchmarks/README.md.)
-        if getattr(solver, "scan_kind", "set") is None:
-            kind = ("lax" if isinstance(adjoint, diffrax.ForwardMode)
-                    else "bounded" if isinstance(adjoint, diffrax.DirectAdjoint) else "checkpointed")
-            solver = eqx.tree_at(lambda s: s.scan_kind, solver, kind, is_leaf=lambda x: x is None)
-        solver = MemoryRefresh(solver, loop)
+        solver = closed_form_solver(solver, loop, adjoint)
     # one flat array of the active leaves is the solver's state, and it is what diffrax saves: the
     # full States are unpacked from the saved rows after the solve. (A SaveAt `fn` that unpacks would
     # carry one save buffer per State leaf through the step loop: measured +1,570 StableHLO lines and
