@@ -1,7 +1,7 @@
 """What sets the default's step? Which states' error estimates, how the error grows with the step,
 what a per-state error scale buys, and what an implicit solver does (issue 10, item 4).
 
-Three measurements per example (closed form (3), the default solver and tolerances):
+Four measurements per example (closed form (3), the default solver and tolerances):
 
 1. **Error shares.** Along the default run, from ``--window`` (t0, t1) = (3, 4) s: every accepted
    step is taken again from its start state with the same solver and step length, and its error
@@ -16,7 +16,10 @@ Three measurements per example (closed form (3), the default solver and toleranc
    1 ms grid; its ``errors``), plus that reference rerun with ``tol_scale=law``. And the first
    second alone (the initial transient, before ex1-feasible's burst) against Dopri8 at rtol 1e-11:
    the default, ``tol_scale=law`` and rtol 1e-10.
-3. **Implicit probes.** From the default run's state at t = 3 s, 0.5 s with the default's solver
+3. **Tolerance floor.** The default loop over the horizon with Dopri8 at rtol 1e-4 ... 1e-9, with a
+   step cap (``dt_max``) at rtol 1e-6, and with Tsit5 at three rtol: accepted and rejected steps
+   and the median step once settled (``tolerance_floor``): what a looser tolerance buys.
+4. **Implicit probes.** From the default run's state at t = 3 s, 0.5 s with the default's solver
    (Dopri8) and with diffrax's Kvaerno5 under its default root finder (``VeryChord``: one Jacobian
    per step) and under ``optimistix.Newton`` (a Jacobian per iteration), at rtol 1e-6 and at the
    default's rtol, through ``MemoryRefresh`` as the default runs, at most ``--probe-steps`` steps;
@@ -71,12 +74,14 @@ def _loop_parts(example: str, sets=()):
     return w.loop, w.args
 
 
-def solve_from(loop, args, z0, t0: float, t1: float, solver, rtol: float, atol, max_steps: int, warm: bool = False):
+def solve_from(loop, args, z0, t0: float, t1: float, solver, rtol: float, atol, max_steps: int, warm: bool = False,
+               dtmax: float | None = None):
     """One solve of the flat closed loop from (t0, z0), saving every step: (step times, states,
-    stats, result, wall seconds: of the first call, compile included, or with ``warm`` of a second call)."""
+    stats, result, wall seconds: of the first call, compile included, or with ``warm`` of a second call).
+    ``dtmax`` caps the step (the option ``dt_max``)."""
     solve = eqx.filter_jit(lambda z: diffrax.diffeqsolve(
         diffrax.ODETerm(loop.flat_vector_field), closed_form_solver(solver, loop), t0, t1, 1e-4, z, args=args,
-        saveat=diffrax.SaveAt(t0=True, steps=True), stepsize_controller=StallCheck(rtol=rtol, atol=atol),
+        saveat=diffrax.SaveAt(t0=True, steps=True), stepsize_controller=StallCheck(rtol=rtol, atol=atol, dtmax=dtmax),
         max_steps=max_steps, throw=False))
     for _ in range(2 if warm else 1):
         start = time.perf_counter()
@@ -154,6 +159,31 @@ def horizon_runs(example: str, horizon: float) -> dict:
     return out
 
 
+FLOOR_RUNS = tuple(("dopri8", r, None) for r in (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9)) + (
+    ("dopri8", 1e-6, 1e-3), ("dopri8", 1e-6, 5e-4)) + tuple(("tsit5", r, None) for r in (1e-4, 1e-6, 1e-8))
+
+
+def tolerance_floor(example: str, horizon: float, runs=FLOOR_RUNS, settled: float = 5.0) -> dict:
+    """Steps against the tolerance: the default loop from t = 0 over ``horizon`` s with each (solver,
+    rtol, step cap) of ``runs`` (atol = rtol / 100, the default's ratio; a cap is the option ``dt_max``).
+    Accepted and rejected steps, the median accepted step after ``settled`` s, wall time of the first
+    (compiling) call. Where the error estimate sets the step, a looser rtol lengthens it; where the
+    fast modes' stability does, it stops doing so."""
+    loop, args = _loop_parts(example)
+    rows = []
+    for name, rtol, cap in runs:
+        ts, _, stats, ok, wall = solve_from(loop, args, args.fallback, 0.0, horizon, _solver(name), rtol, rtol * 1e-2,
+                                            400_000, dtmax=cap)
+        h = np.diff(ts)
+        late = h[ts[:-1] >= min(settled, 0.5 * horizon)]
+        rows.append({"solver": name, "rtol": rtol, "atol": rtol * 1e-2, "dt_max": cap, "finished": bool(ok),
+                     "reached": float(ts[-1]), "accepted": stats["num_accepted_steps"], "rejected": stats["num_rejected_steps"],
+                     "median_step_settled": float(np.median(late)) if late.size else None, "wall_s": wall})
+        print(f"  {example} {name} rtol {rtol:g} cap {cap}: {stats['num_accepted_steps']:,} accepted, "
+              f"{stats['num_rejected_steps']:,} rejected", flush=True)
+    return {"horizon_s": horizon, "settled_from_s": min(settled, 0.5 * horizon), "rows": rows}
+
+
 def first_second(example: str, horizon: float = 1.0) -> dict:
     """The initial transient: the default, ``tol_scale=law`` and rtol 1e-10 against Dopri8 at rtol 1e-11
     over the first ``horizon`` s (ex1-feasible's one burst starts at 1.05 s), max-norm errors of
@@ -218,6 +248,7 @@ def main(argv=None) -> int:
         print(f"{ex}: error shares " + ", ".join(f"{k} {v['share']:.3f}" for k, v in top), flush=True)
         d["horizon_runs"] = horizon_runs(ex, args.horizon)
         d["first_second"] = first_second(ex, 1.0 if not args.quick else 0.2)
+        d["tolerance_floor"] = tolerance_floor(ex, args.horizon, FLOOR_RUNS if not args.quick else FLOOR_RUNS[2:3] + FLOOR_RUNS[6:7])
         d["implicit_probes"] = implicit_probes(ex, t0=min(3.0, args.window[0]), length=0.5 if not args.quick else 0.05,
                                                max_steps=args.probe_steps, newton=not args.quick)
         doc["examples"][ex] = d

@@ -129,6 +129,7 @@ class Options:
     t1: float = 20.0
     n_save: int = 2001
     dt0: float = 1e-4
+    dt_max: float = 0.0                # the longest step the controller may take (s); 0: no cap
     stall_ratio: float = 1e-13         # a proposed step below stall_ratio * t ends the run as solver_failed; 0: off
     e_max: float = 10.0
 
@@ -145,6 +146,9 @@ class Options:
             val = getattr(self, name)
             if not (isinstance(val, (int, float)) and not isinstance(val, bool) and val > 0 and np.isfinite(val)):
                 raise ParameterError(f"{name}={val!r}: must be a positive finite number; e.g. --set {name}={example}")
+        if not (isinstance(self.dt_max, (int, float)) and not isinstance(self.dt_max, bool) and 0 <= self.dt_max < np.inf):
+            raise ParameterError(f"dt_max={self.dt_max!r}: must be a finite number >= 0 (the longest solver step in s; 0: "
+                                 "no cap); e.g. --set dt_max=1e-3")
         if not (isinstance(self.stall_ratio, (int, float)) and not isinstance(self.stall_ratio, bool) and 0 <= self.stall_ratio < 1e-3):
             raise ParameterError(f"stall_ratio={self.stall_ratio!r}: must be a number in [0, 1e-3) (the shortest step, as a fraction "
                                  "of t, before a run counts as stalled; 0 turns the check off); e.g. --set stall_ratio=1e-13")
@@ -185,6 +189,7 @@ OPTION_MEANINGS = {
     "t1": "horizon in seconds",
     "n_save": "number of saved time points",
     "dt0": "initial step size",
+    "dt_max": "longest solver step in s (0: no cap)",
     "stall_ratio": "a proposed step shorter than stall_ratio * t ends the run as solver_failed (a stall); 0 = off",
     "e_max": "stop with status 'diverged' once any |e| exceeds this",
 }

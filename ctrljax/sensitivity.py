@@ -112,7 +112,7 @@ def solve_sensitivity(loop: ClosedLoop, params: dict, dparams: dict, ts: jax.Arr
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(rhs), make_solver(opt.solver), t0=0.0, t1=ts[-1], dt0=opt.dt0,
         y0=jnp.concatenate([z0, s0]), args=(primal, tangent, y0, dy0, z0, s0), saveat=diffrax.SaveAt(ts=ts),
-        stepsize_controller=StallCheck(rtol=opt.rtol, atol=atol, stall_ratio=stall_ratio),
+        stepsize_controller=StallCheck(rtol=opt.rtol, atol=atol, dtmax=opt.dt_max or None, stall_ratio=stall_ratio),
         max_steps=opt.max_steps if max_steps is None else max_steps, throw=False,
     )
     ys = jax.vmap(lambda w: layout.unpack(w[:n], y0))(sol.ys)

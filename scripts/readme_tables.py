@@ -315,6 +315,18 @@ def step_limits_table(doc) -> str:
         for name, r in f["runs"].items():
             lines.append(f"| {ex} | {name} | {r['status']} | {r['num_steps']:,} ({f['reference_steps']:,}) | "
                          + " | ".join(f"{r[k + '_max']:.1e}" for k in ("x", "x_hat", "u", "c_hat")) + " |")
+    floors = {ex: d["tolerance_floor"] for ex, d in doc["examples"].items() if "tolerance_floor" in d}
+    if floors:
+        fl = next(iter(floors.values()))
+        lines += ["", f"Steps against the tolerance (`tolerance_floor`): the default loop over {fl['horizon_s']:g} s, atol = rtol/100; "
+                  f"accepted steps (rejected in brackets) and the median accepted step after {fl['settled_from_s']:g} s:", "",
+                  "| example | solver | rtol | step cap | accepted (rejected) | median step |", "|" + "---|" * 6]
+        for ex, f in floors.items():
+            for r in f["rows"]:
+                cap = f"{r['dt_max']:g} s" if r["dt_max"] else "–"
+                end = "" if r["finished"] else f", stopped at t = {r['reached']:.3g} s"
+                lines.append(f"| {ex} | {r['solver']} | {r['rtol']:g} | {cap} | {r['accepted']:,} ({r['rejected']:,}){end} | "
+                             f"{r['median_step_settled']:.2e} s |")
     first = next(iter(next(iter(doc["examples"].values()))["implicit_probes"].values()))
     lines += ["", f"Implicit probes from the default run's state at t = {first['t0']:g} s to {first['t1']:g} s, through `MemoryRefresh`, "
               f"at most {first['max_steps']:,} steps (steps, rejected in brackets, and the median step; a run that stopped "
