@@ -8,6 +8,7 @@ final time, a :class:`~ctrljax.status.RunStatus`, step count). ``simulate(...)``
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from dataclasses import dataclass
@@ -33,6 +34,7 @@ __all__ = [
     "make_solver",
     "closed_form_solver",
     "StallCheck",
+    "LoopStops",
     "solve_closed_loop",
     "simulate",
     "SimulationResult",
@@ -53,9 +55,40 @@ class RawSolution(eqx.Module):
         return self.result._value
 
 
+class LoopStops(eqx.Module):
+    """The closed loop's three stops, evaluated on the solver's flat state ``z`` at time ``t``, in
+    the order in which they are reported: the output leaves the funnel (its margin is no longer
+    positive: zero, negative or NaN), the state blows up (``ClosedLoop.flat_blown_up``), or the error
+    passes ``e_max`` (``ClosedLoop.diverged``). ``args`` are ``ClosedLoop.field_args``.
+    ``start(t0, z0, args)`` records whether one already holds where the solve starts."""
+
+    loop: ClosedLoop
+    t_start: Optional[jax.Array] = None
+    held_at_start: Optional[jax.Array] = None
+
+    def __call__(self, t, z, args):
+        y = args.layout.unpack(z, args.template)
+        return (~(self.loop.funnel_margin(t, y, args.params) > 0), self.loop.flat_blown_up(z, args.layout),
+                self.loop.diverged(t, y, args.params))
+
+    def holds(self, t, z, args):
+        return functools.reduce(jnp.logical_or, self(t, z, args))
+
+    def start(self, t0, z0, args) -> "LoopStops":
+        return LoopStops(self.loop, jnp.asarray(t0), self.holds(t0, z0, args))
+
+    def status(self, t, z, args) -> RunStatus:
+        """Which stop ended a run that stopped at (t, z): the first of them that holds there."""
+        funnel, blowup, diverged = self(t, z, args)
+        return RunStatus.where(funnel, RunStatus.funnel_violated,
+                               RunStatus.where(blowup, RunStatus.non_finite, RunStatus.diverged))
+
+
 class StallCheck(diffrax.PIDController):
     """diffrax's PID step-size controller that also ends the solve (``RESULTS.dt_min_reached``, the
-    status ``solver_failed``) once a proposed step is shorter than ``stall_ratio * t``.
+    status ``solver_failed``) once a proposed step is shorter than ``stall_ratio * t``, and, given
+    ``stops`` (:class:`LoopStops`), ends it (``RESULTS.event_occurred``) after the first accepted
+    step at whose end one of them holds.
 
     Where the field is too large for any step -- ex1's plant escaping in finite time, f22 = x21 x22
     exp(x22) ~ 1e18 at x22 = 40 -- the solver otherwise keeps proposing steps of about one rounding
@@ -63,9 +96,16 @@ class StallCheck(diffrax.PIDController):
     sweep's stalled runs, at dt / t ~ 2e-16). A very stiff transient that the solver does get
     through takes far longer steps relative to t; an absolute ``dtmin`` cannot tell the two apart
     (at t ~ 1e-6 s the printed c_hat law's start needs steps below 1e-14 s). The ratio is chosen by
-    measurement: ``python -m benchmarks.stalls`` (benchmarks/README.md, "Stalls")."""
+    measurement: ``python -m benchmarks.stalls`` (benchmarks/README.md, "Stalls").
+
+    The stops are checked here rather than as a ``diffrax.Event`` because diffrax keeps an event's
+    dense output (every Runge-Kutta stage of the last step) in the loop state, so that reverse
+    mode's one checkpoint per step stored it too: 10x the memory per checkpoint, for a root find
+    these stops do not use (they end the run at the end of the step, as a diffrax event without a
+    root finder does). ``python -m benchmarks.checkpoint_memory`` measures both."""
 
     stall_ratio: float = eqx.field(static=True, default=0.0)
+    stops: Optional[LoopStops] = None
 
     def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state):
         keep, next_t0, next_t1, jump, state, result = super().adapt_step_size(
@@ -73,6 +113,13 @@ class StallCheck(diffrax.PIDController):
         if self.stall_ratio:
             stalled = next_t1 - next_t0 < self.stall_ratio * jnp.abs(next_t0)
             result = diffrax.RESULTS.where(stalled, diffrax.RESULTS.dt_min_reached, result)
+        if self.stops is not None:
+            # a stop that holds where the solve starts ends it there (its first step is not kept);
+            # otherwise the first accepted step at whose end one holds ends it
+            at_start = self.stops.held_at_start & (t0 == self.stops.t_start)
+            keep = keep & ~at_start
+            stopped = at_start | (keep & self.stops.holds(t1, y1_candidate, args))
+            result = diffrax.RESULTS.where(stopped & (result == diffrax.RESULTS.successful), diffrax.RESULTS.event_occurred, result)
         return keep, next_t0, next_t1, jump, state, result
 
 
@@ -144,14 +191,8 @@ def solve_closed_loop(
     t0, z0 = (0.0, layout.pack(y0)) if resume is None else (resume.t_end, layout.pack(resume.y_end))
     # saving needs t0 <= ts: the points before t0 are saved at t0 and replaced by resume's below
     save_ts = ts if resume is None else jnp.maximum(ts, t0)
-    unpack = lambda z, args: layout.unpack(z, args[1])
-    event = diffrax.Event(
-        (
-            lambda t, z, args, **kw: loop.funnel_margin(t, unpack(z, args), args[0]),
-            lambda t, z, args, **kw: loop.flat_blown_up(z, layout),
-            lambda t, z, args, **kw: loop.diverged(t, unpack(z, args), args[0]),
-        )
-    )
+    sol_args = loop.field_args(params, y0)
+    stops = LoopStops(loop).start(t0, z0, sol_args)
     solver = make_solver(opt.solver)
     if opt.hysteresis == "closed-form":
         solver = closed_form_solver(solver, loop, adjoint)
@@ -166,12 +207,11 @@ def solve_closed_loop(
         t1=ts[-1],
         dt0=opt.dt0,
         y0=z0,
-        args=loop.field_args(params, y0),
+        args=sol_args,
         saveat=diffrax.SaveAt(ts=save_ts, t1=True),
         stepsize_controller=StallCheck(rtol=opt.rtol, atol=loop.atol(params, layout), dtmax=opt.dt_max or None,
-                                       stall_ratio=opt.stall_ratio),
+                                       stall_ratio=opt.stall_ratio, stops=stops),
         max_steps=opt.max_steps if max_steps is None else max_steps,
-        event=event,
         throw=False,
         adjoint=adjoint if adjoint is not None else diffrax.RecursiveCheckpointAdjoint(),
     )
@@ -189,11 +229,10 @@ def solve_closed_loop(
     if resume is not None:   # the rows the first solve reached are its own
         before = ts <= resume.t_end
         ys = jax.tree_util.tree_map(lambda a, b: jnp.where(rows(before, a), a, b), resume.ys, ys)
-    _, blowup, diverged = sol.event_mask
     solver_result = sol.result
     result = RunStatus.where(solver_result == diffrax.RESULTS.successful, RunStatus.ok, RunStatus.solver_failed)
     result = RunStatus.where(solver_result == diffrax.RESULTS.max_steps_reached, RunStatus.max_steps, result)
-    stopped_by = RunStatus.where(blowup, RunStatus.non_finite, RunStatus.where(diverged, RunStatus.diverged, RunStatus.funnel_violated))
+    stopped_by = stops.status(t_end, sol.ys[final], sol_args)
     result = RunStatus.where(solver_result == diffrax.RESULTS.event_occurred, stopped_by, result)
     # a solve that "succeeded" into a non-finite state is reported as non-finite
     finite_end = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in jax.tree_util.tree_leaves(y_end)]))
