@@ -11,7 +11,10 @@ config's training batch on its own model, at two numbers of checkpoints and read
 buffer size (``memory_analysis``): the slope is the memory per checkpoint, divided by the batch
 size the memory per checkpoint per scenario. The horizon does not enter the compiled program
 (``t1`` is data), so a short one is used. For comparison: forward mode's temp buffer at the same
-point (no per-step storage) and the size of the solver's flat state. The measured slope times the
+point (no per-step storage) and the size of the solver's flat state. The loop's stops are checked in the
+step-size controller, not as a ``diffrax.Event`` (whose dense output diffrax would keep in every
+checkpoint: ``checkpoint-memory-event.json`` is this script's measurement from before commit 5702ddb,
+with the event). The measured slope times the
 steps of the 20 s runs (benchmarks/results/gradient-horizon.json, the tuning runs) is the memory a
 20 s reverse-mode gradient needs.
 """
@@ -34,7 +37,7 @@ from ctrljax import tuning as T  # noqa: E402
 from ctrljax.io import atomic_write_text  # noqa: E402
 from ctrljax.tuning import objective as O  # noqa: E402
 
-from benchmarks.common import machine_info  # noqa: E402
+from benchmarks.common import code_provenance, machine_info  # noqa: E402
 from benchmarks.tuning_gradients import _timed_compile  # noqa: E402
 
 
@@ -80,12 +83,12 @@ def main(argv=None) -> int:
     ap.add_argument("--configs", nargs="+", default=["sweeps/tune_ex1_feasible.toml", "sweeps/tune_ex2.toml"])
     ap.add_argument("--checkpoints", type=int, nargs=2, default=[1000, 3000])
     ap.add_argument("--solvers", nargs="+", default=["example"],
-                    help="solvers to measure ('example': the example's own); the dense information of a step, which "
-                         "diffrax keeps in the loop state for the events, grows with the solver's stages")
+                    help="solvers to measure ('example': the example's own); a diffrax.Event would add the dense "
+                         "output of a step, which grows with the solver's stages (checkpoint-memory-event.json)")
     ap.add_argument("--t1", type=float, default=0.2, help="horizon of the compiled problem (data: does not change the program)")
     ap.add_argument("--out", default="benchmarks/results/checkpoint-memory.json")
     a = ap.parse_args(argv)
-    rows, t0 = [], time.perf_counter()
+    rows, t0, code = [], time.perf_counter(), code_provenance()
     for config, solver in ((c, v) for c in a.configs for v in a.solvers):
         r = measure(config, a.checkpoints, a.t1, None if solver == "example" else solver)
         rows.append(r)
@@ -93,7 +96,7 @@ def main(argv=None) -> int:
               f"(flat state {r['state_floats']} floats = {r['state_bytes']} B); forward mode temp "
               f"{r['forward']['temp_bytes'] / 1e6:.1f} MB", flush=True)
         atomic_write_text(Path(a.out), json.dumps(dict(
-            checkpoints=a.checkpoints, t1=a.t1, machine=machine_info(), wall_s=time.perf_counter() - t0, rows=rows), indent=1) + "\n")
+            checkpoints=a.checkpoints, t1=a.t1, code=code, machine=machine_info(), wall_s=time.perf_counter() - t0, rows=rows), indent=1) + "\n")
     return 0
 
 

@@ -52,7 +52,8 @@ README.md is replaced by the table NAME built from:
   ``sweeps/tune_ex2.toml`` with the fixed tuner, run in forward mode: docs/tuning.md "Tuning on 20 s");
 - ``gradient-horizon``: benchmarks/results/gradient-horizon.json (``python -m benchmarks.gradient_horizon``);
   ``gradient-roughness``: gradient-horizon-ex2-own.json and -ex2-monotone.json (the same, ``--set D=... --direction-from``);
-- ``checkpoint-memory``: benchmarks/results/checkpoint-memory.json (``python -m benchmarks.checkpoint_memory``).
+- ``checkpoint-memory``: benchmarks/results/checkpoint-memory.json (``python -m benchmarks.checkpoint_memory``), and
+  checkpoint-memory-event.json (the same before commit 5702ddb, with the loop's stops as a diffrax.Event).
 
 The blocks may sit in README.md, benchmarks/README.md or docs/tuning.md (``DOCUMENTS``).
 ``--check`` exits 1 if a document is not what the result files say (nothing is written).
@@ -913,23 +914,33 @@ def checkpoint_memory_line(doc) -> str:
         parts.append(f"`{name}` with {r['solver']}: {per / 1e3:.1f} kB per checkpoint per scenario, {per / r['state_bytes']:.0f}x the solver's flat "
                      f"state ({r['state_floats']} floats){need}; forward mode's temp buffers {r['forward']['temp_bytes'] / 2**20:.1f} MiB "
                      f"whatever the steps")
-    return (f"`python -m benchmarks.checkpoint_memory` (XLA's temp buffers of the compiled training gradient at "
+    line = (f"`python -m benchmarks.checkpoint_memory` (XLA's temp buffers of the compiled training gradient at "
             f"{doc['checkpoints'][0]:,} and {doc['checkpoints'][1]:,} checkpoints; the slope): " + "; ".join(parts) + ".")
+    event = RESULTS / "checkpoint-memory-event.json"
+    if event.exists():
+        old = json.loads(event.read_text())["rows"]
+        line += (" Until commit 5702ddb the loop's stops were a `diffrax.Event`, whose dense output (every Runge–Kutta stage "
+                 "of the last step) diffrax keeps in the loop state, and so in every checkpoint: then "
+                 + ", ".join(f"`{Path(r['config']).name}` with {r['solver']} {r['bytes_per_checkpoint_per_scenario'] / 1e3:.1f} kB"
+                             for r in old)
+                 + " per checkpoint per scenario (`checkpoint-memory-event.json`, the same script then).")
+    return line
 
 
-def tune_checkpoints_line(folder: str, config: str):
+def tune_checkpoints_line(folder: str, config: str, memory: str = "checkpoint-memory.json"):
     """The checkpoint sizings of a reverse-mode ``ctrljax tune`` run of ``config``, from its log
     (``tune.log`` in ``benchmarks/results/FOLDER``: the lines "reverse mode keeps N checkpoints ... S
-    steps seen"), at the memory per checkpoint of benchmarks/results/checkpoint-memory.json (the
-    config's row with the example's solver)."""
+    steps seen"), at the memory per checkpoint of benchmarks/results/MEMORY (the config's row with
+    the example's solver; a run made before commit 5702ddb had the diffrax.Event's checkpoints:
+    checkpoint-memory-event.json)."""
     def build(doc) -> str:
         log = (RESULTS / folder / "tune.log").read_text()
         found = re.findall(r"keeps ([\d,]+) checkpoints per scenario \(one per solver step, ([\d,]+) steps seen\)", log)
-        mem = json.loads((RESULTS / "checkpoint-memory.json").read_text())["rows"]
+        mem = json.loads((RESULTS / memory).read_text())["rows"]
         row = next(r for r in mem if Path(r["config"]).name == config)   # the first row: the example's solver
         per, batch = row["bytes_per_checkpoint_per_scenario"], row["batch"]
         sizes = [(int(c.replace(",", "")), int(s.replace(",", ""))) for c, s in found]
-        return ("Checkpoints per scenario as the run resized them (in the order of its log): "
+        return (f"Checkpoints per scenario as the run resized them (in the order of its log; memory per checkpoint from `{memory}`): "
                 + ", ".join(f"{c:,} ({s:,} steps seen; x {per / 1e3:.1f} kB x {batch} scenarios = {c * per * batch / 2**30:.1f} GiB)"
                             for c, s in sizes) + ".")
     return build
@@ -1183,7 +1194,7 @@ BUILDERS = {
     "gradient-roughness": ("gradient-horizon-ex2-monotone.json",
                            gradient_roughness_table("gradient-horizon-ex2-own.json", "gradient-horizon-ex2-monotone.json")),
     "checkpoint-memory": ("checkpoint-memory.json", checkpoint_memory_line),
-    "tune-ex1-20s-checkpoints": ("tune-ex1-20s/metrics.json", tune_checkpoints_line("tune-ex1-20s", "tune_ex1_feasible.toml")),
+    "tune-ex1-20s-checkpoints": ("tune-ex1-20s/metrics.json", tune_checkpoints_line("tune-ex1-20s", "tune_ex1_feasible.toml", "checkpoint-memory-event.json")),
     "tune-ex2-20s": ("tune-ex2-20s/metrics.json", tune_run_table),
     "tune-ex1-20s-summary": ("tune-ex1-20s/metrics.json", tune_summary_line("- `tune_ex1_feasible.toml` (20 s)")),
     "tune-ex2-20s-summary": ("tune-ex2-20s/metrics.json", tune_summary_line("- `tune_ex2.toml` (20 s)")),
