@@ -12,7 +12,7 @@ README.md is replaced by the table NAME built from:
 - ``smoothness``: benchmarks/results/smoothness-map.json (``python -m benchmarks.smoothness_map``);
 - ``stiffness``: benchmarks/results/stiffness-bound.json (``python -m benchmarks.stiffness_bound``);
   ``stiffness-monotone``: stiffness-bound-monotone.json (the same with ``--set D=2.5 --out ...``);
-- ``step-limits``: benchmarks/results/step-limits.json (``python -m benchmarks.step_limits``);
+- ``step-limits``, ``step-floor``: benchmarks/results/step-limits.json (``python -m benchmarks.step_limits``);
 - ``robustness-unknown-hysteresis``, ``robustness-previous-default``, ``robustness-eps-half``:
   benchmarks/results/robustness-unknown-hysteresis.json, -hf-energy.json and -eps-half.json
   (``python sweeps/make_robustness_unknown_hysteresis.py --collect DIR`` after the sweep);
@@ -348,6 +348,22 @@ def step_limits_table(doc) -> str:
                 label = "adaptive (default)" if case == "default" else "oracle, " + " ".join(f"`{x}`" for x in c["sets"])
                 lines.append(f"| {ex} | {label} | {rtol:g} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def step_floor_line(doc) -> str:
+    """The fewest solver steps (accepted + rejected) of step-limits.json's tolerance floor, per
+    example, against the default's, with the accuracy it costs (the Dopri8 rows)."""
+    parts = []
+    for ex, d in doc["examples"].items():
+        rows = [r for r in d["tolerance_floor"]["rows"] if r["finished"]]
+        best = min(rows, key=lambda r: r["accepted"] + r["rejected"])
+        default = next(r for r in rows if r["solver"] == "dopri8" and r["rtol"] == 1e-9 and not r["dt_max"])
+        cap = f", step cap {best['dt_max']:g} s" if best["dt_max"] else ""
+        parts.append(f"{ex}: fewest {best['accepted'] + best['rejected']:,} steps ({best['solver']}, rtol {best['rtol']:g}{cap}: "
+                     f"{best['accepted']:,} accepted, {best['rejected']:,} rejected) against the default's "
+                     f"{default['accepted'] + default['rejected']:,} ({default['rejected']:,} rejected)")
+    return (f"Steps over {doc['horizon_s']:g} s against the tolerance (`python -m benchmarks.step_limits`, its tolerance floor; "
+            "rtol 1e-4 to 1e-9, with and without a step cap): " + "; ".join(parts) + ".")
 
 
 def _ok_share(runs) -> str:
@@ -1226,6 +1242,7 @@ BUILDERS = {
     "stiffness": ("stiffness-bound.json", stiffness_table),
     "stiffness-monotone": ("stiffness-bound-monotone.json", stiffness_table),
     "step-limits": ("step-limits.json", step_limits_table),
+    "step-floor": ("step-limits.json", step_floor_line),
     "robustness-unknown-hysteresis": ("robustness-unknown-hysteresis.json", robustness_table),
     "robustness-previous-default": ("robustness-unknown-hysteresis-hf-energy.json", robustness_summary_line),
     "robustness-eps-half": ("robustness-unknown-hysteresis-eps-half.json", robustness_summary_line),
