@@ -62,11 +62,14 @@ def _run(compiled, args, repeat):
     return statistics.median(times), times
 
 
-def measure(doc: dict, repeat: int) -> dict:
+LABELS = ("forward", "reverse", "reverse-every-step")
+
+
+def measure(doc: dict, repeat: int, labels=LABELS) -> dict:
     out = {}
     fwd_time = None
     # results under "forward" / "reverse" / "reverse-every-step"; the plain objective under "objective"
-    for label in ("forward", "reverse", "reverse-every-step"):
+    for label in labels:
         adjoint = label.split("-")[0]
         d = copy.deepcopy(doc)
         d["tune"]["adjoint"] = adjoint
@@ -102,8 +105,9 @@ def measure(doc: dict, repeat: int) -> dict:
         out[label] = dict(trace_s=tr, compile_s=co, run_s=med, runs_s=times, temp_bytes=mem,
                           grad_over_forward=med / fwd_time, grad_norm=float(np.linalg.norm(g)), grad=g.tolist(),
                           checkpoints=prob.static.checkpoints if adjoint == "reverse" else None)
-        g_fwd = np.asarray(out["forward"]["grad"])
-        out[label]["vs_forward"] = float(np.linalg.norm(g - g_fwd) / np.linalg.norm(g_fwd))
+        if "forward" in out:
+            g_fwd = np.asarray(out["forward"]["grad"])
+            out[label]["vs_forward"] = float(np.linalg.norm(g - g_fwd) / np.linalg.norm(g_fwd))
     out["n_trainable"] = int(prob.reparam.size)
     out["batch"] = int(prob.batch_size("train"))
     out["t1"] = float(setup.cfg.options.t1)
@@ -118,6 +122,8 @@ def main(argv=None):
     ap.add_argument("--batch", type=int, default=2, help="training scenarios (nominal + random)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--gradients", nargs="+", choices=LABELS, default=list(LABELS),
+                    help="which gradients to time (without forward: no vs_forward)")
     args = ap.parse_args(argv)
     doc = T.parse_tune_config(args.config)
     doc = copy.deepcopy(doc)
@@ -126,8 +132,9 @@ def main(argv=None):
     sc["include_nominal"] = True
     sc["n_train"] = max(args.batch - 1, 0)
     sc["n_val"] = 1
-    res = measure(doc, args.repeat)
+    res = measure(doc, args.repeat, args.gradients)
     res["config"] = args.config
+    res["gradients"] = list(args.gradients)
     from benchmarks.common import code_provenance
 
     res["code"] = code_provenance()

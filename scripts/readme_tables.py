@@ -790,7 +790,8 @@ def tuning_gradients_table(doc) -> str:
     lines = [f"`{doc['config']}`'s objective at t1 = {doc['t1']:g} s, {doc['n_trainable']} trainable entries, batch of "
              f"{doc['batch']} scenarios ({', '.join(f'{n:,}' for n in steps)} Dopri8 steps, rtol {doc['rtol']:g}), "
              f"{doc['cpu_count']} cores, load average {doc.get('loadavg_1min', float('nan')):.1f} "
-             f"(`python benchmarks/tuning_gradients.py --t1 {doc['t1']:g} --batch {doc['batch']}`):", "",
+             f"(`python benchmarks/tuning_gradients.py --t1 {doc['t1']:g} --batch {doc['batch']}"
+             + ("" if "forward" in doc else " --gradients " + " ".join(doc.get("gradients", []))) + "`):", "",
              "| | run time (median) | / objective | trace + compile | XLA temp buffers | checkpoints | gradient vs forward mode |",
              "|---|---|---|---|---|---|---|"]
     for k in ("objective", "forward", "reverse", "reverse-every-step"):
