@@ -52,6 +52,8 @@ README.md is replaced by the table NAME built from:
   ``sweeps/tune_ex2.toml`` with the fixed tuner, run in forward mode: docs/tuning.md "Tuning on 20 s");
 - ``gradient-horizon``: benchmarks/results/gradient-horizon.json (``python -m benchmarks.gradient_horizon``);
   ``gradient-roughness``: gradient-horizon-ex2-own.json and -ex2-monotone.json (the same, ``--set D=... --direction-from``);
+- ``tune-ex1-20s-reverse``, ``tune-ex2-20s-reverse`` and their ``-path``, ``-cost``, ``-cma`` and
+  ``-checkpoints``, ``-targets`` lines: the ready 20 s configs in reverse mode with the CMA-ES baseline (stop 42);
 - ``checkpoint-memory``: benchmarks/results/checkpoint-memory.json (``python -m benchmarks.checkpoint_memory``), and
   checkpoint-memory-event.json (the same before commit 5702ddb, with the loop's stops as a diffrax.Event).
 
@@ -829,6 +831,47 @@ def tune_run_table(doc) -> str:
     return "\n".join(lines)
 
 
+def tune_comparison_line(doc) -> str:
+    """One ``ctrljax tune`` run's CMA-ES baseline (metrics.json ``cma`` and ``comparison``): the
+    simulations each tuner spent and the validation objective each reached."""
+    c, cma = doc["comparison"], doc["cma"]
+    reach = c["gradient_sims_to_reach_cma"]
+    line = (f"CMA-ES on the same objective, parametrisation and training batch: {cma['evaluations']:,} evaluations, "
+            f"{c['cma_sims']:,} simulations, {cma['wall_s'] / 60:.0f} min here; final validation objective "
+            f"{c['cma_final_val_objective']:.4g}. The gradient tuner's best validated objective {c['gradient_best_val_objective']:.4g} "
+            f"({c['gradient_gap_to_cma_pct']:+.1f} % against CMA-ES's final), its run having spent {doc['n_sims_gradient']:,} "
+            "simulations in all (validations included); "
+            + (f"it reached CMA-ES's final value after {reach:,} simulations ({c['sims_ratio']:.1f}x fewer)" if reach is not None
+               else "it did not reach CMA-ES's final value"))
+    ms = [m for m in c["milestones"]]
+    if ms:
+        line += ("; CMA-ES's validation objective along its run, and the gradient tuner's simulations to reach it: "
+                 + ", ".join(f"{m['cma_val_objective']:.4g} at {m['cma_sims']:,} ("
+                             + (f"gradient: {m['gradient_sims']:,}" if m["gradient_sims"] is not None else "gradient: not reached") + ")"
+                             for m in ms))
+    return line + "."
+
+
+def tune_targets_line(doc) -> str:
+    """Issue 16's item-4 targets for one ``ctrljax tune`` run with its CMA-ES baseline: the gradient
+    tuner at or below CMA-ES's final validation objective within 200 simulations; ISE_normalised
+    -50 % against the paper's gains with max |u| at most +10 % (the final check); every validation
+    scenario ok and smooth (TV/s of v below issue 10's 50) there."""
+    c, chk = doc["comparison"], doc.get("check", doc["validation"])
+    ch = chk["change"]
+    reach = c["gradient_sims_to_reach_cma"]
+    first = reach is not None and reach <= 200
+    ise = ch["ISE_normalised_pct"] <= -50.0 and ch["max_abs_u_pct"] <= 10.0
+    smooth = bool(chk["after"]["all_ok"]) and chk["after"]["max_v_variation_rate"] < 50.0
+    verdict = lambda ok: "**met**" if ok else "**missed**"
+    return (f"Item 4 of issue 16: at or below CMA-ES's final validation objective within 200 simulations {verdict(first)} "
+            + (f"(reached after {reach:,})" if reach is not None else f"(best {c['gradient_best_val_objective']:.4g} against "
+                                                                       f"{c['cma_final_val_objective']:.4g})")
+            + f"; ISE_normalised -50 % at max |u| +10 % at most {verdict(ise)} ({ch['ISE_normalised_pct']:+.1f} %, "
+            f"{ch['max_abs_u_pct']:+.1f} %, {chk['t1']:g} s check); tuned gains ok and smooth on every validation scenario "
+            f"{verdict(smooth)} (all ok: {chk['after']['all_ok']}, max TV/s of v {chk['after']['max_v_variation_rate']:.3g}).")
+
+
 def tune_summary_line(label: str):
     """One ``ctrljax tune`` run's metrics.json in a sentence, after ``label``: how it stopped, the
     validation objective before/after and the final check's changes."""
@@ -881,7 +924,8 @@ def tune_cost_line(folder: str):
         if loop:   # a run stopped part way: the loop's process (ended by a signal), then `--finish`
             line += f"; the loop's last process (stopped with SIGTERM) {loop}"
         if finish:
-            line += f"; `--finish` (before/after, {doc['check']['t1']:g} s check, figures) {finish}"
+            line += (f"; `--finish` (before/after, {doc['check']['t1']:g} s check, "
+                     + ("the CMA-ES baseline, " if "cma" in doc else "") + f"figures) {finish}")
         return line + "."
     return build
 
@@ -1217,6 +1261,14 @@ BUILDERS = {
     "tune-ex2-20s-summary": ("tune-ex2-20s/metrics.json", tune_summary_line("- `tune_ex2.toml` (20 s)")),
     "tune-ex2-20s-cost": ("tune-ex2-20s/metrics.json", tune_cost_line("tune-ex2-20s")),
     "tune-ex2-20s-path": ("tune-ex2-20s/metrics.json", tune_path_line("tune-ex2-20s")),
+    **{f"tune-{ex}-20s-reverse{part}": (f"tune-{ex}-20s-reverse/metrics.json", fn)
+       for ex, config in (("ex1", "tune_ex1_feasible.toml"), ("ex2", "tune_ex2.toml"))
+       if (RESULTS / f"tune-{ex}-20s-reverse" / "metrics.json").exists()   # a run not made (yet) has no blocks
+       for part, fn in (("", tune_run_table), ("-path", tune_path_line(f"tune-{ex}-20s-reverse")),
+                        ("-cost", tune_cost_line(f"tune-{ex}-20s-reverse")), ("-cma", tune_comparison_line),
+                        ("-targets", tune_targets_line),
+                        ("-checkpoints", tune_checkpoints_line(f"tune-{ex}-20s-reverse", config)))
+       if part not in ("-cma", "-targets") or "comparison" in json.loads((RESULTS / f"tune-{ex}-20s-reverse" / "metrics.json").read_text())},
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
     "tuning-verdict-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_verdict_line),
