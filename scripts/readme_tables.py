@@ -977,14 +977,12 @@ def checkpoint_memory_line(doc) -> str:
                      f"whatever the steps")
     line = (f"`python -m benchmarks.checkpoint_memory` (XLA's temp buffers of the compiled training gradient at "
             f"{doc['checkpoints'][0]:,} and {doc['checkpoints'][1]:,} checkpoints; the slope): " + "; ".join(parts) + ".")
-    event = RESULTS / "checkpoint-memory-event.json"
-    if event.exists():
-        old = json.loads(event.read_text())["rows"]
-        line += (" Until commit 5702ddb the loop's stops were a `diffrax.Event`, whose dense output (every Runge–Kutta stage "
-                 "of the last step) diffrax keeps in the loop state, and so in every checkpoint: then "
-                 + ", ".join(f"`{Path(r['config']).name}` with {r['solver']} {r['bytes_per_checkpoint_per_scenario'] / 1e3:.1f} kB"
-                             for r in old)
-                 + " per checkpoint per scenario (`checkpoint-memory-event.json`, the same script then).")
+    old = json.loads((RESULTS / "checkpoint-memory-event.json").read_text())["rows"]
+    line += (" Until commit 5702ddb the loop's stops were a `diffrax.Event`, whose dense output (every Runge–Kutta stage "
+             "of the last step) diffrax keeps in the loop state, and so in every checkpoint: then "
+             + ", ".join(f"`{Path(r['config']).name}` with {r['solver']} {r['bytes_per_checkpoint_per_scenario'] / 1e3:.1f} kB"
+                         for r in old)
+             + " per checkpoint per scenario (`checkpoint-memory-event.json`, the same script then).")
     return line
 
 
@@ -1263,12 +1261,10 @@ BUILDERS = {
     "tune-ex2-20s-path": ("tune-ex2-20s/metrics.json", tune_path_line("tune-ex2-20s")),
     **{f"tune-{ex}-20s-reverse{part}": (f"tune-{ex}-20s-reverse/metrics.json", fn)
        for ex, config in (("ex1", "tune_ex1_feasible.toml"), ("ex2", "tune_ex2.toml"))
-       if (RESULTS / f"tune-{ex}-20s-reverse" / "metrics.json").exists()   # a run not made (yet) has no blocks
        for part, fn in (("", tune_run_table), ("-path", tune_path_line(f"tune-{ex}-20s-reverse")),
                         ("-cost", tune_cost_line(f"tune-{ex}-20s-reverse")), ("-cma", tune_comparison_line),
                         ("-targets", tune_targets_line),
-                        ("-checkpoints", tune_checkpoints_line(f"tune-{ex}-20s-reverse", config)))
-       if part not in ("-cma", "-targets") or "comparison" in json.loads((RESULTS / f"tune-{ex}-20s-reverse" / "metrics.json").read_text())},
+                        ("-checkpoints", tune_checkpoints_line(f"tune-{ex}-20s-reverse", config)))},
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
     "tuning-verdict-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_verdict_line),
