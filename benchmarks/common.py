@@ -14,12 +14,14 @@ import jax.numpy as jnp
 import numpy as np
 
 import ctrljax
+from ctrljax.io import code_provenance  # noqa: F401  (re-exported: the benchmarks record it)
 
 __all__ = [
     "Workload",
     "make_workload",
     "flat_vector_field",
     "machine_info",
+    "code_provenance",
     "machine_tag",
     "timed",
     "best_of",
@@ -144,19 +146,6 @@ def machine_info() -> dict:
         "hostname": platform.node(),
         "load_average_at_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
     }
-
-
-def code_provenance() -> dict:
-    """The git commit of the ``ctrljax`` that is imported, the last commit that changed its ``ctrljax/``
-    (two results measured at different commits with the same one ran the same code), and whether
-    ``ctrljax/`` differs from the commit: written into every results JSON that the README's tables read,
-    so that a table says which code measured it (``scripts/readme_tables.py``)."""
-    import subprocess
-
-    src = Path(ctrljax.__file__).resolve().parents[1]
-    git = lambda *a: subprocess.run(["git", *a], capture_output=True, text=True, cwd=src).stdout.strip()
-    return {"commit": git("rev-parse", "--short", "HEAD"), "ctrljax_commit": git("log", "-1", "--format=%h", "--", "ctrljax"),
-            "ctrljax_dirty": bool(git("status", "--porcelain", "ctrljax"))}
 
 
 def machine_tag(info: dict) -> str:

@@ -45,7 +45,7 @@ from ctrljax import tuning as T  # noqa: E402
 from ctrljax.io import atomic_write_text  # noqa: E402
 from ctrljax.tuning.report import _before_after, _jsonable, gradient_curves  # noqa: E402
 
-from benchmarks.common import machine_info  # noqa: E402
+from benchmarks.common import code_provenance, machine_info  # noqa: E402
 
 
 def method_name(start: str, optimizer: str = "adam") -> str:
@@ -224,7 +224,7 @@ def main(argv=None) -> int:
 
     def save():
         res = dict(config=a.config, t1=doc["tune"].get("t1"), seeds=seeds, budget=a.budget,
-                   gradient_budget=a.gradient_budget, machine=machine_info(), wall_s=wall0 + (0.0 if a.combine else time.perf_counter() - t0),
+                   gradient_budget=a.gradient_budget, machine=machine_info(), code=code_provenance(), wall_s=wall0 + (0.0 if a.combine else time.perf_counter() - t0),
                    runs=runs, summary=summarise(runs, a.budgets, a.gradient_budget, a.budget))
         atomic_write_text(out, json.dumps(_jsonable(res), indent=1) + "\n")
         return res

@@ -9,6 +9,8 @@
   main thread is inside a long XLA call, remove every temporary file and unfinished staging
   folder and exit with 128 + the signal number. Renames hold a lock, so a signal never lands
   between the two renames of :func:`commit_dir`.
+* :func:`code_provenance` -- which code wrote an output (git commit, the last commit that changed
+  ``ctrljax/``, local changes), recorded in results files so that a table can say what measured it.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 __all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "staging_dir", "commit_dir", "discard_dir",
-           "install_signal_cleanup"]
+           "install_signal_cleanup", "code_provenance"]
 
 _LOCK = threading.RLock()
 _PENDING: set[str] = set()   # temporary files and staging folders not yet renamed into place
@@ -127,3 +129,30 @@ def install_signal_cleanup() -> None:
             os._exit(128 + signum)
 
     threading.Thread(target=watch, name="ctrljax-signal-cleanup", daemon=True).start()
+
+
+def code_provenance() -> dict:
+    """The code that is running: the git commit of the checkout ``ctrljax`` is imported from, the last
+    commit that changed its ``ctrljax/`` (two results measured at different commits with the same one
+    ran the same code), whether ``ctrljax/`` differs from that commit, and the package version.
+    Outside a git checkout (an installed wheel, no ``git``) the three git fields are None and only the
+    version says which code it was. Written into results files (``metrics.json`` of ``ctrljax tune``,
+    the benchmarks' JSON) and read by ``scripts/readme_tables.py``."""
+    import subprocess
+
+    from . import __version__
+
+    src = Path(__file__).resolve().parents[1]
+
+    def git(*args):
+        try:
+            r = subprocess.run(["git", *args], capture_output=True, text=True, cwd=src, timeout=30)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return r.stdout.strip() if r.returncode == 0 else None
+
+    commit = git("rev-parse", "--short", "HEAD") or None
+    last = git("log", "-1", "--format=%h", "--", "ctrljax") if commit else None
+    dirty = git("status", "--porcelain", "ctrljax") if commit else None
+    return {"commit": commit, "ctrljax_commit": last or None, "ctrljax_dirty": None if dirty is None else bool(dirty),
+            "version": __version__}

@@ -1199,7 +1199,7 @@ def ise_sensitivity_table(doc) -> str:
 def _recorded_code(doc) -> str | None:
     """The code a results file says measured it: ``code`` (``benchmarks.common.code_provenance``), or the
     commit of each label of the files that keep several (perturbations, op counts); None if not recorded."""
-    fmt = lambda c: (c["commit"] + (f" (ctrljax/ as of {c['ctrljax_commit']})" if c.get("ctrljax_commit") else "")
+    fmt = lambda c: ((c["commit"] or f"ctrljax {c.get('version')} outside git") + (f" (ctrljax/ as of {c['ctrljax_commit']})" if c.get("ctrljax_commit") else "")
                      + (" + local changes to ctrljax/" if c.get("ctrljax_dirty") else ""))
     if isinstance(doc.get("code"), dict):
         return fmt(doc["code"])

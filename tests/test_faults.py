@@ -61,3 +61,16 @@ def test_signal_during_simulate_leaves_nothing(tmp_path, sig):
     assert proc.returncode == 128 + sig, err
     assert err.strip().splitlines()[-1].startswith(f"ctrljax: interrupted by {sig.name}")
     assert snapshot(tmp_path) == before      # the earlier result as it was, no staging folder left
+
+
+def test_code_provenance_outside_a_git_checkout(monkeypatch):
+    """Without git (an installed wheel, no git binary) the provenance is the version alone, not an error."""
+    import ctrljax
+    from ctrljax import io
+
+    def no_git(*args, **kwargs):
+        raise FileNotFoundError("git")
+
+    monkeypatch.setattr(subprocess, "run", no_git)
+    assert io.code_provenance() == {"commit": None, "ctrljax_commit": None, "ctrljax_dirty": None,
+                                    "version": ctrljax.__version__}

@@ -12,6 +12,7 @@ import re
 import shutil
 import signal
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -310,6 +311,12 @@ def test_steps_decrease_objective_and_outputs(tmp_path):
     for name in ("tuned.toml", "history.json", "history.csv", "metrics.json", "checkpoint.npz", "cma_history.json"):
         assert (tmp_path / name).exists(), name
     assert res.cma is not None and res.cma["evaluations"] == 4
+    # metrics.json says which code wrote it (this checkout's commit)
+    import subprocess
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                          cwd=Path(ctrljax.__file__).resolve().parents[1]).stdout.strip()
+    code = json.loads((tmp_path / "metrics.json").read_text())["code"]
+    assert code["commit"] == (head or None) and code["version"] == ctrljax.__version__
     # the tuned TOML loads in simulate's loader and holds the returned parameters
     loaded = ctrljax.load_config("ex1-feasible", config_file=tmp_path / "tuned.toml")
     np.testing.assert_allclose(loaded.params["gamma"], res.params["gamma"], rtol=1e-12)

@@ -15,7 +15,7 @@ import numpy as np
 
 from .._float64 import float64
 from .._optional import require
-from ..io import atomic_write_bytes, atomic_write_text
+from ..io import atomic_write_bytes, atomic_write_text, code_provenance
 from .baseline import cma_baseline
 from .objective import Problem
 from .report import _before_after, _compare, _jsonable, long_check, _plot_before_after, _plot_comparison, _progress, _write_history, write_tuned_toml
@@ -286,7 +286,8 @@ def tune(
     if s.check_t1 > 0:   # the validation again on the check's horizon and model (e.g. 20 s, default model)
         metrics["check"] = long_check(setup, z0, best_z, prob.norm, dense=figures)
     metrics.update(stop_reason=stop_reason, best_iteration=state["best_iteration"], best_val_objective=state["best_val"],
-                   n_sims_gradient=prob.n_sims, wall_s_gradient=state.get("wall_s", 0.0), adjoint=prob.adjoint)
+                   n_sims_gradient=prob.n_sims, wall_s_gradient=state.get("wall_s", 0.0), adjoint=prob.adjoint,
+                   code=code_provenance())
     result = TuneResult(params=tuned, z=best_z, history=history, stop_reason=stop_reason, out_dir=out, metrics=metrics)
     if run_cma:
         result.cma = cma_baseline(prob, z0, s, out, progress, callback)
