@@ -53,7 +53,7 @@ README.md is replaced by the table NAME built from:
 - ``gradient-horizon``: benchmarks/results/gradient-horizon.json (``python -m benchmarks.gradient_horizon``);
   ``gradient-roughness``: gradient-horizon-ex2-own.json and -ex2-monotone.json (the same, ``--set D=... --direction-from``);
 - ``tune-ex1-20s-reverse``, ``tune-ex2-20s-reverse`` and their ``-path``, ``-cost``, ``-cma`` and
-  ``-checkpoints``, ``-targets`` lines: the ready 20 s configs in reverse mode with the CMA-ES baseline (stop 42);
+  ``-checkpoints``, ``-targets``, ``-summary`` lines: the ready 20 s configs in reverse mode with the CMA-ES baseline (stop 42);
 - ``checkpoint-memory``: benchmarks/results/checkpoint-memory.json (``python -m benchmarks.checkpoint_memory``), and
   checkpoint-memory-event.json (the same before commit 5702ddb, with the loop's stops as a diffrax.Event).
 
@@ -1255,15 +1255,13 @@ BUILDERS = {
     "checkpoint-memory": ("checkpoint-memory.json", checkpoint_memory_line),
     "tune-ex1-20s-checkpoints": ("tune-ex1-20s/metrics.json", tune_checkpoints_line("tune-ex1-20s", "tune_ex1_feasible.toml", "checkpoint-memory-event.json")),
     "tune-ex2-20s": ("tune-ex2-20s/metrics.json", tune_run_table),
-    "tune-ex1-20s-summary": ("tune-ex1-20s/metrics.json", tune_summary_line("- `tune_ex1_feasible.toml` (20 s)")),
-    "tune-ex2-20s-summary": ("tune-ex2-20s/metrics.json", tune_summary_line("- `tune_ex2.toml` (20 s)")),
     "tune-ex2-20s-cost": ("tune-ex2-20s/metrics.json", tune_cost_line("tune-ex2-20s")),
     "tune-ex2-20s-path": ("tune-ex2-20s/metrics.json", tune_path_line("tune-ex2-20s")),
     **{f"tune-{ex}-20s-reverse{part}": (f"tune-{ex}-20s-reverse/metrics.json", fn)
        for ex, config in (("ex1", "tune_ex1_feasible.toml"), ("ex2", "tune_ex2.toml"))
        for part, fn in (("", tune_run_table), ("-path", tune_path_line(f"tune-{ex}-20s-reverse")),
                         ("-cost", tune_cost_line(f"tune-{ex}-20s-reverse")), ("-cma", tune_comparison_line),
-                        ("-targets", tune_targets_line),
+                        ("-targets", tune_targets_line), ("-summary", tune_summary_line(f"- `{config}` (20 s)")),
                         ("-checkpoints", tune_checkpoints_line(f"tune-{ex}-20s-reverse", config)))},
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
