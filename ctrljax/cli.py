@@ -234,7 +234,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("tune", help="tune design parameters by gradient through diffrax (optax), with a CMA-ES baseline")
     p.add_argument("config", help="tuning config TOML (see sweeps/tune_ex1_feasible.toml)")
     p.add_argument("--out", required=True, help="output folder (checkpoint, history, tuned.toml, figures)")
-    p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
+    p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz (and the CMA-ES baseline from DIR/cma_checkpoint.pkl)")
     p.add_argument("--finish", action="store_true",
                    help="no more iterations: end the run in --out from its checkpoint (best validated iterate so far) and write "
                         "tuned.toml, metrics.json and figures, e.g. after stopping a long run (--resume continues it later)")

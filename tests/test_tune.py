@@ -405,6 +405,39 @@ def test_resume_continues_same_trajectory(tmp_path):
         T.tune(doc, tmp_path / "empty", finish=True, progress=False, figures=False)
 
 
+def test_resume_continues_the_cma_baseline_from_its_last_generation(tmp_path):
+    """A run killed during the CMA-ES baseline resumes it where it stood: the same candidates, and the
+    simulations and generations of the uninterrupted baseline, each counted once."""
+    doc = cfg(tune__iterations=1, tune__cma_evaluations=8, tune__cma_popsize=2, tune__validate_every=2)
+    full = T.tune(doc, tmp_path / "full", progress=False, figures=False)
+    seen = []
+
+    def crash_in_cma(stage, rec):   # after generation 1 is checkpointed, as a kill would
+        if stage == "cma":
+            seen.append(rec["generation"])
+            if rec["generation"] == 1:
+                raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        T.tune(doc, tmp_path / "part", progress=False, figures=False, callback=crash_in_cma)
+    assert (tmp_path / "part" / T.CMA_CHECKPOINT).is_file()
+    np.random.seed(12345)   # what ran in between may have drawn from NumPy's global generator
+    later = []
+    resumed = T.tune(doc, tmp_path / "part", resume=True, progress=False, figures=False,
+                     callback=lambda stage, rec: later.append(rec["generation"]) if stage == "cma" else None)
+    assert seen == [0, 1] and later == [2, 3]   # no generation repeated or lost
+    a, b = full.cma, resumed.cma
+    assert b["history"] == a["history"]
+    assert (b["n_sims"], b["evaluations"], b["best_z"]) == (a["n_sims"], a["evaluations"], a["best_z"])
+    # a resume after the baseline finished does not run it again; another baseline setting is refused
+    again = T.tune(doc, tmp_path / "part", resume=True, progress=False, figures=False,
+                   callback=lambda stage, rec: pytest.fail("a finished baseline ran again") if stage == "cma" else None)
+    assert again.cma["history"] == a["history"]
+    with pytest.raises(ParameterError, match=r"cma_popsize = 2, this run has 4.*delete cma_checkpoint.pkl"):
+        T.tune(cfg(tune__iterations=1, tune__cma_evaluations=8, tune__cma_popsize=4, tune__validate_every=2),
+               tmp_path / "part", resume=True, progress=False, figures=False)
+
+
 def test_lbfgs_descends_counts_every_line_search_trial_and_resumes(tmp_path):
     doc = cfg(tune__optimizer="lbfgs", tune__iterations=3)
     full = T.tune(doc, tmp_path / "full", progress=False, figures=False)

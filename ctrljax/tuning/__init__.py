@@ -21,6 +21,7 @@ a Sobol multi-start or a short CMA-ES exploration), ``report`` (history, tuned.t
 ``run`` (:func:`tune`: the loop, checkpoints, resume).
 """
 
+from .baseline import CMA_CHECKPOINT as CMA_CHECKPOINT
 from .baseline import cma_baseline as cma_baseline
 from .objective import AUTO_FORWARD_MAX as AUTO_FORWARD_MAX
 from .objective import Problem as Problem

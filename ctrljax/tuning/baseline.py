@@ -1,9 +1,15 @@
-"""CMA-ES (``cma``) on the same objective, parametrisation and training batch: the baseline."""
+"""CMA-ES (``cma``) on the same objective, parametrisation and training batch: the baseline.
+
+With an output folder the baseline checkpoints itself after every generation (``cma_checkpoint.pkl``:
+the strategy, NumPy's global random state, which ``cma`` samples from, and the history so far), so a
+``--resume`` continues it from the last finished generation along the same samples instead of
+starting it again. The file is a pickle: load only checkpoints this tool wrote."""
 
 from __future__ import annotations
 
 import json
 import math
+import pickle
 import time
 from pathlib import Path
 from typing import Callable, Optional
@@ -11,37 +17,65 @@ from typing import Callable, Optional
 import numpy as np
 
 from .._optional import require
-from ..io import atomic_write_text
+from ..io import atomic_write_bytes, atomic_write_text
 from .objective import Problem
 from .report import _jsonable, _progress
-from .spec import TuneSettings
+from .spec import TuneSettings, _err
 
-__all__ = ["cma_baseline"]
+__all__ = ["cma_baseline", "CMA_CHECKPOINT"]
+
+#: the baseline's checkpoint in the output folder (written after every generation)
+CMA_CHECKPOINT = "cma_checkpoint.pkl"
+
+
+def _load_checkpoint(path: Path, key: dict) -> dict:
+    """The baseline's state from ``path``, refused if it was made with other settings than ``key``."""
+    state = pickle.loads(path.read_bytes())
+    old = state.get("key", {})
+    for name, want in key.items():
+        if old.get(name) != want:
+            _err(f"--resume: {path} holds a CMA-ES baseline with {name} = {old.get(name)!r}, this run has {want!r}; "
+                 f"delete {path.name} to start the baseline again, or use the config it was made with")
+    return state
 
 
 def cma_baseline(prob: Problem, z0, settings: TuneSettings, out: Optional[Path] = None, progress: bool = False,
                  callback: Optional[Callable[[str, dict], None]] = None, evaluations: Optional[int] = None,
-                 validate: bool = True) -> dict:
+                 validate: bool = True, resume: bool = False) -> dict:
     """CMA-ES (``cma``) on the same objective, parametrisation and training batch; each
     generation's candidates are evaluated as one vmapped batch (``Problem.population_objective``).
 
     ``evaluations`` candidates (default ``settings.cma_evaluations``); ``validate=False`` skips the
     validation of the best-so-far (the exploration of ``[tune] start = "cma"``, whose best point is
-    validated by the gradient phase)."""
+    validated by the gradient phase). With ``out``, the state is checkpointed to
+    ``out/cma_checkpoint.pkl`` after every generation; ``resume=True`` continues from it (the same
+    candidates as an uninterrupted run; its simulations and wall time are counted once)."""
     cma = require("cma", "tune", "the CMA-ES baseline")
     budget = settings.cma_evaluations if evaluations is None else int(evaluations)
+    ckpt = None if out is None else Path(out) / CMA_CHECKPOINT
+    # what the samples depend on: a checkpoint made with other values is not this baseline
+    key = dict(evaluations=budget, cma_popsize=settings.cma_popsize, cma_sigma0=settings.cma_sigma0, seed=settings.seed,
+               validate=validate, validate_every=settings.validate_every, z0=[float(v) for v in np.asarray(z0, dtype=float)])
 
-    start_sims = prob.n_sims
-    es = cma.CMAEvolutionStrategy(
-        list(np.asarray(z0, dtype=float)), settings.cma_sigma0,
-        {"popsize": settings.cma_popsize, "seed": settings.seed + 1, "maxfevals": budget, "verbose": -9},
-    )
-    history, best_f, best_z = [], np.inf, np.asarray(z0)
-    n_eval, gen = 0, 0
-    t0 = time.perf_counter()
+    if resume and ckpt is not None and ckpt.is_file():
+        st = _load_checkpoint(ckpt, key)
+        es, history, best_f, best_z = st["es"], st["history"], st["best_f"], np.asarray(st["best_z"])
+        n_eval, gen, spent, wall0 = st["n_eval"], st["gen"], st["n_sims"], st["wall_s"]
+        np.random.set_state(st["np_random"])   # cma draws its samples from NumPy's global generator
+    else:
+        es = cma.CMAEvolutionStrategy(
+            list(np.asarray(z0, dtype=float)), settings.cma_sigma0,
+            {"popsize": settings.cma_popsize, "seed": settings.seed + 1, "maxfevals": budget, "verbose": -9},
+        )
+        history, best_f, best_z = [], np.inf, np.asarray(z0)
+        n_eval, gen, spent, wall0 = 0, 0, 0, 0.0
+    start_sims = prob.n_sims - spent
+    t0 = time.perf_counter() - wall0
     total = int(math.ceil(budget / settings.cma_popsize))
-    bar = _progress(range(total), total, progress, "cma-es")
+    bar = _progress(range(gen, total), total - gen, progress, "cma-es")
     for _ in bar:
+        if n_eval >= budget:   # a resumed baseline that had finished
+            break
         if es.stop() and gen > 0:
             break
         cands = es.ask()
@@ -57,9 +91,13 @@ def cma_baseline(prob: Problem, z0, settings: TuneSettings, out: Optional[Path] 
             rec["val_objective"] = float(prob.objective(best_z, "val")["J"])
             prob.n_sims -= prob.batch_size("val")  # validation is not counted as search cost
         history.append(rec)
+        gen += 1
+        if ckpt is not None:
+            atomic_write_bytes(ckpt, pickle.dumps(dict(
+                key=key, es=es, np_random=np.random.get_state(), history=history, best_f=best_f, best_z=np.asarray(best_z),
+                n_eval=n_eval, gen=gen, n_sims=prob.n_sims - start_sims, wall_s=time.perf_counter() - t0)))
         if callback is not None:
             callback("cma", rec)
-        gen += 1
         if n_eval >= budget:
             break
     if validate and "val_objective" not in history[-1]:

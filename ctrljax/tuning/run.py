@@ -290,7 +290,7 @@ def tune(
                    code=code_provenance())
     result = TuneResult(params=tuned, z=best_z, history=history, stop_reason=stop_reason, out_dir=out, metrics=metrics)
     if run_cma:
-        result.cma = cma_baseline(prob, z0, s, out, progress, callback)
+        result.cma = cma_baseline(prob, z0, s, out, progress, callback, resume=resume)
         metrics["cma"] = {k: v for k, v in result.cma.items() if k != "history"}
         metrics["comparison"] = _compare(history, result.cma)
         if figures:
