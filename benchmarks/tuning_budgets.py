@@ -22,7 +22,9 @@ time (``--starts`` with no value runs CMA-ES only). ``start = "init"`` draws not
 stands for every seed in the verdict. ``--combine A.json B.json ...`` runs nothing: it pools the runs
 of result files written by separate processes (seeds run side by side, each to its own ``--out``)
 into ``--out`` (its ``wall_s`` the sum of theirs), under the same checks as ``--merge``; a (tuner,
-seed) pair in two files is an error.
+seed) pair in two files is an error. ``--work DIR`` checkpoints every CMA-ES run after each generation
+(``DIR/cma-seedS/cma_checkpoint.pkl``) and resumes it from there on the next call with the same
+``--work``, so a killed call loses at most one generation of a long baseline.
 """
 
 from __future__ import annotations
@@ -73,7 +75,9 @@ def _validation(metrics: dict) -> dict:
     return out
 
 
-def run_cma(doc: dict, seed: int, budget: int) -> dict:
+def run_cma(doc: dict, seed: int, budget: int, work: Path | None = None) -> dict:
+    """CMA-ES for ``seed`` up to ``budget`` simulations; with ``work``, checkpointed every generation in
+    ``work/cma-seed{seed}/`` and resumed from there when a checkpoint of the same baseline is present."""
     d = copy.deepcopy(doc)
     d["tune"]["seed"] = seed
     setup = T.build_setup(d)
@@ -83,9 +87,15 @@ def run_cma(doc: dict, seed: int, budget: int) -> dict:
     prob.n_sims = 0
     b = prob.batch_size("train")
     settings = setup.settings
-    t0 = time.perf_counter()
-    res = T.cma_baseline(prob, z0, settings, evaluations=int(budget // b))
-    wall = time.perf_counter() - t0
+    if budget < settings.cma_popsize * b:
+        raise SystemExit(f"--budget {budget}: one CMA-ES generation costs cma_popsize x training scenarios = "
+                         f"{settings.cma_popsize} x {b} = {settings.cma_popsize * b} simulations; give at least that")
+    folder = None
+    if work is not None:
+        folder = Path(work) / f"cma-seed{seed}"
+        folder.mkdir(parents=True, exist_ok=True)
+    res = T.cma_baseline(prob, z0, settings, folder, evaluations=int(budget // b), resume=folder is not None)
+    wall = res["wall_s"]   # the baseline's own time, its generations before a resume included
     val = _before_after(prob, z0, np.asarray(res["best_z"]), dense=False)
     curve = [(r["n_sims"], r["val_objective"]) for r in res["history"] if "val_objective" in r]
     return dict(method="cma-es", seed=seed, curve=curve, wall_s=wall, sims=res["n_sims"], params=res["params"],
@@ -194,6 +204,8 @@ def main(argv=None) -> int:
     ap.add_argument("--optimizers", nargs="+", default=["adam"], choices=T.OPTIMIZERS,
                     help="[tune] optimizer of the gradient runs (each with every start)")
     ap.add_argument("--t1", type=float, default=None)
+    ap.add_argument("--work", default=None, metavar="DIR",
+                    help="checkpoint each CMA-ES run in DIR/cma-seedS/ and resume it from there (a killed run loses at most a generation)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--merge", action="store_true",
                     help="keep the runs already in --out (same config, horizon and budgets) that this call does not redo")
@@ -237,7 +249,7 @@ def main(argv=None) -> int:
                   f"({r['wall_s']:.0f} s)", flush=True)
             save()
         if a.budget > 0:   # --budget 0: the gradient tuners only (compare with an earlier run's CMA-ES)
-            runs.append(run_cma(doc, seed, a.budget))
+            runs.append(run_cma(doc, seed, a.budget, a.work))
             r = runs[-1]
             print(f"seed {seed} cma-es: best val {anytime(r['curve'], a.budget):.5g} ({r['wall_s']:.0f} s)", flush=True)
             save()
