@@ -24,7 +24,10 @@ of result files written by separate processes (seeds run side by side, each to i
 into ``--out`` (its ``wall_s`` the sum of theirs), under the same checks as ``--merge``; a (tuner,
 seed) pair in two files is an error. ``--work DIR`` checkpoints every CMA-ES run after each generation
 (``DIR/cma-seedS/cma_checkpoint.pkl``) and resumes it from there on the next call with the same
-``--work``, so a killed call loses at most one generation of a long baseline.
+``--work``, so a killed call loses at most one generation of a long baseline. ``--check`` runs no tuner:
+it adds ``ctrljax tune``'s final check (the validation scenarios on ``[tune] check_t1`` and
+``check_set``, e.g. 20 s on the default model, each run's parameters against the paper's gains) to
+every run in ``--out`` that has none (``check_code``: the code that computed them).
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ import numpy as np  # noqa: E402
 import ctrljax  # noqa: E402
 from ctrljax import tuning as T  # noqa: E402
 from ctrljax.io import atomic_write_text  # noqa: E402
-from ctrljax.tuning.report import _before_after, _jsonable, gradient_curves  # noqa: E402
+from ctrljax.tuning.report import _before_after, _jsonable, gradient_curves, long_check  # noqa: E402
 
 from benchmarks.common import code_provenance, machine_info  # noqa: E402
 
@@ -126,6 +129,35 @@ def run_gradient(doc: dict, seed: int, start: str, budget: int, optimizer: str =
     return dict(method=method_name(start, optimizer), seed=seed, curve=val_curve, steps=steps, wall_s=wall, stop_reason=res.stop_reason,
                 sims=max(s for s, _ in val_curve), params={k: np.asarray(v).tolist() for k, v in res.params.items()},
                 validation=_validation(res.metrics["validation"]), iterations=t["iterations"])
+
+
+def flat_values(reparam, params: dict) -> np.ndarray:
+    """The flat trainable values of a run's ``params``: CMA-ES records the trainable entries of each
+    name (``Reparam.value_lists``), the gradient tuner the whole arrays (``TuneResult.params``)."""
+    flat = []
+    for t in reparam.trainables:
+        v = np.ravel(np.asarray(params[t.name], dtype=np.float64))
+        flat.append(v if v.size == len(t.index) else v[list(t.index)])
+    return np.concatenate(flat)
+
+
+def final_check(doc: dict, run: dict) -> dict:
+    """``ctrljax tune``'s final check for one run's parameters: the validation scenarios again on
+    ``[tune] check_t1`` and ``check_set`` (the ready configs: 20 s on the default model), the run's
+    parameters against the config's initial (paper) gains; the changes in % and whether every scenario
+    ended ok, with the largest TV/s of v."""
+    d = copy.deepcopy(doc)
+    d["tune"]["seed"] = run["seed"]
+    setup = T.build_setup(d)
+    if setup.settings.check_t1 <= 0:
+        raise SystemExit("--check: the config has [tune] check_t1 = 0; give check_t1 > 0 (e.g. 20.0) to check on")
+    prob = T.Problem(setup)
+    z0 = setup.reparam.init_z()
+    prob.set_norm(prob.initial_norm(z0))
+    chk = long_check(setup, z0, setup.reparam.to_z(flat_values(setup.reparam, run["params"])), prob.norm, dense=False)
+    keep = ("objective", "ISE_normalised", "control_energy", "max_abs_u", "max_v_variation_rate", "all_ok")
+    return dict(t1=chk["t1"], set=chk["set"], change=chk["change"],
+                **{side: {k: chk[side][k] for k in keep} for side in ("before", "after")})
 
 
 def summarise(runs: list, budgets: list, gradient_budget: int, budget: int) -> dict:
@@ -209,6 +241,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--merge", action="store_true",
                     help="keep the runs already in --out (same config, horizon and budgets) that this call does not redo")
+    ap.add_argument("--check", action="store_true",
+                    help="run nothing else: add the config's final check (check_t1, check_set) to each run in --out that has none")
     ap.add_argument("--combine", nargs="+", metavar="JSON", default=None,
                     help="run nothing: pool the runs of these result files (same config, horizon and budgets) into --out")
     a = ap.parse_args(argv)
@@ -228,6 +262,23 @@ def main(argv=None) -> int:
             runs += old["runs"]
             seeds = sorted(set(seeds) | set(old["seeds"]))
             wall0 += float(old.get("wall_s") or 0.0)
+    elif a.check:
+        if not out.exists():
+            raise SystemExit(f"--check: {out} does not exist; give the --out of an earlier run of this script")
+        old = json.loads(out.read_text())
+        if Path(old.get("config") or "").name != Path(a.config).name:
+            raise SystemExit(f"--check: {out} was made with {old.get('config')!r}, not {a.config!r}")
+        for r in old["runs"]:
+            if "check" not in r:
+                t_run = time.perf_counter()
+                r["check"] = final_check(doc, r)
+                c = r["check"]["change"]
+                print(f"seed {r['seed']} {r['method']}: {r['check']['t1']:g} s check ISE_normalised {c['ISE_normalised_pct']:+.1f} %, "
+                      f"max |u| {c['max_abs_u_pct']:+.1f} % ({time.perf_counter() - t_run:.0f} s)", flush=True)
+                old["check_wall_s"] = float(old.get("check_wall_s") or 0.0) + time.perf_counter() - t_run
+                old["check_code"] = code_provenance()
+                atomic_write_text(out, json.dumps(_jsonable(old), indent=1) + "\n")
+        return 0
     elif a.merge and out.exists():
         old = _compatible(out, "--merge", a, doc)
         redo = {(method_name(st, op), sd) for sd in a.seeds for st in a.starts for op in a.optimizers} | ({("cma-es", sd) for sd in a.seeds} if a.budget > 0 else set())

@@ -1050,11 +1050,16 @@ def tuning_budgets_table(doc) -> str:
     """The summary of ``benchmarks/tuning_budgets.py``: best validation objective by budget, per tuner."""
     summ = doc["summary"]
     budgets = list(next(iter(summ["table"].values())).keys())
+    checks = [r["check"] for r in doc["runs"] if "check" in r]   # benchmarks/tuning_budgets.py --check
+    if checks and len(checks) != len(doc["runs"]):
+        raise ValueError(f"{doc['config']}: {len(checks)} of {len(doc['runs'])} runs have the final check; run --check again")
     lines = [f"`sweeps/{Path(doc['config']).name}` at t1 = {doc['t1']:g} s, seeds {', '.join(map(str, doc['seeds']))}; best validation objective "
              f"among the iterates that cost at most that many simulations, median [min, max] over seeds "
              f"(`python -m benchmarks.tuning_budgets`, {doc['wall_s'] / 60:.0f} min here):", "",
-             "| tuner | " + " | ".join(f"≤ {b} sims" for b in budgets) + " | validation ISE_normalised, max \\|u\\| vs the paper's gains | wall |",
-             "|---|" + "---|" * len(budgets) + "---|---|"]
+             "| tuner | " + " | ".join(f"≤ {b} sims" for b in budgets) + " | validation ISE_normalised, max \\|u\\| vs the paper's gains | "
+             + (f"{checks[0]['t1']:g} s check{' on the default model' if not checks[0]['set'] else ''}: ISE_normalised, max \\|u\\|, all ok | " if checks else "")
+             + "wall |",
+             "|---|" + "---|" * len(budgets) + "---|" * (3 if checks else 2)]
     for m, rows in summ["table"].items():
         cells = []
         for b in budgets:
@@ -1065,7 +1070,9 @@ def tuning_budgets_table(doc) -> str:
         val = "; ".join(f"{r['validation']['ISE_normalised']['change_pct']:+.1f} %, {r['validation']['max_abs_u']['change_pct']:+.1f} %"
                         for r in runs)
         wall = ", ".join(f"{r['wall_s'] / 60:.0f} min" for r in runs)
-        lines.append(f"| {m} | " + " | ".join(cells) + f" | {val} | {wall} |")
+        chk = ("; ".join(f"{r['check']['change']['ISE_normalised_pct']:+.1f} %, {r['check']['change']['max_abs_u_pct']:+.1f} %, "
+                         f"{r['check']['after']['all_ok']}" for r in runs) + " | ") if checks else ""
+        lines.append(f"| {m} | " + " | ".join(cells) + f" | {val} | {chk}{wall} |")
     lines.append("")
     for m, v in summ["target"].items():
         if not v["cma_at_budget"]:   # a run of the gradient tuners alone (--budget 0)
@@ -1091,6 +1098,30 @@ def tuning_verdict_line(doc) -> str:
                    f"against CMA-ES at {doc['budget']}: median {cma['median']:.4f} [{cma['min']:.4f}, {cma['max']:.4f}] over "
                    f"{cma['n']} seeds; at or below CMA-ES on {sum(v['beats_cma_per_seed'].values())} of {len(v['per_seed'])} seeds.")
     return " ".join(out)
+
+
+def cma_repeat_line(tune_folder: str):
+    """CMA-ES seed 0 of a ``benchmarks/tuning_budgets.py`` file against the CMA-ES baseline of the
+    ``ctrljax tune`` run in ``benchmarks/results/TUNE_FOLDER`` (same config, seed, population and
+    start, so the same candidates): the validation objective at the simulations both recorded, a
+    check that the baseline repeats in another process (and commit)."""
+    def build(doc) -> str:
+        tune = json.loads((RESULTS / tune_folder / "metrics.json").read_text())
+        base = json.loads((RESULTS / tune_folder / "cma_history.json").read_text())["history"]
+        run = next(r for r in doc["runs"] if r["method"] == "cma-es" and r["seed"] == 0)
+        old = {r["n_sims"]: r["val_objective"] for r in base if "val_objective" in r}
+        new = dict((int(n), f) for n, f in run["curve"])
+        both = sorted(set(old) & set(new))
+        if not both:
+            raise ValueError(f"{tune_folder}: no validation of the CMA-ES baseline at the simulations of the budgets run's seed 0")
+        rel = max(abs(new[n] - old[n]) / abs(old[n]) for n in both)
+        return (f"CMA-ES seed 0 here repeats the baseline of `ctrljax tune` in `benchmarks/results/{tune_folder}/` "
+                f"(the same config and seed; that run's code: {_recorded_code(tune) or 'not recorded'}, this file's: "
+                f"{_recorded_code(doc) or 'not recorded'}): at the {len(both)} validations both made, up to "
+                f"{both[-1]:,} simulations, the validation objectives agree to a relative {rel:.1e} "
+                f"({', '.join(f'{old[n]:.4f}' for n in both)}); that baseline went on to {base[-1]['n_sims']:,} simulations "
+                f"and {base[-1].get('val_objective', float('nan')):.4f}.")
+    return build
 
 
 def starts_verdict_line(doc, cma_doc, label: str = "exploring starts") -> str:

@@ -170,6 +170,22 @@ def test_tuning_budgets_combine_pools_seeds_run_in_separate_processes(tmp_path):
         tb.main(argv + ["--combine", str(a), str(c)])
 
 
+def test_tuning_budgets_reads_both_tuners_parameters_back_to_the_same_iterate():
+    """``--check`` rebuilds each run's iterate from its params: CMA-ES's (the trainable entries) and
+    the gradient tuner's (whole arrays) give the same flat values, and ``to_z`` returns the iterate."""
+    from benchmarks import tuning_budgets as tb
+    from ctrljax import tuning as T
+
+    setup = T.build_setup(T.parse_tune_config("sweeps/tune_ex2.toml"))
+    rp = setup.reparam
+    z = rp.init_z() + np.linspace(-0.7, 0.9, rp.size)
+    as_cma = rp.value_lists(z)
+    as_gradient = {k: np.asarray(v).tolist() for k, v in rp.as_arrays(z, setup.cfg.params).items()}
+    assert any(len(np.ravel(as_gradient[k])) != len(as_cma[k]) for k in as_cma)   # the two forms differ here
+    for params in (as_cma, as_gradient):
+        np.testing.assert_allclose(rp.to_z(tb.flat_values(rp, params)), z, rtol=1e-12, atol=1e-12)
+
+
 def test_burst_windows_and_the_masked_convergence_error():
     """benchmarks/burst.py's unsettled windows (joined within 2 pad, widened by pad) and
     convergence.errors restricted to the times outside them, on synthetic runs (no solves)."""
