@@ -27,7 +27,8 @@ seed) pair in two files is an error. ``--work DIR`` checkpoints every CMA-ES run
 ``--work``, so a killed call loses at most one generation of a long baseline. ``--check`` runs no tuner:
 it adds ``ctrljax tune``'s final check (the validation scenarios on ``[tune] check_t1`` and
 ``check_set``, e.g. 20 s on the default model, each run's parameters against the paper's gains) to
-every run in ``--out`` that has none (``check_code``: the code that computed them).
+every run in ``--out`` that has none (with the code that computed it and its wall time; the checks
+travel with the runs through ``--combine`` and ``--merge``).
 """
 
 from __future__ import annotations
@@ -271,12 +272,11 @@ def main(argv=None) -> int:
         for r in old["runs"]:
             if "check" not in r:
                 t_run = time.perf_counter()
-                r["check"] = final_check(doc, r)
+                r["check"] = dict(final_check(doc, r), code=code_provenance(), wall_s=None)
                 c = r["check"]["change"]
                 print(f"seed {r['seed']} {r['method']}: {r['check']['t1']:g} s check ISE_normalised {c['ISE_normalised_pct']:+.1f} %, "
                       f"max |u| {c['max_abs_u_pct']:+.1f} % ({time.perf_counter() - t_run:.0f} s)", flush=True)
-                old["check_wall_s"] = float(old.get("check_wall_s") or 0.0) + time.perf_counter() - t_run
-                old["check_code"] = code_provenance()
+                r["check"]["wall_s"] = time.perf_counter() - t_run
                 atomic_write_text(out, json.dumps(_jsonable(old), indent=1) + "\n")
         return 0
     elif a.merge and out.exists():
