@@ -225,6 +225,15 @@ def _compatible(path: Path, flag: str, a, doc: dict) -> dict:
     return old
 
 
+def _pooled_code(codes: list):
+    """The code of pooled result files: theirs if they all agree, else each file's commit (None: not recorded)."""
+    if codes and all(c == codes[0] for c in codes):
+        return codes[0]
+    known = [c for c in codes if c]
+    return None if not known else dict(commit="; ".join(c.get("commit") or "?" for c in known),
+                                       ctrljax_commit=None, ctrljax_dirty=any(c.get("ctrljax_dirty") for c in known))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--config", required=True)
@@ -252,6 +261,7 @@ def main(argv=None) -> int:
         doc["tune"]["t1"] = a.t1
     out = Path(a.out)
     runs, t0, seeds, wall0 = [], time.perf_counter(), list(a.seeds), 0.0
+    codes = []   # --combine: the code of each pooled file (the runs' code, not this call's)
     if a.combine:
         runs, seeds = [], []
         for path in a.combine:
@@ -263,6 +273,7 @@ def main(argv=None) -> int:
             runs += old["runs"]
             seeds = sorted(set(seeds) | set(old["seeds"]))
             wall0 += float(old.get("wall_s") or 0.0)
+            codes.append(old.get("code"))
     elif a.check:
         if not out.exists():
             raise SystemExit(f"--check: {out} does not exist; give the --out of an earlier run of this script")
@@ -287,7 +298,7 @@ def main(argv=None) -> int:
 
     def save():
         res = dict(config=a.config, t1=doc["tune"].get("t1"), seeds=seeds, budget=a.budget,
-                   gradient_budget=a.gradient_budget, machine=machine_info(), code=code_provenance(), wall_s=wall0 + (0.0 if a.combine else time.perf_counter() - t0),
+                   gradient_budget=a.gradient_budget, machine=machine_info(), code=_pooled_code(codes) if a.combine else code_provenance(), wall_s=wall0 + (0.0 if a.combine else time.perf_counter() - t0),
                    runs=runs, summary=summarise(runs, a.budgets, a.gradient_budget, a.budget))
         atomic_write_text(out, json.dumps(_jsonable(res), indent=1) + "\n")
         return res

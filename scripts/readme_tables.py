@@ -54,6 +54,9 @@ README.md is replaced by the table NAME built from:
   ``gradient-roughness``: gradient-horizon-ex2-own.json and -ex2-monotone.json (the same, ``--set D=... --direction-from``);
 - ``tune-ex1-20s-reverse``, ``tune-ex2-20s-reverse`` and their ``-path``, ``-cost``, ``-cma`` and
   ``-checkpoints``, ``-targets``, ``-summary`` lines: the ready 20 s configs in reverse mode with the CMA-ES baseline (stop 42);
+- ``tuning-budgets-ex2-20s``, ``tuning-verdict-ex2-20s``, ``tuning-repeat-ex2-20s``: benchmarks/results/
+  tuning-budgets-ex2-20s.json (``sweeps/tune_ex2.toml`` at 20 s over three CMA-ES seeds, with ``--check``),
+  its verdict line, and its CMA-ES seed 0 against the baseline in tune-ex2-20s-reverse/ (stop 43);
 - ``checkpoint-memory``: benchmarks/results/checkpoint-memory.json (``python -m benchmarks.checkpoint_memory``), and
   checkpoint-memory-event.json (the same before commit 5702ddb, with the loop's stops as a diffrax.Event).
 
@@ -1108,7 +1111,9 @@ def cma_repeat_line(tune_folder: str):
     def build(doc) -> str:
         tune = json.loads((RESULTS / tune_folder / "metrics.json").read_text())
         base = json.loads((RESULTS / tune_folder / "cma_history.json").read_text())["history"]
-        run = next(r for r in doc["runs"] if r["method"] == "cma-es" and r["seed"] == 0)
+        run = next((r for r in doc["runs"] if r["method"] == "cma-es" and r["seed"] == 0), None)
+        if run is None:
+            raise ValueError(f"{doc['config']}: no CMA-ES run of seed 0 to compare with {tune_folder}'s baseline")
         old = {r["n_sims"]: r["val_objective"] for r in base if "val_objective" in r}
         new = dict((int(n), f) for n, f in run["curve"])
         both = sorted(set(old) & set(new))
@@ -1296,6 +1301,9 @@ BUILDERS = {
                         ("-checkpoints", tune_checkpoints_line(f"tune-{ex}-20s-reverse", config)))},
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
+    "tuning-budgets-ex2-20s": ("tuning-budgets-ex2-20s.json", tuning_budgets_table),
+    "tuning-verdict-ex2-20s": ("tuning-budgets-ex2-20s.json", tuning_verdict_line),
+    "tuning-repeat-ex2-20s": ("tuning-budgets-ex2-20s.json", cma_repeat_line("tune-ex2-20s-reverse")),
     "tuning-verdict-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_verdict_line),
     "tuning-verdict-ex2-5s": ("tuning-budgets-ex2-5s.json", tuning_verdict_line),
     "tuning-verdict-ex1-5s-starts": ("tuning-budgets-ex1-5s-multistart.json", _starts_against("tuning-budgets-ex1-5s.json")),
