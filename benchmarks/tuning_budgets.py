@@ -79,15 +79,21 @@ def _validation(metrics: dict) -> dict:
     return out
 
 
-def run_cma(doc: dict, seed: int, budget: int, work: Path | None = None) -> dict:
-    """CMA-ES for ``seed`` up to ``budget`` simulations; with ``work``, checkpointed every generation in
-    ``work/cma-seed{seed}/`` and resumed from there when a checkpoint of the same baseline is present."""
+def _problem(doc: dict, seed: int):
+    """The config's setup for ``seed``, its Problem normalised at the initial (paper) gains, and those gains' z."""
     d = copy.deepcopy(doc)
     d["tune"]["seed"] = seed
     setup = T.build_setup(d)
     prob = T.Problem(setup)
     z0 = setup.reparam.init_z()
     prob.set_norm(prob.initial_norm(z0))
+    return setup, prob, z0
+
+
+def run_cma(doc: dict, seed: int, budget: int, work: Path | None = None) -> dict:
+    """CMA-ES for ``seed`` up to ``budget`` simulations; with ``work``, checkpointed every generation in
+    ``work/cma-seed{seed}/`` and resumed from there when a checkpoint of the same baseline is present."""
+    setup, prob, z0 = _problem(doc, seed)
     prob.n_sims = 0
     b = prob.batch_size("train")
     settings = setup.settings
@@ -147,14 +153,9 @@ def final_check(doc: dict, run: dict) -> dict:
     ``[tune] check_t1`` and ``check_set`` (the ready configs: 20 s on the default model), the run's
     parameters against the config's initial (paper) gains; the changes in % and whether every scenario
     ended ok, with the largest TV/s of v."""
-    d = copy.deepcopy(doc)
-    d["tune"]["seed"] = run["seed"]
-    setup = T.build_setup(d)
-    if setup.settings.check_t1 <= 0:
+    if float(doc["tune"].get("check_t1", 0.0)) <= 0:
         raise SystemExit("--check: the config has [tune] check_t1 = 0; give check_t1 > 0 (e.g. 20.0) to check on")
-    prob = T.Problem(setup)
-    z0 = setup.reparam.init_z()
-    prob.set_norm(prob.initial_norm(z0))
+    setup, prob, z0 = _problem(doc, run["seed"])
     chk = long_check(setup, z0, setup.reparam.to_z(flat_values(setup.reparam, run["params"])), prob.norm, dense=False)
     keep = ("objective", "ISE_normalised", "control_energy", "max_abs_u", "max_v_variation_rate", "all_ok")
     return dict(t1=chk["t1"], set=chk["set"], change=chk["change"],
@@ -283,11 +284,11 @@ def main(argv=None) -> int:
         for r in old["runs"]:
             if "check" not in r:
                 t_run = time.perf_counter()
-                r["check"] = dict(final_check(doc, r), code=code_provenance(), wall_s=None)
-                c = r["check"]["change"]
-                print(f"seed {r['seed']} {r['method']}: {r['check']['t1']:g} s check ISE_normalised {c['ISE_normalised_pct']:+.1f} %, "
-                      f"max |u| {c['max_abs_u_pct']:+.1f} % ({time.perf_counter() - t_run:.0f} s)", flush=True)
-                r["check"]["wall_s"] = time.perf_counter() - t_run
+                chk = final_check(doc, r)
+                r["check"] = dict(chk, code=code_provenance(), wall_s=time.perf_counter() - t_run)
+                c = chk["change"]
+                print(f"seed {r['seed']} {r['method']}: {chk['t1']:g} s check ISE_normalised {c['ISE_normalised_pct']:+.1f} %, "
+                      f"max |u| {c['max_abs_u_pct']:+.1f} % ({r['check']['wall_s']:.0f} s)", flush=True)
                 atomic_write_text(out, json.dumps(_jsonable(old), indent=1) + "\n")
         return 0
     elif a.merge and out.exists():

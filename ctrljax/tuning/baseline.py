@@ -73,9 +73,7 @@ def cma_baseline(prob: Problem, z0, settings: TuneSettings, out: Optional[Path] 
     t0 = time.perf_counter() - wall0
     total = int(math.ceil(budget / settings.cma_popsize))
     bar = _progress(range(gen, total), total - gen, progress, "cma-es")
-    for _ in bar:
-        if n_eval >= budget:   # a resumed baseline that had finished
-            break
+    for _ in bar:   # a resumed baseline that had finished: gen == total, nothing left
         if es.stop() and gen > 0:
             break
         cands = es.ask()
