@@ -28,6 +28,7 @@ from .objective import Problem as Problem
 from .objective import central_differences as central_differences
 from .objective import finite_difference_check as finite_difference_check
 from .objective import resolve_adjoint as resolve_adjoint
+from .objective import with_start_points as with_start_points
 from .reparam import Reparam as Reparam
 from .report import write_tuned_toml as write_tuned_toml
 from .run import TuneResult as TuneResult

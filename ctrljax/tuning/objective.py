@@ -88,6 +88,22 @@ def _scenario(z, lower, upper_safe, box, params, ts, static: _Static):
     return terms, ok, jax.lax.stop_gradient(raw.t_end), raw.num_steps
 
 
+#: the span in seconds of the geometric points that ``grid_start_points`` and ``metrics_start_points``
+#: add to a grid (up to t1 where t1 is shorter): the control peak of both examples sits at 4-10 us,
+#: between the first two points of a uniform or power-law grid (benchmarks/u_peak.py)
+START_SPAN = (1e-7, 1.0)
+
+
+def with_start_points(ts, n: int, t1: float) -> np.ndarray:
+    """The grid ``ts`` on [0, t1] with ``n`` geometric points over START_SPAN merged in (sorted, exact
+    repeats dropped); ``ts`` itself where n = 0 or t1 ends before the span starts."""
+    ts = np.asarray(ts, dtype=np.float64)
+    hi = min(START_SPAN[1], float(t1))
+    if n == 0 or hi <= START_SPAN[0]:
+        return ts
+    return np.unique(np.concatenate([ts, np.geomspace(START_SPAN[0], hi, int(n))]))
+
+
 def max_u_hinge(x, limit: float):
     """The max |u| term under ``[objective] max_u_limit`` L: softplus(s (x - L)) / s with s = 20/L, x
     the scenario's smooth max |u| over its own value at the initial parameters (``Problem._norm``),
@@ -143,8 +159,11 @@ class Problem:
         self.reparam = setup.reparam
         cfg = setup.cfg
         self.loop = make_loop(cfg)
-        # save grid t1 (k/(n-1))^power: dense at the start, where the control peak sits (~10 ms)
-        self.ts = jnp.asarray(cfg.options.t1 * np.linspace(0.0, 1.0, cfg.options.n_save) ** setup.objective["grid_power"])
+        # save grid t1 (k/(n-1))^power, dense at the start, and the geometric points of grid_start_points
+        # (0 by default), which the control peak of the first microseconds needs (with_start_points)
+        t1 = cfg.options.t1
+        power_grid = t1 * np.linspace(0.0, 1.0, cfg.options.n_save) ** setup.objective["grid_power"]
+        self.ts = jnp.asarray(with_start_points(power_grid, setup.objective["grid_start_points"], t1))
         self.lower, self.upper_safe = self.reparam.bounds()
         self.box = jnp.asarray(self.reparam.box)
         self.adjoint = resolve_adjoint(setup.settings.adjoint, self.reparam.size)

@@ -20,7 +20,7 @@ from ..io import atomic_write_text
 from ..metrics import run_metrics, signals
 from ..simulate import solve_closed_loop
 from ..status import STATUS_NAMES, is_ok
-from .objective import Problem
+from .objective import START_SPAN, Problem, with_start_points
 from .spec import TERMS, TuneSetup, build_setup
 
 def _progress(iterable, total, enabled, desc):
@@ -113,13 +113,16 @@ def _before_after(prob: Problem, z0, z1, dense: bool = True) -> dict:
     """Validation metrics at the initial and the returned parameters.
 
     ``dense``: max |u| and the funnel margin on a uniform grid of ``metrics_n_save`` points over
-    [0, t1] (forward solves, default adjoint); otherwise on the objective's save grid. The
+    [0, t1] with the ``metrics_start_points`` geometric points of ``with_start_points`` merged in,
+    which resolve the control peak of the first microseconds (benchmarks/u_peak.py; forward solves,
+    default adjoint); otherwise on the objective's save grid. The
     integrals (ISE_normalised, IAE, control_energy) are the solver's running integrals either way."""
     out = {}
     if dense:
-        n_dense = prob.setup.objective["metrics_n_save"]
-        ts = jnp.linspace(0.0, prob.setup.cfg.options.t1, n_dense)
-        grid = f"uniform grid of {n_dense} points over [0, {prob.setup.cfg.options.t1}] s"
+        n_dense, n_start, t1 = prob.setup.objective["metrics_n_save"], prob.setup.objective["metrics_start_points"], prob.setup.cfg.options.t1
+        ts = jnp.asarray(with_start_points(np.linspace(0.0, t1, n_dense), n_start, t1))
+        grid = f"uniform grid of {n_dense} points over [0, {t1}] s" + (
+            f" and {n_start} geometric points over [{START_SPAN[0]:g}, {min(START_SPAN[1], t1):g}] s" if n_start else "")
     else:
         ts = prob.ts
         grid = f"objective save grid ({prob.ts.shape[0]} points, power {prob.setup.objective['grid_power']})"

@@ -90,7 +90,7 @@ SOLVER_DEFAULTS = {"t1": 1.0, "n_save": 41, "max_steps": 400000}
 #: [objective]: the weight of each term (TERMS), then the objective's options
 WEIGHT_DEFAULTS = {"ISE_normalised": 1.0, "IAE": 0.0, "control_energy": 0.1, "max_u": 0.1, "funnel_barrier": 1.0, "observer_error": 0.0}
 OBJECTIVE_DEFAULTS = {"max_u_p": 16.0, "margin_target": 0.2, "failure_penalty": 100.0, "normalise": True, "grid_power": 2.0, "metrics_n_save": 2001,
-                      "max_u_limit": 0.0}
+                      "max_u_limit": 0.0, "grid_start_points": 0, "metrics_start_points": 400}
 #: [scenarios] keys (defaults where they are read, in _make_scenarios)
 SCENARIO_KEYS = {"n_train", "n_val", "seed", "perturb", "scale", "ranges", "train", "val", "include_nominal"}
 #: the most random scenarios per batch (each is one solve per iteration)
@@ -283,6 +283,10 @@ def build_setup(source) -> TuneSetup:
     # grid_power: save grid t1 (k/(n-1))^power; max_u_p: the p-norm approximating max |u|
     _number(objective["grid_power"], "objective grid_power", 1.0, 4.0, example="grid_power = 2")
     _number(objective["metrics_n_save"], "objective metrics_n_save", 2, N_SAVE_LIMIT, integer=True, example="metrics_n_save = 2001")
+    # *_start_points: geometric points over the first second merged into the save / metrics grid
+    # (objective.with_start_points), where the control peak of the first microseconds sits
+    _number(objective["grid_start_points"], "objective grid_start_points", 0, N_SAVE_LIMIT, integer=True, example="grid_start_points = 400 (0: off)")
+    _number(objective["metrics_start_points"], "objective metrics_start_points", 0, N_SAVE_LIMIT, integer=True, example="metrics_start_points = 400 (0: off)")
     _number(objective["max_u_p"], "objective max_u_p", 2.0, example="max_u_p = 16")
     _number(objective["margin_target"], "objective margin_target", 0.0, 1.0, example="margin_target = 0.2", positive=True)
     _number(objective["failure_penalty"], "objective failure_penalty", 0.0, example="failure_penalty = 100", positive=True)
