@@ -76,6 +76,7 @@ def _validation(metrics: dict) -> dict:
         b, a = metrics["before"].get(key), metrics["after"].get(key)
         out[key] = dict(before=b, after=a, change_pct=None if not b else 100.0 * (a / b - 1.0))
     out["after_all_ok"] = metrics["after"].get("all_ok")
+    out["metrics_grid"] = metrics["before"].get("metrics_grid")
     return out
 
 
@@ -152,13 +153,15 @@ def final_check(doc: dict, run: dict) -> dict:
     """``ctrljax tune``'s final check for one run's parameters: the validation scenarios again on
     ``[tune] check_t1`` and ``check_set`` (the ready configs: 20 s on the default model), the run's
     parameters against the config's initial (paper) gains; the changes in % and whether every scenario
-    ended ok, with the largest TV/s of v."""
+    ended ok, with the largest TV/s of v. max |u| on the report's grid (``long_check``'s dense grid: uniform
+    with the control peak's start points, ``metrics_start_points``), not on the save grid, which misses
+    the peak (benchmarks/u_peak.py)."""
     if float(doc["tune"].get("check_t1", 0.0)) <= 0:
         raise SystemExit("--check: the config has [tune] check_t1 = 0; give check_t1 > 0 (e.g. 20.0) to check on")
     setup, prob, z0 = _problem(doc, run["seed"])
-    chk = long_check(setup, z0, setup.reparam.to_z(flat_values(setup.reparam, run["params"])), prob.norm, dense=False)
+    chk = long_check(setup, z0, setup.reparam.to_z(flat_values(setup.reparam, run["params"])), prob.norm)
     keep = ("objective", "ISE_normalised", "control_energy", "max_abs_u", "max_v_variation_rate", "all_ok")
-    return dict(t1=chk["t1"], set=chk["set"], change=chk["change"],
+    return dict(t1=chk["t1"], set=chk["set"], change=chk["change"], metrics_grid=chk["before"]["metrics_grid"],
                 **{side: {k: chk[side][k] for k in keep} for side in ("before", "after")})
 
 

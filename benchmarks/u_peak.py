@@ -52,7 +52,7 @@ SOURCES = (
     )),
     ("ex2", "sweeps/tune_ex2.toml", (
         ("ctrljax tune, stop 42", "tune-ex2-20s-reverse/metrics.json", "tune"),
-        ("budgets, runs", "tuning-budgets-ex2-20s.json", "budgets"),
+        ("20 s budgets (stop 43)", "tuning-budgets-ex2-20s.json", "budgets"),
         ("ISE objective (tune_ex2_ise.toml)", "tune-ex2-20s-ise/metrics.json", "tune"),
     )),
 )
@@ -73,9 +73,10 @@ def _param_sets(label: str, path: Path, kind: str) -> list:
     if not path.exists():
         return []
     doc = json.loads(path.read_text())
+    source = str(path.relative_to(RESULTS))
     if kind == "tune":
-        return [(label, doc["validation"]["after"]["params"])]
-    return [(f"{r['method']}, seed {r['seed']}", r["params"]) for r in doc["runs"]]
+        return [(label, doc["validation"]["after"]["params"], source)]
+    return [(f"{label}: {r['method']}, seed {r['seed']}", r["params"], source) for r in doc["runs"]]
 
 
 def _max_abs_u(prob, z, ts):
@@ -115,7 +116,7 @@ def measure(example: str, config: str, sets: list, t1: float = 20.0) -> dict:
     ts_ref = np.linspace(0.0, T_REF, int(round(T_REF / DT_REF)) + 1)
     late = union > T_REF
     rows = []
-    for label, params in [("paper gains", None)] + sets:
+    for label, params, source in [("paper gains", None, None)] + sets:
         t0 = time.perf_counter()
         z = setup.reparam.init_z() if params is None else setup.reparam.to_z(flat_values(setup.reparam, params))
         absu, raw = _max_abs_u(prob, z, union)
@@ -123,6 +124,7 @@ def measure(example: str, config: str, sets: list, t1: float = 20.0) -> dict:
         k = np.argmax(absu, axis=1)
         rows.append(dict(
             label=label,
+            source=source,
             status=[STATUS_NAMES[int(s)] for s in raw.status],
             reference_status=[STATUS_NAMES[int(s)] for s in raw_ref.status],
             max_abs_u={g: absu[:, i].max(axis=1).tolist() for g, i in idx.items()},

@@ -57,6 +57,9 @@ README.md is replaced by the table NAME built from:
 - ``tuning-budgets-ex2-20s``, ``tuning-verdict-ex2-20s``, ``tuning-repeat-ex2-20s``: benchmarks/results/
   tuning-budgets-ex2-20s.json (``sweeps/tune_ex2.toml`` at 20 s over three CMA-ES seeds, with ``--check``),
   its verdict line, and its CMA-ES seed 0 against the baseline in tune-ex2-20s-reverse/ (stop 43);
+- ``u-peak``: benchmarks/results/u-peak.json (``python -m benchmarks.u_peak``: where max |u| is, what each grid sees);
+  ``tune-ex1-20s-ise``, ``tune-ex2-20s-ise`` and their ``-path``, ``-cost``, ``-targets`` lines: benchmarks/results/
+  tune-ex*-20s-ise/ (``ctrljax tune sweeps/tune_ex*_ise.toml`` under ``/usr/bin/time -v``, stop 44);
 - ``checkpoint-memory``: benchmarks/results/checkpoint-memory.json (``python -m benchmarks.checkpoint_memory``), and
   checkpoint-memory-event.json (the same before commit 5702ddb, with the loop's stops as a diffrax.Event).
 
@@ -831,6 +834,60 @@ def tune_run_table(doc) -> str:
         ch = v["change"]
         lines.append(f"| {name}, change | | {ch['ISE_normalised_pct']:+.1f} % | {ch['control_energy_pct']:+.1f} % | "
                      f"{ch['max_abs_u_pct']:+.1f} % | | | |")
+    grids = sorted({v["before"].get("metrics_grid", "a uniform grid") for _, v in blocks if not _sees_peak(v)})
+    if grids:
+        lines += ["", f"max \\|u\\| (grid) is taken on the {' and the '.join(grids)}, which miss the control peak of the "
+                      "first microseconds (the `u-peak` table of docs/tuning.md measures that peak for the 20 s runs)."]
+    return "\n".join(lines)
+
+
+def _sees_peak(report: dict) -> bool:
+    """Whether a validation report's max |u| was taken on a grid with the start points that resolve the
+    control peak (``[objective] metrics_start_points``, benchmarks/u_peak.py)."""
+    return "geometric points" in (report.get("before", {}).get("metrics_grid") or "")
+
+
+def true_peak_change(source: str) -> float | None:
+    """max |u| of the tuned gains in ``source`` (a file under benchmarks/results/) against the paper's,
+    in %, on the reference of ``benchmarks/u_peak.py`` (max over the validation scenarios, as the
+    reports), or None where u-peak.json has no row for it."""
+    path = RESULTS / "u-peak.json"
+    if not path.exists():
+        return None
+    for ex in json.loads(path.read_text())["examples"]:
+        rows = [r for r in ex["rows"] if r["source"] == source]
+        if len(rows) == 1:
+            return 100.0 * (max(rows[0]["reference_max_abs_u"]) / max(ex["rows"][0]["reference_max_abs_u"]) - 1.0)
+    return None
+
+
+def u_peak_table(doc) -> str:
+    """``benchmarks/u_peak.py``: per example and gain set, where max |u| is and what each grid sees of it."""
+    n = doc["start_points"]
+    lines = []
+    for ex in doc["examples"]:
+        p0 = ex["rows"][0]
+        lines += [f"**{ex['example']}** (`{ex['config']}`'s {len(ex['rows'][0]['reference_max_abs_u'])} validation scenarios, "
+                  f"{ex['t1']:g} s on {'the default model' if not ex['model_set'] else ', '.join(ex['model_set'])}; max over the scenarios, "
+                  "in brackets the change against the paper's gains in the same column):", "",
+                  "| gains | peak at (us) | max \\|u\\|, reference | uniform grid | save grid | uniform + N start points: "
+                  f"largest relative error against the reference, N = {', '.join(map(str, n))} | largest \\|u\\| after {doc['t_ref'] * 1e3:g} ms | all ok |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for r in ex["rows"]:
+            ref = np.asarray(r["reference_max_abs_u"])
+            # each column against the paper gains' value in the same column
+            cell = lambda v, v0: f"{max(v):.4g} ({100 * (max(v) / max(v0) - 1):+.0f} %)" if r is not p0 else f"{max(v):.4g}"
+            errs = ", ".join(f"{np.max(np.abs(np.asarray(r['max_abs_u'][f'uniform + {k} start points']) / ref - 1)):.0e}" for k in n)
+            peak = np.asarray(r["reference_peak_t"]) * 1e6
+            ok = all(s == "ok" for s in r["status"]) and all(s == "ok" for s in r["reference_status"])
+            lines.append(f"| {r['label']} | {peak.min():.3g}–{peak.max():.3g} | {cell(ref, p0['reference_max_abs_u'])} | "
+                         f"{cell(r['max_abs_u']['uniform'], p0['max_abs_u']['uniform'])} | "
+                         f"{cell(r['max_abs_u']['save grid'], p0['max_abs_u']['save grid'])} | {errs} | {max(r['max_abs_u_after_t_ref']):.3g} | {ok} |")
+        lines.append("")
+    rs = doc["reference_solver"]
+    lines.append(f"Reference: {rs['solver']} at rtol {rs['rtol']:g}, atol {rs['atol']:g}, dt0 {rs['dt0']:g} over [0, {doc['t_ref'] * 1e3:g} ms], "
+                 f"saved every {doc['dt_ref'] * 1e6:g} us; the grids: one solve of the config's solver on their union "
+                 f"(`python -m benchmarks.u_peak`, {doc['wall_s'] / 60:.0f} min here).")
     return "\n".join(lines)
 
 
@@ -855,40 +912,59 @@ def tune_comparison_line(doc) -> str:
     return line + "."
 
 
-def tune_targets_line(doc) -> str:
-    """Issue 16's item-4 targets for one ``ctrljax tune`` run with its CMA-ES baseline: the gradient
-    tuner at or below CMA-ES's final validation objective within 200 simulations; ISE_normalised
-    -50 % against the paper's gains with max |u| at most +10 % (the final check); every validation
-    scenario ok and smooth (TV/s of v below issue 10's 50) there."""
-    c, chk = doc["comparison"], doc.get("check", doc["validation"])
+def tune_targets_line(folder: str):
+    """Issue 16's item-4 targets for the ``ctrljax tune`` run in benchmarks/results/FOLDER with its CMA-ES
+    baseline: the gradient tuner at or below CMA-ES's final validation objective within 200
+    simulations; ISE_normalised -50 % against the paper's gains with max |u| at most +10 % (the final
+    check; max |u| of the control peak, from u-peak.json where the check's grid misses it); every
+    validation scenario ok and smooth (TV/s of v below issue 10's 50) there."""
+    def build(doc) -> str:
+        chk = doc.get("check", doc["validation"])
+        du = chk["change"]["max_abs_u_pct"] if _sees_peak(chk) else true_peak_change(f"{folder}/metrics.json")
+        if du is None:
+            raise ValueError(f"{folder}: the check's max |u| misses the control peak and u-peak.json has no row for it; "
+                             "run python -m benchmarks.u_peak")
+        return _targets(doc, chk, du, "" if _sees_peak(chk) else ", max |u| of the control peak from `u-peak`")
+    return build
+
+
+def _targets(doc, chk, du, where) -> str:
     ch = chk["change"]
-    reach = c["gradient_sims_to_reach_cma"]
-    first = reach is not None and reach <= 200
-    ise = ch["ISE_normalised_pct"] <= -50.0 and ch["max_abs_u_pct"] <= 10.0
+    ise = ch["ISE_normalised_pct"] <= -50.0 and du <= 10.0
     smooth = bool(chk["after"]["all_ok"]) and chk["after"]["max_v_variation_rate"] < 50.0
     verdict = lambda ok: "**met**" if ok else "**missed**"
-    return (f"Item 4 of issue 16: at or below CMA-ES's final validation objective within 200 simulations {verdict(first)} "
-            + (f"(reached after {reach:,})" if reach is not None else f"(best {c['gradient_best_val_objective']:.4g} against "
-                                                                       f"{c['cma_final_val_objective']:.4g})")
-            + f"; ISE_normalised -50 % at max |u| +10 % at most {verdict(ise)} ({ch['ISE_normalised_pct']:+.1f} %, "
-            f"{ch['max_abs_u_pct']:+.1f} %, {chk['t1']:g} s check); tuned gains ok and smooth on every validation scenario "
+    if "comparison" in doc:
+        c = doc["comparison"]
+        reach = c["gradient_sims_to_reach_cma"]
+        first = (f"at or below CMA-ES's final validation objective within 200 simulations {verdict(reach is not None and reach <= 200)} "
+                 + (f"(reached after {reach:,})" if reach is not None else f"(best {c['gradient_best_val_objective']:.4g} against "
+                                                                            f"{c['cma_final_val_objective']:.4g})"))
+    else:
+        first = "against CMA-ES not measured (no baseline in this run)"
+    return (f"Item 4 of issue 16: {first}; ISE_normalised -50 % at max |u| +10 % at most {verdict(ise)} ({ch['ISE_normalised_pct']:+.1f} %, "
+            f"{du:+.1f} %, {chk['t1']:g} s check{where}); tuned gains ok and smooth on every validation scenario "
             f"{verdict(smooth)} (all ok: {chk['after']['all_ok']}, max TV/s of v {chk['after']['max_v_variation_rate']:.3g}).")
 
 
-def tune_summary_line(label: str):
-    """One ``ctrljax tune`` run's metrics.json in a sentence, after ``label``: how it stopped, the
-    validation objective before/after and the final check's changes."""
-    return lambda doc: f"{label}: " + _tune_summary(doc)
-
-
-def _tune_summary(doc) -> str:
-    v, c = doc["validation"], doc.get("check", doc["validation"])
-    ch = c["change"]
-    where = f"{c['t1']:g} s check on the {'default model' if not c.get('set') else ', '.join(c['set'])}" if "check" in doc else "validation"
-    return (f"{doc['stop_reason'][0].upper() + doc['stop_reason'][1:]} (adjoint {doc['adjoint']}): validation objective "
-            f"{v['before']['objective']:.4g} -> {v['after']['objective']:.4g}; {where}, tuned against the paper's gains: "
-            f"ISE_normalised {ch['ISE_normalised_pct']:+.1f} %, max \\|u\\| {ch['max_abs_u_pct']:+.1f} %, control energy "
-            f"{ch['control_energy_pct']:+.1f} %, every scenario ok: {c['after']['all_ok']}.")
+def tune_summary_line(label: str, folder: str):
+    """The ``ctrljax tune`` run in benchmarks/results/FOLDER in a sentence, after ``label``: how it
+    stopped, the validation objective before/after and the final check's changes (max |u| of the
+    control peak: from u-peak.json where the check's grid misses it)."""
+    def build(doc) -> str:
+        v, c = doc["validation"], doc.get("check", doc["validation"])
+        ch = c["change"]
+        where = f"{c['t1']:g} s check on the {'default model' if not c.get('set') else ', '.join(c['set'])}" if "check" in doc else "validation"
+        if _sees_peak(c):
+            du = f"max \\|u\\| {ch['max_abs_u_pct']:+.1f} %"
+        else:
+            peak = true_peak_change(f"{folder}/metrics.json")
+            du = (f"max \\|u\\| {ch['max_abs_u_pct']:+.1f} % on its grid, which misses the control peak of the first microseconds"
+                  + (f" (the peak: {peak:+.1f} %, `u-peak`)" if peak is not None else ""))
+        return (f"{label}: {doc['stop_reason'][0].upper() + doc['stop_reason'][1:]} (adjoint {doc['adjoint']}): validation objective "
+                f"{v['before']['objective']:.4g} -> {v['after']['objective']:.4g}; {where}, tuned against the paper's gains: "
+                f"ISE_normalised {ch['ISE_normalised_pct']:+.1f} %, {du}, control energy "
+                f"{ch['control_energy_pct']:+.1f} %, every scenario ok: {c['after']['all_ok']}.")
+    return build
 
 
 def _history(folder: str) -> list:
@@ -1059,8 +1135,10 @@ def tuning_budgets_table(doc) -> str:
     lines = [f"`sweeps/{Path(doc['config']).name}` at t1 = {doc['t1']:g} s, seeds {', '.join(map(str, doc['seeds']))}; best validation objective "
              f"among the iterates that cost at most that many simulations, median [min, max] over seeds "
              f"(`python -m benchmarks.tuning_budgets`, {doc['wall_s'] / 60:.0f} min here):", "",
-             "| tuner | " + " | ".join(f"≤ {b} sims" for b in budgets) + " | validation ISE_normalised, max \\|u\\| vs the paper's gains | "
-             + (f"{checks[0]['t1']:g} s check{' on the default model' if not checks[0]['set'] else ''}: ISE_normalised, max \\|u\\|, all ok | " if checks else "")
+             "| tuner | " + " | ".join(f"≤ {b} sims" for b in budgets) + " | validation ISE_normalised, max \\|u\\| (save grid) vs the paper's gains | "
+             + (f"{checks[0]['t1']:g} s check{' on the default model' if not checks[0]['set'] else ''}: ISE_normalised, max \\|u\\| "
+                f"({'with the control peak' if all('geometric points' in (c.get('metrics_grid') or '') for c in checks) else 'save grid'}), all ok | "
+                if checks else "")
              + "wall |",
              "|---|" + "---|" * len(budgets) + "---|" * (3 if checks else 2)]
     for m, rows in summ["table"].items():
@@ -1297,9 +1375,10 @@ BUILDERS = {
        for ex, config in (("ex1", "tune_ex1_feasible.toml"), ("ex2", "tune_ex2.toml"))
        for part, fn in (("", tune_run_table), ("-path", tune_path_line(f"tune-{ex}-20s-reverse")),
                         ("-cost", tune_cost_line(f"tune-{ex}-20s-reverse")), ("-cma", tune_comparison_line),
-                        ("-targets", tune_targets_line), ("-summary", tune_summary_line(f"- `{config}` (20 s)")),
+                        ("-targets", tune_targets_line(f"tune-{ex}-20s-reverse")), ("-summary", tune_summary_line(f"- `{config}` (20 s)", f"tune-{ex}-20s-reverse")),
                         ("-checkpoints", tune_checkpoints_line(f"tune-{ex}-20s-reverse", config)))},
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
+    "u-peak": ("u-peak.json", u_peak_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
     "tuning-budgets-ex2-20s": ("tuning-budgets-ex2-20s.json", tuning_budgets_table),
     "tuning-verdict-ex2-20s": ("tuning-budgets-ex2-20s.json", tuning_verdict_line),

@@ -186,6 +186,21 @@ def test_tuning_budgets_reads_both_tuners_parameters_back_to_the_same_iterate():
         np.testing.assert_allclose(rp.to_z(tb.flat_values(rp, params)), z, rtol=1e-12, atol=1e-12)
 
 
+def test_u_peak_reads_every_grid_back_from_the_one_union_solve():
+    """``benchmarks/u_peak.py`` solves once on the union of the grids it compares; each grid's indices
+    pick exactly its own points out of the union (the uniform one, the save grid, each start set)."""
+    from benchmarks import u_peak
+    from ctrljax import tuning as T
+
+    union, idx = u_peak.grids(20.0, 81, 2.0, 2001)
+    assert np.all(np.diff(union) > 0) and union[0] == 0.0 and union[-1] == 20.0
+    np.testing.assert_array_equal(union[idx["uniform"]], np.linspace(0.0, 20.0, 2001))
+    np.testing.assert_array_equal(union[idx["save grid"]], np.unique(20.0 * np.linspace(0.0, 1.0, 81) ** 2))
+    for n in u_peak.START_POINTS:
+        np.testing.assert_array_equal(union[idx[f"uniform + {n} start points"]],
+                                      T.with_start_points(np.linspace(0.0, 20.0, 2001), n, 20.0))
+
+
 def test_burst_windows_and_the_masked_convergence_error():
     """benchmarks/burst.py's unsettled windows (joined within 2 pad, widened by pad) and
     convergence.errors restricted to the times outside them, on synthetic runs (no solves)."""

@@ -188,6 +188,40 @@ def test_max_u_limit_replaces_the_linear_max_u_term_by_the_hinge():
         T.build_setup(cfg(objective__max_u_limit=-1.0))
 
 
+def test_with_start_points_merges_a_geometric_start_into_the_grid():
+    ts = np.linspace(0.0, 2.0, 4)
+    g = T.with_start_points(ts, 50, 2.0)
+    assert g.size == 54 and np.all(np.diff(g) > 0) and np.all(np.isin(ts, g)) and g[-1] == 2.0
+    start = g[(g >= 1e-7) & (g <= 1.0) & ~np.isin(g, ts)]
+    np.testing.assert_allclose(np.diff(np.log(start)), np.log(1e7) / 49, rtol=1e-9)   # 50 points, 1e-7 ... 1 s
+    np.testing.assert_array_equal(T.with_start_points(ts, 0, 2.0), ts)
+    short = T.with_start_points(np.linspace(0.0, 1e-3, 3), 10, 1e-3)
+    assert short.size == 12 and short[-1] == 1e-3 and np.all(np.diff(short) > 0)      # the span ends at t1
+    with pytest.raises(ParameterError, match="metrics_start_points"):
+        T.build_setup(cfg(objective__metrics_start_points=-1))
+
+
+def test_report_grid_resolves_the_control_peak_of_the_first_microseconds():
+    """ex1's u peaks ~0.1 ms after t = 0, between the points of a uniform 1 ms grid (benchmarks/u_peak.py).
+    With ``metrics_start_points`` merged in, the report's max |u| equals the max on a 0.1 us grid of the
+    same solve up to the sampling error of the geometric points: 2.5 % of t apart over [1e-7, 2e-3] s, i.e.
+    ~2.5 us at the peak, whose half-width is ~100 us, so a relative error ~ (1.25/100)^2 / 2 ~ 1e-4; the
+    bound is 1e-3. Without them, the grid sees less than half of the peak."""
+    from ctrljax.tuning.report import _before_after, _params_batch, _report_batch
+
+    short = dict(tune__t1=2e-3, tune__n_save=3, objective__metrics_n_save=3)
+    peak = {}
+    for n in (0, 400):
+        prob = T.Problem(T.build_setup(cfg(objective__metrics_start_points=n, **short)))
+        z0 = prob.setup.reparam.init_z()
+        prob.set_norm(prob.initial_norm(z0))
+        peak[n] = np.asarray(_before_after(prob, z0, z0)["validation"]["before"]["max_abs_u_per_scenario"])
+    raw, _, _, _ = _report_batch(prob.loop, _params_batch(prob, z0, "val"), np.linspace(0.0, 2e-3, 20001))
+    fine = np.abs(np.asarray(raw.ys.u)).reshape(raw.ys.u.shape[0], raw.ys.u.shape[1], -1).max(axis=(1, 2))
+    np.testing.assert_allclose(peak[400], fine, rtol=1e-3)
+    assert np.all(peak[0] < 0.5 * fine)
+
+
 def test_sizing_reverse_checkpoints_does_not_recompile_the_objective():
     """An objective without gradient runs with checkpoints = 0 (``Problem._evaluation_static``):
     reverse mode's checkpoints shape only the backward pass, so the forward solve with the sized
