@@ -257,9 +257,14 @@ def main(argv=None) -> int:
                     help="keep the runs already in --out (same config, horizon and budgets) that this call does not redo")
     ap.add_argument("--check", action="store_true",
                     help="run nothing else: add the config's final check (check_t1, check_set) to each run in --out that has none")
+    ap.add_argument("--recheck", action="store_true",
+                    help="with --check: redo the check of every run, also of those that have one (e.g. one made on a grid "
+                         "that missed the control peak, before metrics_start_points)")
     ap.add_argument("--combine", nargs="+", metavar="JSON", default=None,
                     help="run nothing: pool the runs of these result files (same config, horizon and budgets) into --out")
     a = ap.parse_args(argv)
+    if a.recheck and not a.check:
+        raise SystemExit("--recheck: redoes the checks of --check; give --check --recheck")
     doc = T.parse_tune_config(a.config)
     if a.t1 is not None:
         doc["tune"]["t1"] = a.t1
@@ -285,7 +290,7 @@ def main(argv=None) -> int:
         if Path(old.get("config") or "").name != Path(a.config).name:
             raise SystemExit(f"--check: {out} was made with {old.get('config')!r}, not {a.config!r}")
         for r in old["runs"]:
-            if "check" not in r:
+            if "check" not in r or a.recheck:
                 t_run = time.perf_counter()
                 chk = final_check(doc, r)
                 r["check"] = dict(chk, code=code_provenance(), wall_s=time.perf_counter() - t_run)
