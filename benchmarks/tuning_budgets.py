@@ -28,7 +28,9 @@ seed) pair in two files is an error. ``--work DIR`` checkpoints every CMA-ES run
 it adds ``ctrljax tune``'s final check (the validation scenarios on ``[tune] check_t1`` and
 ``check_set``, e.g. 20 s on the default model, each run's parameters against the paper's gains) to
 every run in ``--out`` that has none (with the code that computed it and its wall time; the checks
-travel with the runs through ``--combine`` and ``--merge``).
+travel with the runs through ``--combine`` and ``--merge``); ``--check --recheck`` redoes every run's.
+Its max |u| is on the report's grid, which includes the control peak of the first microseconds
+(``metrics_start_points``; benchmarks/u_peak.py).
 """
 
 from __future__ import annotations
