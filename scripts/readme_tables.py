@@ -1274,7 +1274,8 @@ def ise_sensitivity_line(doc) -> str:
     ok, _, lo, lw, pct = _ise_extremes(doc)
     return (f"Scanning the trainable constants ({len(ok)} gain sets, `python -m benchmarks.ise_sensitivity`), the lowest "
             f"ISE_normalised is {pct(lo, 'ISE_normalised'):+.1f} % at max \\|u\\| {pct(lo, 'max_abs_u'):+.0f} %, and "
-            f"{pct(lw, 'ISE_normalised'):+.1f} % among those within +10 % max \\|u\\|.")
+            f"{pct(lw, 'ISE_normalised'):+.1f} % among those within +10 % max \\|u\\| (max \\|u\\| on a 0.5 ms grid, which misses "
+            "the control peak of the first microseconds: docs/tuning.md, \"Where max |u| is\").")
 
 
 def ise_sensitivity_table(doc) -> str:
@@ -1306,7 +1307,8 @@ def ise_sensitivity_table(doc) -> str:
               f"\\|u\\| {pct(lo, 'max_abs_u'):+.0f} %; of the {len(within)} with max \\|u\\| at most +10 % (the issue's "
               f"limit): {pct(lw, 'ISE_normalised'):+.1f} % (max \\|u\\| {pct(lw, 'max_abs_u'):+.0f} %, "
               + ", ".join(f"{k} = {v:g}" for k, v in lw.items() if k not in ("status", "ISE_normalised", "max_abs_u", "num_steps"))
-              + ")."]
+              + "). max \\|u\\| here is on the 0.5 ms grid, which misses the control peak of the first microseconds "
+              "(\"Where max |u| is\"): the scan's max \\|u\\| limit is the one of the grid, not of that peak."]
     return "\n".join(lines)
 
 
