@@ -1379,6 +1379,10 @@ BUILDERS = {
                         ("-cost", tune_cost_line(f"tune-{ex}-20s-reverse")), ("-cma", tune_comparison_line),
                         ("-targets", tune_targets_line(f"tune-{ex}-20s-reverse")), ("-summary", tune_summary_line(f"- `{config}` (20 s)", f"tune-{ex}-20s-reverse")),
                         ("-checkpoints", tune_checkpoints_line(f"tune-{ex}-20s-reverse", config)))},
+    **{f"tune-{ex}-20s-ise{part}": (f"tune-{ex}-20s-ise/metrics.json", fn)
+       for ex in ("ex1",)
+       for part, fn in (("", tune_run_table), ("-path", tune_path_line(f"tune-{ex}-20s-ise")),
+                        ("-cost", tune_cost_line(f"tune-{ex}-20s-ise")), ("-targets", tune_targets_line(f"tune-{ex}-20s-ise")))},
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     "u-peak": ("u-peak.json", u_peak_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
