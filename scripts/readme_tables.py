@@ -58,7 +58,7 @@ README.md is replaced by the table NAME built from:
   tuning-budgets-ex2-20s.json (``sweeps/tune_ex2.toml`` at 20 s over three CMA-ES seeds, with ``--check``),
   its verdict line, and its CMA-ES seed 0 against the baseline in tune-ex2-20s-reverse/ (stop 43);
 - ``u-peak``: benchmarks/results/u-peak.json (``python -m benchmarks.u_peak``: where max |u| is, what each grid sees);
-  ``tune-ex1-20s-ise``, ``tune-ex2-20s-ise`` and their ``-path``, ``-cost``, ``-targets`` lines: benchmarks/results/
+  ``tune-ex1-20s-ise``, ``tune-ex2-20s-ise`` and their ``-path``, ``-cost``, ``-targets``, ``-summary`` lines: benchmarks/results/
   tune-ex*-20s-ise/ (``ctrljax tune sweeps/tune_ex*_ise.toml`` under ``/usr/bin/time -v``, stop 44);
 - ``checkpoint-memory``: benchmarks/results/checkpoint-memory.json (``python -m benchmarks.checkpoint_memory``), and
   checkpoint-memory-event.json (the same before commit 5702ddb, with the loop's stops as a diffrax.Event).
@@ -1380,9 +1380,10 @@ BUILDERS = {
                         ("-targets", tune_targets_line(f"tune-{ex}-20s-reverse")), ("-summary", tune_summary_line(f"- `{config}` (20 s)", f"tune-{ex}-20s-reverse")),
                         ("-checkpoints", tune_checkpoints_line(f"tune-{ex}-20s-reverse", config)))},
     **{f"tune-{ex}-20s-ise{part}": (f"tune-{ex}-20s-ise/metrics.json", fn)
-       for ex in ("ex1",)
+       for ex in ("ex1", "ex2")
        for part, fn in (("", tune_run_table), ("-path", tune_path_line(f"tune-{ex}-20s-ise")),
-                        ("-cost", tune_cost_line(f"tune-{ex}-20s-ise")), ("-targets", tune_targets_line(f"tune-{ex}-20s-ise")))},
+                        ("-cost", tune_cost_line(f"tune-{ex}-20s-ise")), ("-targets", tune_targets_line(f"tune-{ex}-20s-ise")),
+                        ("-summary", tune_summary_line(f"- `tune_{ex}_ise.toml` (20 s, ISE under the +10 % limit on the peak)", f"tune-{ex}-20s-ise")))},
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     "u-peak": ("u-peak.json", u_peak_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
