@@ -218,14 +218,19 @@ def plot(runs: list, path: Path, title: str) -> None:
 
 
 def _compatible(path: Path, flag: str, a, doc: dict) -> dict:
-    """The result file at ``path`` if it has this call's config (by file name), horizon and budgets."""
+    """The result file at ``path`` if it has this call's config (by file name), horizon and budgets: the
+    CMA-ES budget where the file has CMA-ES runs, the gradient budget where it has gradient runs (a file of
+    the gradient tuner alone, run with ``--budget 0``, pools with CMA-ES runs of any budget)."""
     if not path.exists():
         raise SystemExit(f"{flag}: {path} does not exist; give result files written by this script")
     old = json.loads(path.read_text())
     # the config by file name: a result may have been made from a copy of the ready config elsewhere
     have = dict(old, config=Path(old.get("config") or "").name)
-    for key, want in (("config", Path(a.config).name), ("t1", doc["tune"].get("t1")), ("budget", a.budget),
-                      ("gradient_budget", a.gradient_budget)):
+    methods = {r["method"] for r in old.get("runs", [])}
+    keys = [("config", Path(a.config).name), ("t1", doc["tune"].get("t1"))]
+    keys += [("budget", a.budget)] if "cma-es" in methods or not methods else []
+    keys += [("gradient_budget", a.gradient_budget)] if methods - {"cma-es"} or not methods else []
+    for key, want in keys:
         if have.get(key) != want:
             raise SystemExit(f"{flag}: {path} has {key}={have.get(key)!r}, this call {want!r}; use another --out")
     return old

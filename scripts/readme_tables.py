@@ -57,6 +57,8 @@ README.md is replaced by the table NAME built from:
 - ``tuning-budgets-ex2-20s``, ``tuning-verdict-ex2-20s``, ``tuning-repeat-ex2-20s``: benchmarks/results/
   tuning-budgets-ex2-20s.json (``sweeps/tune_ex2.toml`` at 20 s over three CMA-ES seeds, with ``--check``),
   its verdict line, and its CMA-ES seed 0 against the baseline in tune-ex2-20s-reverse/ (stop 43);
+  ``tuning-budgets-ex1-20s``, ``tuning-verdict-ex1-20s``: tuning-budgets-ex1-20s.json (``sweeps/tune_ex1_feasible.toml``
+  at 20 s, CMA-ES to 128 simulations over three seeds, the gradient tuner to 64; stop 44);
 - ``u-peak``: benchmarks/results/u-peak.json (``python -m benchmarks.u_peak``: where max |u| is, what each grid sees);
   ``tune-ex1-20s-ise``, ``tune-ex2-20s-ise`` and their ``-path``, ``-cost``, ``-targets``, ``-summary`` lines: benchmarks/results/
   tune-ex*-20s-ise/ (``ctrljax tune sweeps/tune_ex*_ise.toml`` under ``/usr/bin/time -v``, stop 44);
@@ -1388,6 +1390,8 @@ BUILDERS = {
     "u-peak": ("u-peak.json", u_peak_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
     "tuning-budgets-ex2-20s": ("tuning-budgets-ex2-20s.json", tuning_budgets_table),
+    "tuning-budgets-ex1-20s": ("tuning-budgets-ex1-20s.json", tuning_budgets_table),
+    "tuning-verdict-ex1-20s": ("tuning-budgets-ex1-20s.json", tuning_verdict_line),
     "tuning-verdict-ex2-20s": ("tuning-budgets-ex2-20s.json", tuning_verdict_line),
     "tuning-repeat-ex2-20s": ("tuning-budgets-ex2-20s.json", cma_repeat_line("tune-ex2-20s-reverse")),
     "tuning-verdict-ex1-5s": ("tuning-budgets-ex1-5s.json", tuning_verdict_line),

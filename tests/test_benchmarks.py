@@ -133,10 +133,10 @@ def test_op_counts_attribute_every_op_of_the_field_to_a_source():
     assert c["by_source"]["(constants)"] == dict(c["most_common"]).get("stablehlo.constant")
 
 
-def _budget_result(path, runs, seeds, t1=5.0):
+def _budget_result(path, runs, seeds, t1=5.0, budget=1000):
     from benchmarks import tuning_budgets as tb
 
-    res = dict(config="sweeps/tune_ex1_5s_gamma.toml", t1=t1, seeds=seeds, budget=1000, gradient_budget=200,
+    res = dict(config="sweeps/tune_ex1_5s_gamma.toml", t1=t1, seeds=seeds, budget=budget, gradient_budget=200,
                wall_s=10.0, runs=runs, summary=tb.summarise(runs, [200, 1000], 200, 1000))
     path.write_text(json.dumps(res))
 
@@ -168,6 +168,14 @@ def test_tuning_budgets_combine_pools_seeds_run_in_separate_processes(tmp_path):
     _budget_result(c, [cma[2]], [2], t1=20.0)
     with pytest.raises(SystemExit, match="has t1=20.0"):
         tb.main(argv + ["--combine", str(a), str(c)])
+    # the gradient tuner alone (--budget 0) pools with CMA-ES runs of any budget; CMA-ES runs of another budget do not
+    g, m = tmp_path / "g.json", tmp_path / "m.json"
+    _budget_result(g, [grad], [0], budget=0)
+    _budget_result(m, [cma[1]], [1])
+    assert tb.main(argv + ["--combine", str(g), str(m)]) == 0
+    _budget_result(m, [cma[1]], [1], budget=500)
+    with pytest.raises(SystemExit, match="has budget=500"):
+        tb.main(argv + ["--combine", str(g), str(m)])
 
 
 def test_tuning_budgets_reads_both_tuners_parameters_back_to_the_same_iterate():
