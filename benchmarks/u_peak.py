@@ -4,9 +4,9 @@
 The tuning reports measured max |u| on a grid: ``ctrljax tune``'s tables on a uniform grid of
 ``metrics_n_save`` = 2001 points (10 ms apart over 20 s), ``benchmarks/tuning_budgets.py --check``
 and the objective on the power-law save grid t1 (k/80)^2 (3.1 ms, 12.5 ms, ... at 20 s). Both
-examples' control u peaks within the first 10 microseconds after t = 0 (the first controller
-outputs, before the observer, the filters and c_hat have moved), far between the first two points
-of either grid. For the paper's gains and the tuned gains of the 20 s runs in
+examples' control u peaks within microseconds (ex2) to tenths of a millisecond (ex1-feasible) after
+t = 0 (the first controller outputs, before the observer, the filters and c_hat have moved), before
+the first point after 0 of either grid. For the paper's gains and the tuned gains of the 20 s runs in
 ``benchmarks/results/`` (the validation scenarios of their config, over 20 s on the default model,
 as ``ctrljax tune``'s final check), this records per scenario max |u| on
 
@@ -27,7 +27,6 @@ Writes ``benchmarks/results/u-peak.json`` (table ``u-peak`` in docs/tuning.md).
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import sys
 import time
@@ -56,15 +55,6 @@ SOURCES = (
         ("ISE objective (tune_ex2_ise.toml)", "tune-ex2-20s-ise/metrics.json", "tune"),
     )),
 )
-
-
-def _check_doc(config: str, t1: float, **tune) -> dict:
-    """The config as ``ctrljax tune``'s final check runs it: ``check_t1`` on the model of ``check_set``."""
-    import ctrljax.tuning as T
-
-    doc = copy.deepcopy(T.parse_tune_config(ROOT / config))
-    doc["tune"].update(t1=t1, set=list(doc["tune"].get("check_set", [])), cma_evaluations=0, check_t1=0.0, **tune)
-    return doc
 
 
 def _param_sets(label: str, path: Path, kind: str) -> list:
@@ -108,10 +98,13 @@ def measure(example: str, config: str, sets: list, t1: float = 20.0) -> dict:
     from benchmarks.tuning_budgets import flat_values
     from ctrljax.status import STATUS_NAMES
 
-    setup = T.build_setup(_check_doc(config, t1))
+    from ctrljax.tuning.report import check_doc
+
+    base = T.build_setup(T.parse_tune_config(ROOT / config))   # as ctrljax tune's final check runs it
+    doc = check_doc(base, t1=t1)
+    setup = T.build_setup(doc)
     prob = T.Problem(setup)
-    ref_setup = T.build_setup(_check_doc(config, T_REF, n_save=2, **REFERENCE_SOLVER))
-    ref_prob = T.Problem(ref_setup)
+    ref_prob = T.Problem(T.build_setup(check_doc(base, t1=T_REF, n_save=2, **REFERENCE_SOLVER)))
     union, idx = grids(t1, setup.cfg.options.n_save, setup.objective["grid_power"], setup.objective["metrics_n_save"])
     ts_ref = np.linspace(0.0, T_REF, int(round(T_REF / DT_REF)) + 1)
     late = union > T_REF
@@ -138,7 +131,7 @@ def measure(example: str, config: str, sets: list, t1: float = 20.0) -> dict:
         ref = np.asarray(rows[-1]["reference_max_abs_u"])
         print(f"{example}, {label}: reference max |u| {np.round(ref, 1)}, uniform {np.round(rows[-1]['max_abs_u']['uniform'], 1)}, "
               f"after {T_REF * 1e3:g} ms {np.round(rows[-1]['max_abs_u_after_t_ref'], 1)} ({rows[-1]['wall_s']:.0f} s)", flush=True)
-    return dict(example=example, config=config, t1=t1, model_set=_check_doc(config, t1)["tune"]["set"], n_uniform=setup.objective["metrics_n_save"],
+    return dict(example=example, config=config, t1=t1, model_set=doc["tune"]["set"], n_uniform=setup.objective["metrics_n_save"],
                 n_save=setup.cfg.options.n_save, grid_power=setup.objective["grid_power"], rows=rows)
 
 

@@ -843,10 +843,21 @@ def tune_run_table(doc) -> str:
     return "\n".join(lines)
 
 
+def _grid_sees_peak(grid: str | None) -> bool:
+    """Whether a report's ``metrics_grid`` has the start points that resolve the control peak
+    (``[objective] metrics_start_points``, benchmarks/u_peak.py)."""
+    return "geometric points" in (grid or "")
+
+
 def _sees_peak(report: dict) -> bool:
-    """Whether a validation report's max |u| was taken on a grid with the start points that resolve the
-    control peak (``[objective] metrics_start_points``, benchmarks/u_peak.py)."""
-    return "geometric points" in (report.get("before", {}).get("metrics_grid") or "")
+    """``_grid_sees_peak`` of a validation report (its ``before`` side's grid)."""
+    return _grid_sees_peak(report.get("before", {}).get("metrics_grid"))
+
+
+def _peak_change(report: dict, folder: str) -> float | None:
+    """The report's max |u| change in % where its grid sees the control peak, else the peak's change
+    from u-peak.json for the run in benchmarks/results/FOLDER (None where it has no row)."""
+    return report["change"]["max_abs_u_pct"] if _sees_peak(report) else true_peak_change(f"{folder}/metrics.json")
 
 
 def true_peak_change(source: str) -> float | None:
@@ -922,7 +933,7 @@ def tune_targets_line(folder: str):
     validation scenario ok and smooth (TV/s of v below issue 10's 50) there."""
     def build(doc) -> str:
         chk = doc.get("check", doc["validation"])
-        du = chk["change"]["max_abs_u_pct"] if _sees_peak(chk) else true_peak_change(f"{folder}/metrics.json")
+        du = _peak_change(chk, folder)
         if du is None:
             raise ValueError(f"{folder}: the check's max |u| misses the control peak and u-peak.json has no row for it; "
                              "run python -m benchmarks.u_peak")
@@ -956,10 +967,10 @@ def tune_summary_line(label: str, folder: str):
         v, c = doc["validation"], doc.get("check", doc["validation"])
         ch = c["change"]
         where = f"{c['t1']:g} s check on the {'default model' if not c.get('set') else ', '.join(c['set'])}" if "check" in doc else "validation"
+        peak = _peak_change(c, folder)
         if _sees_peak(c):
-            du = f"max \\|u\\| {ch['max_abs_u_pct']:+.1f} %"
+            du = f"max \\|u\\| {peak:+.1f} %"
         else:
-            peak = true_peak_change(f"{folder}/metrics.json")
             du = (f"max \\|u\\| {ch['max_abs_u_pct']:+.1f} % on its grid, which misses the control peak of the first microseconds"
                   + (f" (the peak: {peak:+.1f} %, `u-peak`)" if peak is not None else ""))
         return (f"{label}: {doc['stop_reason'][0].upper() + doc['stop_reason'][1:]} (adjoint {doc['adjoint']}): validation objective "
@@ -1139,7 +1150,7 @@ def tuning_budgets_table(doc) -> str:
              f"(`python -m benchmarks.tuning_budgets`, {doc['wall_s'] / 60:.0f} min here):", "",
              "| tuner | " + " | ".join(f"≤ {b} sims" for b in budgets) + " | validation ISE_normalised, max \\|u\\| (save grid) vs the paper's gains | "
              + (f"{checks[0]['t1']:g} s check{' on the default model' if not checks[0]['set'] else ''}: ISE_normalised, max \\|u\\| "
-                f"({'with the control peak' if all('geometric points' in (c.get('metrics_grid') or '') for c in checks) else 'save grid'}), all ok | "
+                f"({'with the control peak' if all(_grid_sees_peak(c.get('metrics_grid')) for c in checks) else 'save grid'}), all ok | "
                 if checks else "")
              + "wall |",
              "|---|" + "---|" * len(budgets) + "---|" * (3 if checks else 2)]

@@ -89,8 +89,8 @@ def _scenario(z, lower, upper_safe, box, params, ts, static: _Static):
 
 
 #: the span in seconds of the geometric points that ``grid_start_points`` and ``metrics_start_points``
-#: add to a grid (up to t1 where t1 is shorter): the control peak of both examples sits at 4-10 us,
-#: between the first two points of a uniform or power-law grid (benchmarks/u_peak.py)
+#: add to a grid (up to t1 where t1 is shorter): the control peak of both examples sits within the
+#: first 0.25 ms, before the first point after 0 of a uniform or power-law grid (benchmarks/u_peak.py)
 START_SPAN = (1e-7, 1.0)
 
 

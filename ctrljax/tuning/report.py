@@ -159,18 +159,26 @@ def _before_after(prob: Problem, z0, z1, dense: bool = True) -> dict:
     return {"validation": out}
 
 
+def check_doc(setup: TuneSetup, **tune) -> dict:
+    """The config document of the final check: ``[tune] check_t1`` on the model of ``check_set`` (the
+    example's defaults when empty), no baseline, the metrics grid at the training report's spacing;
+    ``tune`` then replaces [tune] keys (e.g. another horizon or solver)."""
+    s = setup.settings
+    doc = json.loads(json.dumps(setup.raw))
+    doc["tune"].update(t1=float(s.check_t1), set=list(s.check_set), cma_evaluations=0, check_t1=0.0)
+    doc["tune"].update(tune)
+    n_dense = setup.objective["metrics_n_save"]
+    doc.setdefault("objective", {})["metrics_n_save"] = int(round((n_dense - 1) * s.check_t1 / setup.cfg.options.t1)) + 1
+    return doc
+
+
 def long_check(setup: TuneSetup, z0, z1, norm, dense: bool = True) -> dict:
     """The validation report of ``_before_after`` again at ``[tune] check_t1`` on the model of
     ``check_set`` (the example's defaults when empty): the same validation scenarios and the same
     reparametrisation, so z0 and z1 are the paper's and the tuned gains there too. The dense grid
     keeps the training report's spacing; the objective uses the training normalisers ``norm``."""
     s = setup.settings
-    doc = json.loads(json.dumps(setup.raw))
-    doc["tune"].update(t1=float(s.check_t1), set=list(s.check_set), cma_evaluations=0, check_t1=0.0)
-    t1 = setup.cfg.options.t1
-    n_dense = setup.objective["metrics_n_save"]
-    doc.setdefault("objective", {})["metrics_n_save"] = int(round((n_dense - 1) * s.check_t1 / t1)) + 1
-    prob = Problem(build_setup(doc))
+    prob = Problem(build_setup(check_doc(setup)))
     prob.set_norm(norm)
     out = _before_after(prob, z0, z1, dense)["validation"]
     out.update(t1=float(s.check_t1), set=list(s.check_set), n_sims=prob.n_sims)
