@@ -73,6 +73,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import statistics
 import sys
@@ -1040,14 +1041,31 @@ def tune_path_line(folder: str):
             a, b = np.ravel(first), np.ravel(ok[-1]["params"][name])
             moves += [(abs(np.log(y / x)), f"{name}[{i + 1}] {x:.3g} → {y:.3g}") for i, (x, y) in enumerate(zip(a, b)) if x > 0 and y > 0]
         moved = ", ".join(m for _, m in sorted(moves, reverse=True)[:3])
-        return (f"Training objective {ok[0]['objective']:.4g} at the paper's gains, highest {top['objective']:.4g} (iteration "
+        explore = full[0] if full and full[0].get("phase") == "explore" else None
+        start = "the paper's gains" if explore is None else "the start"
+        lead = "" if explore is None else _explore_clause(explore)
+        return lead + (f"Training objective {ok[0]['objective']:.4g} at {start}, highest {top['objective']:.4g} (iteration "
                 f"{top['iteration']}), lowest {low['objective']:.4g} (iteration {low['iteration']}), last {ok[-1]['objective']:.4g}; "
-                f"validation objective (iteration) {val}; gradient norm {ok[0]['grad_norm']:.3g} at the paper's gains, "
+                f"validation objective (iteration) {val}; gradient norm {ok[0]['grad_norm']:.3g} at {start}, "
                 f"median {statistics.median(g):.3g}, range {g[0]:.3g}–{g[-1]:.3g} over the {len(ok)} accepted iterates; "
                 f"largest moves of the iterate (flat index within each parameter, first → last accepted): {moved}; "
                 + (f"{len(bad)} rejected tries (iterations {', '.join(str(r['iteration']) for r in bad)}: "
                    + "; ".join(r["event"].split(";")[0].removeprefix("rejected, ") for r in bad) + ")." if bad else "no rejected tries."))
     return build
+
+
+def _explore_clause(rec: dict) -> str:
+    """What a tune run's exploring start (its history's ``phase = explore`` record) spent and chose."""
+    if rec["start"] == "multistart":
+        f = rec["start_objectives"]   # start 0 is the initial parameters (start.sobol_points)
+        rest = [x for x in f[1:] if math.isfinite(x)]
+        spread = f"{min(rest):.4g}–{max(rest):.4g}, " if rest else ""
+        return (f"Start: the best on the training objective of {rec['starts']} points (the paper's gains and a Sobol set in "
+                f"z0 ± {rec['start_radius']:g}), {rec['search_sims']} simulations: point {rec['chosen_start']}, "
+                f"{rec['explore_objective']:.4g} against {f[0]:.4g} at the paper's gains (the other points {spread}"
+                f"{len(f) - 1 - len(rest)} not finite). ")
+    return (f"Start: the best of {rec['explore_evaluations']} CMA-ES candidates, {rec['search_sims']} simulations, training "
+            f"objective {rec['explore_objective']:.4g}. ")
 
 
 def checkpoint_memory_line(doc) -> str:
