@@ -62,6 +62,8 @@ README.md is replaced by the table NAME built from:
 - ``u-peak``: benchmarks/results/u-peak.json (``python -m benchmarks.u_peak``: where max |u| is, what each grid sees);
   ``tune-ex1-20s-ise``, ``tune-ex2-20s-ise`` and their ``-path``, ``-cost``, ``-targets``, ``-summary`` lines: benchmarks/results/
   tune-ex*-20s-ise/ (``ctrljax tune sweeps/tune_ex*_ise.toml`` under ``/usr/bin/time -v``, stop 44);
+  ``tune-ex1-20s-ise-multistart``, ``tune-ex2-20s-ise-multistart`` and their ``-path``, ``-cost``, ``-cma``, ``-targets``,
+  ``-summary`` lines: the same objective with a multistart and a CMA-ES baseline (``sweeps/tune_ex*_ise_multistart.toml``, stop 45);
 - ``checkpoint-memory``: benchmarks/results/checkpoint-memory.json (``python -m benchmarks.checkpoint_memory``), and
   checkpoint-memory-event.json (the same before commit 5702ddb, with the loop's stops as a diffrax.Event).
 
@@ -950,7 +952,9 @@ def _targets(doc, chk, du, where) -> str:
     if "comparison" in doc:
         c = doc["comparison"]
         reach = c["gradient_sims_to_reach_cma"]
-        first = (f"at or below CMA-ES's final validation objective within 200 simulations {verdict(reach is not None and reach <= 200)} "
+        budget = f"after {c['cma_sims']:,} simulations" + ("" if c["cma_sims"] >= 1000 else ", not the issue's 1,000")
+        first = (f"at or below CMA-ES's final validation objective ({budget}) within 200 simulations "
+                 f"{verdict(reach is not None and reach <= 200)} "
                  + (f"(reached after {reach:,})" if reach is not None else f"(best {c['gradient_best_val_objective']:.4g} against "
                                                                             f"{c['cma_final_val_objective']:.4g})"))
     else:
@@ -1415,6 +1419,13 @@ BUILDERS = {
        for part, fn in (("", tune_run_table), ("-path", tune_path_line(f"tune-{ex}-20s-ise")),
                         ("-cost", tune_cost_line(f"tune-{ex}-20s-ise")), ("-targets", tune_targets_line(f"tune-{ex}-20s-ise")),
                         ("-summary", tune_summary_line(f"- `tune_{ex}_ise.toml` (20 s, ISE under the +10 % limit on the peak)", f"tune-{ex}-20s-ise")))},
+    **{f"tune-{ex}-20s-ise-multistart{part}": (f"tune-{ex}-20s-ise-multistart/metrics.json", fn)
+       for ex in ("ex1",)
+       for part, fn in (("", tune_run_table), ("-path", tune_path_line(f"tune-{ex}-20s-ise-multistart")),
+                        ("-cost", tune_cost_line(f"tune-{ex}-20s-ise-multistart")), ("-cma", tune_comparison_line),
+                        ("-targets", tune_targets_line(f"tune-{ex}-20s-ise-multistart")),
+                        ("-summary", tune_summary_line(f"- `tune_{ex}_ise_multistart.toml` (20 s, the same with a multistart and CMA-ES)",
+                                                       f"tune-{ex}-20s-ise-multistart")))},
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     "u-peak": ("u-peak.json", u_peak_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
