@@ -64,6 +64,7 @@ README.md is replaced by the table NAME built from:
   tune-ex*-20s-ise/ (``ctrljax tune sweeps/tune_ex*_ise.toml`` under ``/usr/bin/time -v``, stop 44);
   ``tune-ex1-20s-ise-multistart``, ``tune-ex2-20s-ise-multistart`` and their ``-path``, ``-cost``, ``-cma``, ``-targets``,
   ``-summary`` lines: the same objective with a multistart and a CMA-ES baseline (``sweeps/tune_ex*_ise_multistart.toml``, stop 45);
+  ``tune-ex1-20s-ise-tuners``, ``tune-ex2-20s-ise-tuners``: both gradient runs on that objective against its CMA-ES baseline;
 - ``checkpoint-memory``: benchmarks/results/checkpoint-memory.json (``python -m benchmarks.checkpoint_memory``), and
   checkpoint-memory-event.json (the same before commit 5702ddb, with the loop's stops as a diffrax.Event).
 
@@ -79,6 +80,7 @@ import math
 import re
 import statistics
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -985,6 +987,26 @@ def tune_summary_line(label: str, folder: str):
     return build
 
 
+def ise_tuners_line(ex: str):
+    """Both gradient runs on the 20 s ISE objective of ``ex`` (from the paper's gains, tune-EX-20s-ise/, and
+    from the multistart, tune-EX-20s-ise-multistart/) against the one CMA-ES baseline on it (the
+    multistart run's): the same objective, normalisation (at the paper's gains) and training batch."""
+    from ctrljax.tuning.report import compare_to_cma
+
+    def build(doc) -> str:
+        cma = json.loads((RESULTS / f"tune-{ex}-20s-ise-multistart" / "cma_history.json").read_text())
+        parts = []
+        for folder, label in ((f"tune-{ex}-20s-ise", "from the paper's gains"), (f"tune-{ex}-20s-ise-multistart", "from the multistart")):
+            c = compare_to_cma(_history(folder), cma)
+            reach = c["gradient_sims_to_reach_cma"]
+            parts.append(f"the gradient tuner {label} {c['gradient_best_val_objective']:.4g} ({c['gradient_gap_to_cma_pct']:+.1f} %), "
+                         + (f"at or below CMA-ES's final after {reach:,} search simulations" if reach is not None else "not reaching CMA-ES's final"))
+        seed = tomllib.loads((ROOT / "sweeps" / f"tune_{ex}_ise_multistart.toml").read_text())["tune"]["seed"]
+        return (f"{ex}, 20 s ISE objective, best validation objective: CMA-ES (seed {seed}) "
+                f"{cma['final_val_objective']:.4g} after {cma['n_sims']:,} simulations; " + "; ".join(parts) + ".")
+    return build
+
+
 def _history(folder: str) -> list:
     """The history.json of the ``ctrljax tune`` run in ``benchmarks/results/FOLDER``."""
     return json.loads((RESULTS / folder / "history.json").read_text())
@@ -1426,6 +1448,7 @@ BUILDERS = {
                         ("-targets", tune_targets_line(f"tune-{ex}-20s-ise-multistart")),
                         ("-summary", tune_summary_line(f"- `tune_{ex}_ise_multistart.toml` (20 s, the same with a multistart and CMA-ES)",
                                                        f"tune-{ex}-20s-ise-multistart")))},
+    **{f"tune-{ex}-20s-ise-tuners": (f"tune-{ex}-20s-ise-multistart/metrics.json", ise_tuners_line(ex)) for ex in ("ex1",)},
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     "u-peak": ("u-peak.json", u_peak_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),

@@ -185,7 +185,7 @@ def long_check(setup: TuneSetup, z0, z1, norm, dense: bool = True) -> dict:
     return out
 
 
-def _compare(history: list, cma_res: dict) -> dict:
+def compare_to_cma(history: list, cma_res: dict) -> dict:
     """Search simulations the gradient tuner needs to reach CMA-ES's validation objectives.
 
     For CMA-ES's final validation objective and for each of its intermediate validation points:

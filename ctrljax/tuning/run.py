@@ -18,7 +18,7 @@ from .._optional import require
 from ..io import atomic_write_bytes, atomic_write_text, code_provenance
 from .baseline import cma_baseline
 from .objective import Problem
-from .report import _before_after, _compare, _jsonable, long_check, _plot_before_after, _plot_comparison, _progress, _write_history, write_tuned_toml
+from .report import _before_after, compare_to_cma, _jsonable, long_check, _plot_before_after, _plot_comparison, _progress, _write_history, write_tuned_toml
 from .spec import TERMS, _err, _hurwitz_problem, build_setup
 from .start import explore
 from .step import lbfgs_step, make_optimizer, retry_step, train_step
@@ -292,7 +292,7 @@ def tune(
     if run_cma:
         result.cma = cma_baseline(prob, z0, s, out, progress, callback, resume=resume)
         metrics["cma"] = {k: v for k, v in result.cma.items() if k != "history"}
-        metrics["comparison"] = _compare(history, result.cma)
+        metrics["comparison"] = compare_to_cma(history, result.cma)
         if figures:
             _plot_comparison(out, history, result.cma)
     atomic_write_text(out / "metrics.json", json.dumps(_jsonable(metrics), indent=2) + "\n")
