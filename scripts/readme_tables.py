@@ -1442,13 +1442,13 @@ BUILDERS = {
                         ("-cost", tune_cost_line(f"tune-{ex}-20s-ise")), ("-targets", tune_targets_line(f"tune-{ex}-20s-ise")),
                         ("-summary", tune_summary_line(f"- `tune_{ex}_ise.toml` (20 s, ISE under the +10 % limit on the peak)", f"tune-{ex}-20s-ise")))},
     **{f"tune-{ex}-20s-ise-multistart{part}": (f"tune-{ex}-20s-ise-multistart/metrics.json", fn)
-       for ex in ("ex1",)
+       for ex in ("ex1", "ex2")
        for part, fn in (("", tune_run_table), ("-path", tune_path_line(f"tune-{ex}-20s-ise-multistart")),
                         ("-cost", tune_cost_line(f"tune-{ex}-20s-ise-multistart")), ("-cma", tune_comparison_line),
                         ("-targets", tune_targets_line(f"tune-{ex}-20s-ise-multistart")),
                         ("-summary", tune_summary_line(f"- `tune_{ex}_ise_multistart.toml` (20 s, the same with a multistart and CMA-ES)",
                                                        f"tune-{ex}-20s-ise-multistart")))},
-    **{f"tune-{ex}-20s-ise-tuners": (f"tune-{ex}-20s-ise-multistart/metrics.json", ise_tuners_line(ex)) for ex in ("ex1",)},
+    **{f"tune-{ex}-20s-ise-tuners": (f"tune-{ex}-20s-ise-multistart/metrics.json", ise_tuners_line(ex)) for ex in ("ex1", "ex2")},
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     "u-peak": ("u-peak.json", u_peak_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
