@@ -65,6 +65,7 @@ README.md is replaced by the table NAME built from:
   ``tune-ex1-20s-ise-multistart``, ``tune-ex2-20s-ise-multistart`` and their ``-path``, ``-cost``, ``-cma``, ``-targets``,
   ``-summary`` lines: the same objective with a multistart and a CMA-ES baseline (``sweeps/tune_ex*_ise_multistart.toml``, stop 45);
   ``tune-ex1-20s-ise-tuners``, ``tune-ex2-20s-ise-tuners``: both gradient runs on that objective against its CMA-ES baseline;
+  ``ise-cma-seeds-ex1``, ``ise-cma-seeds-ex2``: CMA-ES seeds 1, 2 on it (tuning-budgets-ise-ex*-20s.json) with seed 0, the baseline;
 - ``checkpoint-memory``: benchmarks/results/checkpoint-memory.json (``python -m benchmarks.checkpoint_memory``), and
   checkpoint-memory-event.json (the same before commit 5702ddb, with the loop's stops as a diffrax.Event).
 
@@ -1007,6 +1008,32 @@ def ise_tuners_line(ex: str):
     return build
 
 
+def ise_cma_seeds_line(ex: str):
+    """CMA-ES over three seeds on the 20 s ISE objective of ``ex``: seed 0 the baseline of the multistart run
+    (tune-EX-20s-ise-multistart/), the others from ``benchmarks/tuning_budgets.py`` (tuning-budgets-ise-EX-20s.json,
+    CMA-ES only), against the best validation objective of both gradient runs on that objective."""
+    def build(doc) -> str:
+        base = json.loads((RESULTS / f"tune-{ex}-20s-ise-multistart" / "cma_history.json").read_text())
+        # each seed's best validated objective within its budget (tuning_budgets' anytime curve)
+        cma = {0: (min(r["val_objective"] for r in base["history"] if "val_objective" in r), base["n_sims"])}
+        for r in doc["runs"]:
+            if r["method"] != "cma-es" or r["seed"] in cma:
+                raise ValueError(f"{doc['config']}: expected CMA-ES runs of seeds other than 0, got {r['method']} seed {r['seed']}")
+            cma[r["seed"]] = (min(v for _, v in r["curve"]), r["sims"])
+        if len({n for _, n in cma.values()}) != 1:
+            raise ValueError(f"{ex}: the CMA-ES runs spent different budgets {sorted(cma.items())}")
+        vals = [cma[k][0] for k in sorted(cma)]
+        parts = []
+        for folder, label in ((f"tune-{ex}-20s-ise", "from the paper's gains"), (f"tune-{ex}-20s-ise-multistart", "from the multistart")):
+            g = json.loads((RESULTS / folder / "metrics.json").read_text())["best_val_objective"]
+            parts.append(f"{label} {g:.4g}, below CMA-ES on {sum(g <= v for v in vals)} of {len(vals)} seeds")
+        return (f"{ex}, 20 s ISE objective: CMA-ES at {cma[0][1]} simulations, seeds {', '.join(map(str, sorted(cma)))}: "
+                + " / ".join(f"{v:.4g}" for v in vals) + f" (median {statistics.median(vals):.4g}; seed 0 the multistart run's baseline, "
+                f"the others `python -m benchmarks.tuning_budgets`, {doc['wall_s'] / 60:.0f} min here); the gradient tuner's best validation "
+                "objective " + "; ".join(parts) + ".")
+    return build
+
+
 def _history(folder: str) -> list:
     """The history.json of the ``ctrljax tune`` run in ``benchmarks/results/FOLDER``."""
     return json.loads((RESULTS / folder / "history.json").read_text())
@@ -1449,6 +1476,7 @@ BUILDERS = {
                         ("-summary", tune_summary_line(f"- `tune_{ex}_ise_multistart.toml` (20 s, the same with a multistart and CMA-ES)",
                                                        f"tune-{ex}-20s-ise-multistart")))},
     **{f"tune-{ex}-20s-ise-tuners": (f"tune-{ex}-20s-ise-multistart/metrics.json", ise_tuners_line(ex)) for ex in ("ex1", "ex2")},
+    **{f"ise-cma-seeds-{ex}": (f"tuning-budgets-ise-{ex}-20s.json", ise_cma_seeds_line(ex)) for ex in ("ex1",)},
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     "u-peak": ("u-peak.json", u_peak_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
