@@ -1476,7 +1476,7 @@ BUILDERS = {
                         ("-summary", tune_summary_line(f"- `tune_{ex}_ise_multistart.toml` (20 s, the same with a multistart and CMA-ES)",
                                                        f"tune-{ex}-20s-ise-multistart")))},
     **{f"tune-{ex}-20s-ise-tuners": (f"tune-{ex}-20s-ise-multistart/metrics.json", ise_tuners_line(ex)) for ex in ("ex1", "ex2")},
-    **{f"ise-cma-seeds-{ex}": (f"tuning-budgets-ise-{ex}-20s.json", ise_cma_seeds_line(ex)) for ex in ("ex1",)},
+    **{f"ise-cma-seeds-{ex}": (f"tuning-budgets-ise-{ex}-20s.json", ise_cma_seeds_line(ex)) for ex in ("ex1", "ex2")},
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     "u-peak": ("u-peak.json", u_peak_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
