@@ -988,6 +988,11 @@ def tune_summary_line(label: str, folder: str):
     return build
 
 
+def _ise_baseline_seed(ex: str) -> int:
+    """The seed of the CMA-ES baseline in the multistart run on the 20 s ISE objective of ``ex`` (its config's)."""
+    return tomllib.loads((ROOT / "sweeps" / f"tune_{ex}_ise_multistart.toml").read_text())["tune"]["seed"]
+
+
 def ise_tuners_line(ex: str):
     """Both gradient runs on the 20 s ISE objective of ``ex`` (from the paper's gains, tune-EX-20s-ise/, and
     from the multistart, tune-EX-20s-ise-multistart/) against the one CMA-ES baseline on it (the
@@ -1002,8 +1007,7 @@ def ise_tuners_line(ex: str):
             reach = c["gradient_sims_to_reach_cma"]
             parts.append(f"the gradient tuner {label} {c['gradient_best_val_objective']:.4g} ({c['gradient_gap_to_cma_pct']:+.1f} %), "
                          + (f"at or below CMA-ES's final after {reach:,} search simulations" if reach is not None else "not reaching CMA-ES's final"))
-        seed = tomllib.loads((ROOT / "sweeps" / f"tune_{ex}_ise_multistart.toml").read_text())["tune"]["seed"]
-        return (f"{ex}, 20 s ISE objective, best validation objective: CMA-ES (seed {seed}) "
+        return (f"{ex}, 20 s ISE objective, best validation objective: CMA-ES (seed {_ise_baseline_seed(ex)}) "
                 f"{cma['final_val_objective']:.4g} after {cma['n_sims']:,} simulations; " + "; ".join(parts) + ".")
     return build
 
@@ -1014,11 +1018,13 @@ def ise_cma_seeds_line(ex: str):
     CMA-ES only), against the best validation objective of both gradient runs on that objective."""
     def build(doc) -> str:
         base = json.loads((RESULTS / f"tune-{ex}-20s-ise-multistart" / "cma_history.json").read_text())
-        # each seed's best validated objective within its budget (tuning_budgets' anytime curve)
-        cma = {0: (min(r["val_objective"] for r in base["history"] if "val_objective" in r), base["n_sims"])}
+        seed0 = _ise_baseline_seed(ex)
+        # each seed's best validated objective within its budget (tuning_budgets' anytime curve; every point
+        # of a run's curve is within its own budget, so the minimum; benchmarks/ is not importable from here)
+        cma = {seed0: (min(r["val_objective"] for r in base["history"] if "val_objective" in r), base["n_sims"])}
         for r in doc["runs"]:
             if r["method"] != "cma-es" or r["seed"] in cma:
-                raise ValueError(f"{doc['config']}: expected CMA-ES runs of seeds other than 0, got {r['method']} seed {r['seed']}")
+                raise ValueError(f"{doc['config']}: expected CMA-ES runs of seeds other than {seed0}, got {r['method']} seed {r['seed']}")
             cma[r["seed"]] = (min(v for _, v in r["curve"]), r["sims"])
         if len({n for _, n in cma.values()}) != 1:
             raise ValueError(f"{ex}: the CMA-ES runs spent different budgets {sorted(cma.items())}")
@@ -1027,8 +1033,8 @@ def ise_cma_seeds_line(ex: str):
         for folder, label in ((f"tune-{ex}-20s-ise", "from the paper's gains"), (f"tune-{ex}-20s-ise-multistart", "from the multistart")):
             g = json.loads((RESULTS / folder / "metrics.json").read_text())["best_val_objective"]
             parts.append(f"{label} {g:.4g}, below CMA-ES on {sum(g <= v for v in vals)} of {len(vals)} seeds")
-        return (f"{ex}, 20 s ISE objective: CMA-ES at {cma[0][1]} simulations, seeds {', '.join(map(str, sorted(cma)))}: "
-                + " / ".join(f"{v:.4g}" for v in vals) + f" (median {statistics.median(vals):.4g}; seed 0 the multistart run's baseline, "
+        return (f"{ex}, 20 s ISE objective: CMA-ES at {cma[seed0][1]} simulations, seeds {', '.join(map(str, sorted(cma)))}: "
+                + " / ".join(f"{v:.4g}" for v in vals) + f" (median {statistics.median(vals):.4g}; seed {seed0} the multistart run's baseline, "
                 f"the others `python -m benchmarks.tuning_budgets`, {doc['wall_s'] / 60:.0f} min here); the gradient tuner's best validation "
                 "objective " + "; ".join(parts) + ".")
     return build
@@ -1463,18 +1469,14 @@ BUILDERS = {
                         ("-cost", tune_cost_line(f"tune-{ex}-20s-reverse")), ("-cma", tune_comparison_line),
                         ("-targets", tune_targets_line(f"tune-{ex}-20s-reverse")), ("-summary", tune_summary_line(f"- `{config}` (20 s)", f"tune-{ex}-20s-reverse")),
                         ("-checkpoints", tune_checkpoints_line(f"tune-{ex}-20s-reverse", config)))},
-    **{f"tune-{ex}-20s-ise{part}": (f"tune-{ex}-20s-ise/metrics.json", fn)
+    **{f"tune-{ex}-20s-{run}{part}": (f"tune-{ex}-20s-{run}/metrics.json", fn)
        for ex in ("ex1", "ex2")
-       for part, fn in (("", tune_run_table), ("-path", tune_path_line(f"tune-{ex}-20s-ise")),
-                        ("-cost", tune_cost_line(f"tune-{ex}-20s-ise")), ("-targets", tune_targets_line(f"tune-{ex}-20s-ise")),
-                        ("-summary", tune_summary_line(f"- `tune_{ex}_ise.toml` (20 s, ISE under the +10 % limit on the peak)", f"tune-{ex}-20s-ise")))},
-    **{f"tune-{ex}-20s-ise-multistart{part}": (f"tune-{ex}-20s-ise-multistart/metrics.json", fn)
-       for ex in ("ex1", "ex2")
-       for part, fn in (("", tune_run_table), ("-path", tune_path_line(f"tune-{ex}-20s-ise-multistart")),
-                        ("-cost", tune_cost_line(f"tune-{ex}-20s-ise-multistart")), ("-cma", tune_comparison_line),
-                        ("-targets", tune_targets_line(f"tune-{ex}-20s-ise-multistart")),
-                        ("-summary", tune_summary_line(f"- `tune_{ex}_ise_multistart.toml` (20 s, the same with a multistart and CMA-ES)",
-                                                       f"tune-{ex}-20s-ise-multistart")))},
+       for run, label, cma in (("ise", "ISE under the +10 % limit on the peak", False),
+                               ("ise-multistart", "the same with a multistart and CMA-ES", True))
+       for part, fn in (("", tune_run_table), ("-path", tune_path_line(f"tune-{ex}-20s-{run}")),
+                        ("-cost", tune_cost_line(f"tune-{ex}-20s-{run}")), *((("-cma", tune_comparison_line),) if cma else ()),
+                        ("-targets", tune_targets_line(f"tune-{ex}-20s-{run}")),
+                        ("-summary", tune_summary_line(f"- `tune_{ex}_{run.replace('-', '_')}.toml` (20 s, {label})", f"tune-{ex}-20s-{run}")))},
     **{f"tune-{ex}-20s-ise-tuners": (f"tune-{ex}-20s-ise-multistart/metrics.json", ise_tuners_line(ex)) for ex in ("ex1", "ex2")},
     **{f"ise-cma-seeds-{ex}": (f"tuning-budgets-ise-{ex}-20s.json", ise_cma_seeds_line(ex)) for ex in ("ex1", "ex2")},
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
