@@ -7,13 +7,19 @@ and returns, per output m,
   (``upper`` for e >= 0, ``-lower`` for e < 0; < 1 inside the funnel);
 - ``ISE``, ``IAE``, ``ISE_normalised`` (int (e/mu)^2), ``control_energy`` (int v^2): the solver's
   running integrals up to ``t_end`` (the ``cost`` state, ``closed_loop.COST_NAMES``), NaN if not finite;
-- ``final_abs_e``: |e| at the last save point used; ``max_abs_v``, ``max_abs_u``: max |v|, |u| there;
+- ``final_abs_e``: |e| at the last save point used; ``max_abs_v``, ``max_abs_u``: max |v|, |u| on the
+  save grid and its peak points (below);
 - ``v_variation_rate``: :func:`variation_rate` of v (smoothness);
 - ``observer_error_rms`` (per output and step, NaN for steps a subsystem does not have):
   sqrt(mean (x - x_hat)^2).
 
 "The save grid" is the save points up to ``t_end`` (only t = 0 for an infeasible start) at which
-every output's e is finite; a metric with no such point is NaN.
+every output's e is finite; a metric with no such point is NaN. The maxima (``max_funnel_ratio``,
+``max_abs_v``, ``max_abs_u``) are also taken over the *peak points*: ``Options.peak_points``
+geometric points over [1e-7 s, min(1 s, t1)] (:func:`peak_points`) that ``simulate`` and ``sweep``
+save besides the save grid (:func:`with_peak_points`), because the control kick of the first
+microseconds after t = 0 falls between the points of any uniform grid (docs/tuning.md, "Where max
+|u| is"). The other metrics use the save grid only.
 """
 
 from __future__ import annotations
@@ -27,17 +33,48 @@ from .closed_loop import COST_NAMES
 from .funnel import funnel_bounds, performance_mu
 from .hysteresis import backlash_reversal_slope
 
-__all__ = ["METRIC_NAMES", "METRIC_NOTES", "signals", "valid_rows", "trajectory_metrics", "run_metrics", "variation_rate", "reversals"]
+__all__ = ["METRIC_NAMES", "METRIC_NOTES", "PEAK_SPAN", "peak_points", "with_peak_points", "signals", "valid_rows",
+           "trajectory_metrics", "run_metrics", "variation_rate", "reversals"]
 
 #: per-output scalar metrics (plus ``observer_error_rms``, per output and step)
 METRIC_NAMES = ("max_funnel_ratio", "ISE", "IAE", "ISE_normalised", "control_energy", "final_abs_e", "max_abs_v", "max_abs_u", "v_variation_rate")
 
 METRIC_NOTES = (
     "ISE, IAE, ISE_normalised (int (e/mu)^2) and control_energy (int v^2) are integrated by the solver "
-    "up to t_end; max/final/RMS values are taken on the save grid; v_variation_rate is the total "
+    "up to t_end; final/RMS values are taken on the save grid, the maxima (max_funnel_ratio, max_abs_v, "
+    "max_abs_u) on the save grid and the peak_points geometric points over [1e-7 s, min(1 s, t1)] "
+    "where the control kick of the first microseconds sits (peak_points: in metrics.json; 0: the save "
+    "grid only); v_variation_rate is the total "
     "variation of v per second over the last three quarters of the horizon, on the save grid "
     "(smoothness: ~1 for the smooth loop, 1e4 when it chatters; NaN if the run stopped before the window)."
 )
+
+
+#: the span in seconds of the peak points: the control kick after t = 0 sits at 2-150 us for both
+#: examples' paper and tuned gains (benchmarks/u_peak.py), and [1e-7, 1] s holds it with margin
+PEAK_SPAN = (1e-7, 1.0)
+
+
+def peak_points(t1, n: int):
+    """``n`` geometric points over [PEAK_SPAN[0], min(PEAK_SPAN[1], t1)] (jnp; ``t1`` may be traced),
+    clipped to t1 where the horizon ends before the span starts."""
+    t1 = jnp.asarray(t1, dtype=float)
+    lo = PEAK_SPAN[0]
+    return jnp.minimum(jnp.geomspace(lo, jnp.maximum(jnp.minimum(PEAK_SPAN[1], t1), lo), int(n)), t1)
+
+
+def with_peak_points(ts, n: int):
+    """(grid, save_index): the save grid ``ts`` (increasing, from 0) with the ``n`` :func:`peak_points`
+    of its horizon merged in, sorted (a point equal to a save point stays, as a repeat), and the rows
+    of ``grid`` that are ``ts`` (``grid[save_index] == ts``). Static shapes (len(ts) + n), so it works
+    on a traced ``ts`` inside jit / vmap; n = 0 gives ``ts`` itself."""
+    ts = jnp.asarray(ts, dtype=float)
+    if int(n) == 0:
+        return ts, jnp.arange(ts.shape[0])
+    merged = jnp.concatenate([ts, peak_points(ts[-1], n)])
+    order = jnp.argsort(merged, stable=True)               # a save point sorts before a repeat of it
+    position = jnp.argsort(order, stable=True)             # position[i]: where merged[i] went
+    return merged[order], position[: ts.shape[0]]
 
 
 def _variation_rate(t, v, start_fraction=0.25):
@@ -126,10 +163,12 @@ def valid_rows(ts, t_end, infeasible_start):
     return jnp.where(infeasible_start, jnp.arange(ts.shape[0]) == 0, reached)
 
 
-def trajectory_metrics(ts, valid, x, x_hat, u, v, y_ref, upper, lower, cost_end, step_exists) -> dict:
-    """The metrics of one run from its save-grid arrays (time first): ``x``, ``x_hat`` (T, N, n_max),
+def trajectory_metrics(ts, valid, x, x_hat, u, v, y_ref, upper, lower, cost_end, step_exists, save_index=None) -> dict:
+    """The metrics of one run from its saved arrays (time first): ``x``, ``x_hat`` (T, N, n_max),
     ``u``, ``v``, ``y_ref``, ``upper``, ``lower`` (T, N); ``valid`` (T,) the points reached;
-    ``cost_end`` (N, 4) the running integrals at t_end; ``step_exists`` (N, n_max)."""
+    ``cost_end`` (N, 4) the running integrals at t_end; ``step_exists`` (N, n_max). ``save_index``:
+    the rows that are the save grid when the others are peak points (:func:`with_peak_points`), over
+    which only the maxima are taken; None: every row is the save grid."""
     nan = jnp.nan
     row = valid[:, None]
     x = jnp.where(row[..., None], x, nan)
@@ -137,14 +176,17 @@ def trajectory_metrics(ts, valid, x, x_hat, u, v, y_ref, upper, lower, cost_end,
     u, v = jnp.where(row, u, nan), jnp.where(row, v, nan)
     e = x[:, :, 0] - y_ref
     used = jnp.all(jnp.isfinite(e), axis=1)                     # (T,) every output finite
-    any_used = jnp.any(used)
 
     def max_abs(a):
         m = jnp.max(jnp.where(used[:, None], jnp.abs(a), -jnp.inf), axis=0)
-        return jnp.where(any_used, m, nan)
+        return jnp.where(jnp.any(used), m, nan)
 
     safe = lambda a: jnp.where(used[:, None], a, 1.0)           # no 0/0 on unused rows
     ratio = jnp.where(e >= 0, e / safe(upper), e / safe(lower))
+    maxima = {"max_funnel_ratio": max_abs(ratio), "max_abs_v": max_abs(v), "max_abs_u": max_abs(u)}
+    if save_index is not None:                                   # the rest on the save grid only
+        ts, x, x_hat, v, e, used = (a[save_index] for a in (ts, x, x_hat, v, e, used))
+    any_used = jnp.any(used)
     last = jnp.max(jnp.where(used, jnp.arange(ts.shape[0]), 0))
     cost_ok = jnp.all(jnp.isfinite(cost_end), axis=1, keepdims=True)
     cost = jnp.where(cost_ok, cost_end, nan)
@@ -152,10 +194,10 @@ def trajectory_metrics(ts, valid, x, x_hat, u, v, y_ref, upper, lower, cost_end,
     count = jnp.sum(used)
     rms = jnp.sqrt(jnp.sum(err2, axis=0) / jnp.maximum(count, 1))
     out = {
-        "max_funnel_ratio": max_abs(ratio),
+        "max_funnel_ratio": maxima["max_funnel_ratio"],
         "final_abs_e": jnp.where(any_used, jnp.abs(e[last]), nan),
-        "max_abs_v": max_abs(v),
-        "max_abs_u": max_abs(u),
+        "max_abs_v": maxima["max_abs_v"],
+        "max_abs_u": maxima["max_abs_u"],
         "v_variation_rate": _variation_rate(ts, v),
         "observer_error_rms": jnp.where(step_exists & (count > 0), rms, nan),
     }
@@ -164,12 +206,13 @@ def trajectory_metrics(ts, valid, x, x_hat, u, v, y_ref, upper, lower, cost_end,
     return out
 
 
-def run_metrics(loop, params, raw, sig=None) -> dict:
+def run_metrics(loop, params, raw, sig=None, save_index=None) -> dict:
     """:func:`trajectory_metrics` of a ``solve_closed_loop`` result (jit / vmap over runs);
-    ``sig``: its :func:`signals`, if already computed."""
+    ``sig``: its :func:`signals`, if already computed; ``save_index``: as for trajectory_metrics, when
+    ``raw`` was solved on :func:`with_peak_points`' grid."""
     sig = signals(loop, params, raw.ts, raw.ys) if sig is None else sig
     valid = valid_rows(raw.ts, raw.t_end, loop.infeasible_start(params))
     return trajectory_metrics(
         raw.ts, valid, raw.ys.x, raw.ys.x_hat, raw.ys.u, sig["v"], sig["y_ref"], sig["upper"], sig["lower"],
-        raw.y_end.cost, loop.step_mask() > 0,
+        raw.y_end.cost, loop.step_mask() > 0, save_index,
     )

@@ -128,6 +128,7 @@ class Options:
     max_steps: int = 2_000_000
     t1: float = 20.0
     n_save: int = 2001
+    peak_points: int = 400             # geometric points over [1e-7 s, min(1 s, t1)] saved for the maxima (metrics.peak_points); 0: off
     dt0: float = 1e-4
     dt_max: float = 0.0                # the longest step the controller may take (s); 0: no cap
     stall_ratio: float = 1e-13         # a proposed step below stall_ratio * t ends the run as solver_failed; 0: off
@@ -157,6 +158,10 @@ class Options:
             val = getattr(self, name)
             if not (isinstance(val, int) and not isinstance(val, bool) and 2 <= val <= most):
                 raise ParameterError(f"{name}={val!r}: must be an integer in [2, {most:,}] ({why}); e.g. --set {name}=2001")
+        if not (isinstance(self.peak_points, int) and not isinstance(self.peak_points, bool) and 0 <= self.peak_points <= N_SAVE_LIMIT):
+            raise ParameterError(f"peak_points={self.peak_points!r}: must be an integer in [0, {N_SAVE_LIMIT:,}] (the geometric points "
+                                 "over [1e-7 s, min(1 s, t1)] saved for max |u|, |v| and the funnel ratio; 0: the save grid only); "
+                                 "e.g. --set peak_points=400")
 
     @property
     def gain_kind(self) -> str:
@@ -188,6 +193,8 @@ OPTION_MEANINGS = {
     "max_steps": "maximum solver steps",
     "t1": "horizon in seconds",
     "n_save": "number of saved time points",
+    "peak_points": ("geometric time points over [1e-7 s, min(1 s, t1)] saved besides the save grid, where the maxima "
+                    "(max |u|, |v|, |e|/bound) also look: the control kick of the first microseconds; 0 = the save grid only"),
     "dt0": "initial step size",
     "dt_max": "longest solver step in s (0: no cap)",
     "stall_ratio": "a proposed step shorter than stall_ratio * t ends the run as solver_failed (a stall); 0 = off",

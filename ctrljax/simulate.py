@@ -23,7 +23,7 @@ import numpy as np
 from ._float64 import float64, require_float64
 from .closed_loop import ClosedLoop, MemoryRefresh, State
 from .config import Config, load_config
-from .metrics import METRIC_NAMES, METRIC_NOTES, run_metrics, signals, valid_rows, variation_rate
+from .metrics import METRIC_NAMES, METRIC_NOTES, run_metrics, signals, valid_rows, variation_rate, with_peak_points
 from .params import Options
 from .status import STATUS_MESSAGES, STATUS_NAMES, RunStatus
 
@@ -244,11 +244,15 @@ def solve_closed_loop(
 
 @eqx.filter_jit
 def _solve_jit(loop: ClosedLoop, params, ts):
-    """The solve, the controller signals on the save grid and the run's metrics (ctrljax.metrics),
-    in one compiled function."""
-    raw = solve_closed_loop(loop, params, ts)
-    sig = signals(loop, params, raw.ts, raw.ys)
-    return raw, sig, run_metrics(loop, params, raw, sig)
+    """The solve, the controller signals on the save grid ``ts`` and the run's metrics
+    (ctrljax.metrics), in one compiled function. The solve also saves the ``peak_points`` of the
+    options (metrics.with_peak_points), where the maxima look too; what it returns is on ``ts``."""
+    grid, save_index = with_peak_points(ts, loop.options.peak_points)
+    raw = solve_closed_loop(loop, params, grid)
+    sig = signals(loop, params, grid, raw.ys)
+    run = run_metrics(loop, params, raw, sig, save_index)
+    on_save = lambda tree: jax.tree_util.tree_map(lambda a: a[save_index], tree)
+    return eqx.tree_at(lambda r: (r.ts, r.ys), raw, (ts, on_save(raw.ys))), on_save(sig), run
 
 
 @dataclass
@@ -307,7 +311,8 @@ class SimulationResult:
         atomic_write_text(f"{directory}/metrics.json", json.dumps(self.metrics, indent=2) + "\n")
 
 
-def _metrics_json(metrics: dict, raw: RawSolution, status: str, status_time: float, detail: str, wall: float, orders) -> dict:
+def _metrics_json(metrics: dict, raw: RawSolution, status: str, status_time: float, detail: str, wall: float, orders,
+                  peak_points: int) -> dict:
     """metrics.json: the status, and per output the metrics of ctrljax.metrics as floats."""
     out = {
         "status": status,
@@ -317,6 +322,7 @@ def _metrics_json(metrics: dict, raw: RawSolution, status: str, status_time: flo
         "t_end": float(raw.t_end),
         "num_steps": int(raw.num_steps),
         "wall_time_s": wall,
+        "peak_points": peak_points,
         "outputs": [],
     }
     for m, n in enumerate(orders):
@@ -422,7 +428,8 @@ def simulate(
         s=masked(sig["s"]),
     )
     detail = _status_detail(status, t_end, raw.y_end, loop, params)
-    metrics = _metrics_json(run, raw, status, t_end if status != "ok" else float("nan"), detail, wall, loop.orders)
+    metrics = _metrics_json(run, raw, status, t_end if status != "ok" else float("nan"), detail, wall, loop.orders,
+                            cfg.options.peak_points)
     metrics["example"] = cfg.example.name
     metrics["controller"] = cfg.options.controller
     metrics["c_hat_law"] = cfg.options.c_hat_law

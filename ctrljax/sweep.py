@@ -54,7 +54,7 @@ from ._optional import require
 from .closed_loop import ClosedLoop
 from .config import Config, load_config, read_toml_text, validate
 from .io import atomic_path, atomic_write_bytes, atomic_write_text
-from .metrics import METRIC_NAMES, METRIC_NOTES, run_metrics, signals, valid_rows
+from .metrics import METRIC_NAMES, METRIC_NOTES, run_metrics, signals, valid_rows, with_peak_points
 from .params import OPTION_FIELDS, ParameterError
 from .sampling import Axis, build_design, parse_axis
 from .simulate import make_loop, solve_closed_loop
@@ -312,14 +312,16 @@ def _canonical_loop(cfg: Config) -> ClosedLoop:
 
 
 def _one_run(loop: ClosedLoop, p: dict, ts, max_steps: Optional[int] = None, resume=None):
-    """One run's status, metrics (ctrljax.metrics) and e, y on the save grid (NaN after t_end), and
-    its RawSolution (what a later pass continues from when the run stopped at ``max_steps``)."""
-    raw = solve_closed_loop(loop, p, ts, max_steps=max_steps, resume=resume)
-    sig = signals(loop, p, ts, raw.ys)
-    valid = valid_rows(ts, raw.t_end, loop.infeasible_start(p))
-    y = jnp.where(valid[:, None], raw.ys.x[:, :, 0], jnp.nan)
-    out = dict(status=raw.status, t_end=raw.t_end, num_steps=raw.num_steps, e=y - sig["y_ref"], y=y,
-               **run_metrics(loop, p, raw, sig))
+    """One run's status, metrics (ctrljax.metrics) and e, y on the save grid ``ts`` (NaN after t_end),
+    and its RawSolution (what a later pass continues from when the run stopped at ``max_steps``), which
+    is on ``ts`` with the options' ``peak_points`` merged in (metrics.with_peak_points), as the maxima."""
+    grid, save_index = with_peak_points(ts, loop.options.peak_points)
+    raw = solve_closed_loop(loop, p, grid, max_steps=max_steps, resume=resume)
+    sig = signals(loop, p, grid, raw.ys)
+    valid = valid_rows(grid, raw.t_end, loop.infeasible_start(p))[save_index]
+    y = jnp.where(valid[:, None], raw.ys.x[save_index, :, 0], jnp.nan)
+    out = dict(status=raw.status, t_end=raw.t_end, num_steps=raw.num_steps, e=y - sig["y_ref"][save_index], y=y,
+               **run_metrics(loop, p, raw, sig, save_index))
     return out, raw
 
 
@@ -796,6 +798,7 @@ def _assemble(spec: SweepSpec, chunks: list[dict], ts_np: np.ndarray, keep, whol
         "chunk": spec.chunk,
         "t1": spec.base.options.t1,
         "n_save": spec.base.options.n_save,
+        "peak_points": spec.base.options.peak_points,   # where the maxima also look (ctrljax.metrics)
         "solver": f"{spec.base.options.solver} rtol={spec.base.options.rtol} atol={spec.base.options.atol}",
         "ctrljax_version": __version__,
         "sweep_config": json.dumps(spec.identity()["doc"]),   # nested: netCDF has no attribute type for it

@@ -113,13 +113,17 @@ def _status(r):
 
 
 def results_table(doc, group) -> str:
-    head = ("| case | t1 | status | steps | max \\|e\\|/bound | final \\|e\\| | max \\|u\\| | TV/s of v (last 3/4) "
+    # rows from before Options.peak_points have max_abs_u on the save grid only, and no max_abs_u_save_grid
+    kick = all("max_abs_u_save_grid" in r for r in doc["rows"] if r["group"] == group)
+    u_head = "max \\|u\\| (with the kick at t ≈ 0) | max \\|u\\| on the save grid" if kick else "max \\|u\\|"
+    head = (f"| case | t1 | status | steps | max \\|e\\|/bound | final \\|e\\| | {u_head} | TV/s of v (last 3/4) "
             "| ∫(e/μ)² | ĉ at end |")
-    lines = [head, "|" + "---|" * 10]
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in (r for r in doc["rows"] if r["group"] == group):
+        u = f"{_pair(r['max_abs_u'])} | {_pair(r['max_abs_u_save_grid'])}" if kick else _pair(r["max_abs_u"])
         lines.append(
             f"| {r['case']} | {r['t1']:g} s | {_status(r)} | {r['num_steps']:,} | {_pair(r['max_funnel_ratio'])} | "
-            f"{_pair(r['final_abs_e'], 2)} | {_pair(r['max_abs_u'])} | {_pair(r['v_variation_rate'])} | "
+            f"{_pair(r['final_abs_e'], 2)} | {u} | {_pair(r['v_variation_rate'])} | "
             f"{_pair(r['ISE_normalised'])} | {_pair(r['c_hat_end'] or [])} |")
     return "\n".join(lines)
 

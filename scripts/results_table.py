@@ -63,6 +63,9 @@ def row_of(res, group, label, example, controller, sets, wall) -> dict:
         "num_steps": m["num_steps"], "wall_s": round(wall, 1),
         **{k: [o[k] for o in m["outputs"]] for k in ("max_funnel_ratio", "final_abs_e", "max_abs_u", "v_variation_rate",
                                                    "ISE_normalised", "control_energy")},
+        # max_abs_u above includes the control kick of the first microseconds (Options.peak_points); this is the save grid's
+        "max_abs_u_save_grid": [float(x) for x in np.nanmax(np.abs(res.u), axis=0)],
+        "peak_points": m["peak_points"],
         "observer_error_rms_x2": [o["observer_error_rms"][1] for o in m["outputs"]],
         "c_hat_end": [float(x) for x in c_hat[-1]] if len(c_hat) else None,
     }

@@ -314,3 +314,25 @@ def test_other_solvers_set_up_with_the_default_hysteresis(solver):
     for adjoint in (None, diffrax.ForwardMode(), diffrax.DirectAdjoint()):   # each sets the stage loop its own way
         out = jax.eval_shape(lambda p: solve_closed_loop(loop, p, jnp.linspace(0.0, 0.01, 3), adjoint=adjoint), params)
         assert out.ys.x.shape == (3, 2, 2)
+
+
+def test_simulate_max_u_includes_the_control_kick_and_nothing_else_changes():
+    """ex1's u peaks ~0.1 ms after t = 0, between any uniform grid's points (benchmarks/u_peak.py).
+    simulate() also saves the options' peak_points (400 geometric points over [1e-7 s, min(1 s, t1)]):
+    its max |u| equals the max on a 0.1 us grid of the same solve (saving interpolates, so the steps
+    are the same) up to the sampling error of those points, 4 % of t apart, i.e. ~4 us at the peak of
+    half-width ~100 us: a relative error ~ (2 / 100)^2 / 2 ~ 2e-4; the bound is 1e-3. Without them the
+    grid sees under half of the peak. The trajectories on the save grid and the other metrics are those
+    of peak_points = 0, to the bit."""
+    fine = simulate("ex1-feasible", t1=2e-3, n_save=20001, peak_points=0)
+    runs = {n: simulate("ex1-feasible", t1=2e-3, n_save=3, peak_points=n) for n in (0, 400)}
+    u_fine = np.nanmax(np.abs(fine.u), axis=0)
+    peak = {n: np.array([o["max_abs_u"] for o in r.metrics["outputs"]]) for n, r in runs.items()}
+    np.testing.assert_allclose(peak[400], u_fine, rtol=1e-3)
+    assert np.all(peak[0] < 0.5 * u_fine)
+    assert runs[400].metrics["peak_points"] == 400
+    for name, a in runs[400].arrays().items():
+        np.testing.assert_array_equal(a, runs[0].arrays()[name], err_msg=name)
+    for o400, o0 in zip(runs[400].metrics["outputs"], runs[0].metrics["outputs"]):
+        for name in set(o0) - {"max_abs_u", "max_abs_v", "max_funnel_ratio", "output"}:
+            np.testing.assert_array_equal(o400[name], o0[name], err_msg=name)

@@ -149,3 +149,44 @@ def test_reversals_count_only_the_first_turn_of_an_oscillation_and_reject_a_bad_
         reversals(t, v[1:, None], v[:, None], 1.0, 5.0, 0.5)
     with pytest.raises(ValueError, match="settle = 0"):
         reversals(t, v[:, None], v[:, None], 1.0, 5.0, 0.5, settle=0)
+
+
+def test_peak_points_merge_into_the_save_grid_under_jit():
+    """with_peak_points under jit with a traced grid: sorted, the save grid at save_index exactly,
+    and the geometric points over [1e-7 s, min(1 s, t1)] in between (a repeat of a save point kept)."""
+    from ctrljax.metrics import PEAK_SPAN, peak_points, with_peak_points
+
+    for t1, n_save, n in ((20.0, 2001, 400), (0.5, 3, 7), (1e-8, 3, 4)):
+        ts = np.linspace(0.0, t1, n_save)
+        grid, idx = jax.jit(with_peak_points, static_argnums=1)(ts, n)
+        grid, idx = np.asarray(grid), np.asarray(idx)
+        assert grid.shape == (n_save + n,) and np.all(np.diff(grid) >= 0)
+        np.testing.assert_array_equal(grid[idx], ts)
+        rest = np.delete(grid, idx)
+        expect = np.minimum(np.geomspace(PEAK_SPAN[0], max(min(PEAK_SPAN[1], t1), PEAK_SPAN[0]), n), t1)
+        np.testing.assert_allclose(rest, expect, rtol=1e-14)
+        np.testing.assert_allclose(rest, np.asarray(peak_points(t1, n)), rtol=1e-14)   # eager: XLA rounds pow differently
+    grid, idx = with_peak_points(np.linspace(0.0, 1.0, 5), 0)
+    np.testing.assert_array_equal(idx, np.arange(5))
+
+
+def test_maxima_see_the_peak_rows_and_the_rest_only_the_save_grid():
+    """save_index: rows outside it (peak points) enter max |u|, |v| and the funnel ratio only; every
+    other metric is that of the save grid alone, to the bit."""
+    base = synthetic()
+    spike = dict(base)
+    i = 3                                           # a peak row between save points 2 and 3
+    t_peak = 0.5 * (TS[2] + TS[3])
+    ins = lambda a, val: np.insert(a, i, val, axis=0)
+    x_peak = base["x"][2].copy()
+    x_peak[:, 0] = base["y_ref"][2] + np.array([0.9 * UPPER, 0.8 * LOWER])   # e inside the funnel, above the grid's
+    spike.update(ts=ins(TS, t_peak), valid=ins(base["valid"], True), x=ins(base["x"], x_peak), x_hat=ins(base["x_hat"], x_peak),
+                 u=ins(base["u"], [100.0, -200.0]), v=ins(base["v"], [-50.0, 60.0]), y_ref=ins(base["y_ref"], base["y_ref"][2]),
+                 upper=ins(base["upper"], UPPER), lower=ins(base["lower"], LOWER))
+    save_index = np.delete(np.arange(len(TS) + 1), i)
+    m0, m = metrics(**base), metrics(**spike, save_index=save_index)
+    np.testing.assert_array_equal(m["max_abs_u"], [100.0, 200.0])
+    np.testing.assert_array_equal(m["max_abs_v"], [50.0, 60.0])
+    np.testing.assert_allclose(m["max_funnel_ratio"], [0.9, 0.8], rtol=1e-14)
+    for name in set(m) - {"max_abs_u", "max_abs_v", "max_funnel_ratio"}:
+        np.testing.assert_array_equal(m[name], m0[name], err_msg=name)

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._float64 import float64
+from ..metrics import PEAK_SPAN, peak_points
 from ..simulate import make_loop, solve_closed_loop
 from ..status import RunStatus
 from .reparam import bounded, insert
@@ -88,20 +89,15 @@ def _scenario(z, lower, upper_safe, box, params, ts, static: _Static):
     return terms, ok, jax.lax.stop_gradient(raw.t_end), raw.num_steps
 
 
-#: the span in seconds of the geometric points that ``grid_start_points`` and ``metrics_start_points``
-#: add to a grid (up to t1 where t1 is shorter): the control peak of both examples sits within the
-#: first 0.25 ms, before the first point after 0 of a uniform or power-law grid (benchmarks/u_peak.py)
-START_SPAN = (1e-7, 1.0)
-
-
 def with_start_points(ts, n: int, t1: float) -> np.ndarray:
-    """The grid ``ts`` on [0, t1] with ``n`` geometric points over START_SPAN merged in (sorted, exact
+    """The grid ``ts`` on [0, t1] with the ``n`` geometric points of :func:`ctrljax.metrics.peak_points`
+    (over PEAK_SPAN = [1e-7 s, min(1 s, t1)], where the control peak of both examples sits, before the
+    first point after 0 of a uniform or power-law grid: benchmarks/u_peak.py) merged in (sorted, exact
     repeats dropped); ``ts`` itself where n = 0 or t1 ends before the span starts."""
     ts = np.asarray(ts, dtype=np.float64)
-    hi = min(START_SPAN[1], float(t1))
-    if n == 0 or hi <= START_SPAN[0]:
+    if n == 0 or min(PEAK_SPAN[1], float(t1)) <= PEAK_SPAN[0]:
         return ts
-    return np.unique(np.concatenate([ts, np.geomspace(START_SPAN[0], hi, int(n))]))
+    return np.unique(np.concatenate([ts, np.asarray(peak_points(float(t1), int(n)))]))
 
 
 def max_u_hinge(x, limit: float):

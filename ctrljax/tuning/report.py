@@ -17,10 +17,10 @@ import numpy as np
 from .._optional import require
 from ..config import load_config
 from ..io import atomic_write_text
-from ..metrics import run_metrics, signals
+from ..metrics import PEAK_SPAN, run_metrics, signals
 from ..simulate import solve_closed_loop
 from ..status import STATUS_NAMES, is_ok
-from .objective import START_SPAN, Problem, with_start_points
+from .objective import Problem, with_start_points
 from .spec import TERMS, TuneSetup, build_setup
 
 def _progress(iterable, total, enabled, desc):
@@ -122,7 +122,7 @@ def _before_after(prob: Problem, z0, z1, dense: bool = True) -> dict:
         n_dense, n_start, t1 = prob.setup.objective["metrics_n_save"], prob.setup.objective["metrics_start_points"], prob.setup.cfg.options.t1
         ts = jnp.asarray(with_start_points(np.linspace(0.0, t1, n_dense), n_start, t1))
         grid = f"uniform grid of {n_dense} points over [0, {t1}] s" + (
-            f" and {n_start} geometric points over [{START_SPAN[0]:g}, {min(START_SPAN[1], t1):g}] s" if n_start else "")
+            f" and {n_start} geometric points over [{PEAK_SPAN[0]:g}, {min(PEAK_SPAN[1], t1):g}] s" if n_start else "")
     else:
         ts = prob.ts
         grid = f"objective save grid ({prob.ts.shape[0]} points, power {prob.setup.objective['grid_power']})"
