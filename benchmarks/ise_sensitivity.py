@@ -5,8 +5,9 @@ The tuners of ``docs/tuning.md`` lower the validation ISE_normalised = sum_m int
 15-30 %, never by the issue's 50 %. This scans the trainable design constants one pair at a time
 with ``ctrljax sweep`` on ex1-feasible from the paper's initial state (default model, ``--t1`` s;
 the paper's gains are also run over 20 s, to show how much of a 20 s run's ISE the short horizon
-holds) and records, per run, the ISE_normalised (summed over the outputs), max |u| on a 0.5 ms grid
-and the status, next to the paper's gains:
+holds) and records, per run, the ISE_normalised (summed over the outputs), max |u| (on a 0.5 ms grid
+and, since ``Options.peak_points``, the control kick of the first microseconds: ``peak_points`` in the
+result) and the status, next to the paper's gains:
 
 - ``gains``: the step-1 gains gamma[1,1] x gamma[2,1] (the paper's 1.5, 2.5 times 1 ... 16) x the
   observer gain l (all entries, 25 and 100);
@@ -82,10 +83,13 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(OUT))
     a = ap.parse_args(argv)
     from ctrljax.io import atomic_write_text
-    from benchmarks.common import machine_info
+    from benchmarks.common import code_provenance, machine_info
+    from ctrljax.params import Options
 
     t0 = time.perf_counter()
-    res = dict(doc=__doc__, t1=a.t1, machine=machine_info(), paper=_paper(a.t1), paper_20s=_paper(20.0), grids={})
+    # peak_points: where max |u| also looks (ctrljax.metrics; 0 or absent: the 0.5 ms grid alone)
+    res = dict(doc=__doc__, t1=a.t1, machine=machine_info(), code=code_provenance(), peak_points=Options().peak_points,
+               paper=_paper(a.t1), paper_20s=_paper(20.0), grids={})
     with tempfile.TemporaryDirectory() as tmp:
         for name, axes in GRIDS.items():
             res["grids"][name] = dict(axes=dict(axes), runs=_runs(_doc(axes, a.t1), Path(tmp), name))

@@ -118,7 +118,7 @@ def results_table(doc, group) -> str:
     u_head = "max \\|u\\| (with the kick at t ≈ 0) | max \\|u\\| on the save grid" if kick else "max \\|u\\|"
     head = (f"| case | t1 | status | steps | max \\|e\\|/bound | final \\|e\\| | {u_head} | TV/s of v (last 3/4) "
             "| ∫(e/μ)² | ĉ at end |")
-    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    lines = [head, "|" + "---|" * (head.replace("\\|", "").count("|") - 1)]
     for r in (r for r in doc["rows"] if r["group"] == group):
         u = f"{_pair(r['max_abs_u'])} | {_pair(r['max_abs_u_save_grid'])}" if kick else _pair(r["max_abs_u"])
         lines.append(
@@ -1363,13 +1363,21 @@ def _ise_extremes(doc):
     return ok, within, lowest(ok), lowest(within), lambda r, k: 100 * (r[k] / ref[k] - 1)
 
 
+def _ise_grid(doc) -> str:
+    """Where the ISE scan's max |u| was taken: with the control kick since Options.peak_points, else the grid only."""
+    if doc.get("peak_points"):
+        return (f"max \\|u\\| on a 0.5 ms grid and {doc['peak_points']} geometric points over the first second, which "
+                "hold the control kick of the first microseconds: docs/tuning.md, \"Where max |u| is\"")
+    return ("max \\|u\\| on a 0.5 ms grid, which misses the control peak of the first microseconds: docs/tuning.md, "
+            "\"Where max |u| is\"")
+
+
 def ise_sensitivity_line(doc) -> str:
     """The ISE scan's two extremes for the README (the table is in docs/tuning.md)."""
     ok, _, lo, lw, pct = _ise_extremes(doc)
     return (f"Scanning the trainable constants ({len(ok)} gain sets, `python -m benchmarks.ise_sensitivity`), the lowest "
             f"ISE_normalised is {pct(lo, 'ISE_normalised'):+.1f} % at max \\|u\\| {pct(lo, 'max_abs_u'):+.0f} %, and "
-            f"{pct(lw, 'ISE_normalised'):+.1f} % among those within +10 % max \\|u\\| (max \\|u\\| on a 0.5 ms grid, which misses "
-            "the control peak of the first microseconds: docs/tuning.md, \"Where max |u| is\").")
+            f"{pct(lw, 'ISE_normalised'):+.1f} % among those within +10 % max \\|u\\| ({_ise_grid(doc)}).")
 
 
 def ise_sensitivity_table(doc) -> str:
@@ -1377,7 +1385,7 @@ def ise_sensitivity_table(doc) -> str:
     the paper's gains, one table per value of each grid's third axis."""
     ref = doc["paper"]
     ok, within, lo, lw, pct = _ise_extremes(doc)
-    lines = [f"ex1-feasible, default model, {doc['t1']:g} s, 0.5 ms grid (`python -m benchmarks.ise_sensitivity`, "
+    lines = [f"ex1-feasible, default model, {doc['t1']:g} s, 0.5 ms grid{' and peak points' if doc.get('peak_points') else ''} (`python -m benchmarks.ise_sensitivity`, "
              f"{doc['wall_s'] / 60:.0f} min here). At the paper's gains ISE_normalised (summed over the outputs) = "
              f"{ref['ISE_normalised']:.4g} ({100 * ref['ISE_normalised'] / doc['paper_20s']['ISE_normalised']:.1f} % of its "
              f"value over 20 s), max \\|u\\| = {ref['max_abs_u']:.4g}. Cells: change of ISE_normalised, in brackets of "
@@ -1401,8 +1409,9 @@ def ise_sensitivity_table(doc) -> str:
               f"\\|u\\| {pct(lo, 'max_abs_u'):+.0f} %; of the {len(within)} with max \\|u\\| at most +10 % (the issue's "
               f"limit): {pct(lw, 'ISE_normalised'):+.1f} % (max \\|u\\| {pct(lw, 'max_abs_u'):+.0f} %, "
               + ", ".join(f"{k} = {v:g}" for k, v in lw.items() if k not in ("status", "ISE_normalised", "max_abs_u", "num_steps"))
-              + "). max \\|u\\| here is on the 0.5 ms grid, which misses the control peak of the first microseconds "
-              "(\"Where max |u| is\"): the scan's max \\|u\\| limit is the one of the grid, not of that peak."]
+              + ")" + ("; max \\|u\\| includes the control kick (peak points), so the limit is the issue's." if doc.get("peak_points") else
+                     ". max \\|u\\| here is on the 0.5 ms grid, which misses the control peak of the first microseconds "
+                     "(\"Where max |u| is\"): the scan's max \\|u\\| limit is the one of the grid, not of that peak.")]
     return "\n".join(lines)
 
 
