@@ -232,7 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.set_defaults(func=cmd_sweep)
     p = sub.add_parser("tune", help="tune design parameters by gradient through diffrax (optax), with a CMA-ES baseline")
-    p.add_argument("config", help="tuning config TOML (see sweeps/tune_ex1_feasible.toml)")
+    p.add_argument("config", help="tuning config TOML (e.g. sweeps/tune_ex1_ise.toml; which one: docs/tuning.md)")
     p.add_argument("--out", required=True, help="output folder (checkpoint, history, tuned.toml, figures)")
     p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz (and the CMA-ES baseline from DIR/cma_checkpoint.pkl)")
     p.add_argument("--finish", action="store_true",
