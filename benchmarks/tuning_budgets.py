@@ -30,7 +30,13 @@ it adds ``ctrljax tune``'s final check (the validation scenarios on ``[tune] che
 every run in ``--out`` that has none (with the code that computed it and its wall time; the checks
 travel with the runs through ``--combine`` and ``--merge``); ``--check --recheck`` redoes every run's.
 Its max |u| is on the report's grid, which includes the control peak of the first microseconds
-(``metrics_start_points``; benchmarks/u_peak.py).
+(``metrics_start_points``; benchmarks/u_peak.py). ``--import-tune CONFIG DIR`` (repeatable) runs nothing
+either: it adds the gradient path and the CMA-ES baseline of a finished ``ctrljax tune CONFIG --out DIR``
+to ``--out`` (with ``--combine`` files, or ``--out``'s own runs when it exists), as runs of this
+script: the gradient tuner's validated iterates by search simulations (its exploration included), the
+baseline's validated best by simulations, the run's final check where it has one. CONFIG must pose
+the same search problem as ``--config`` (example, model, horizon, tolerances, trainables, objective,
+scenarios); its start, optimiser, iterations and baseline size may differ.
 """
 
 from __future__ import annotations
@@ -151,6 +157,65 @@ def flat_values(reparam, params: dict) -> np.ndarray:
     return np.concatenate(flat)
 
 
+#: the parts of a tuning config that define the function a tuner minimises (``--import-tune`` checks them)
+PROBLEM_KEYS = dict(tune=("example", "controller", "set", "t1", "n_save", "rtol", "atol", "max_steps", "solver", "adjoint"),
+                    sections=("trainable", "objective", "scenarios"))
+
+
+def _same_problem(doc: dict, other: dict, where: str) -> None:
+    for key in PROBLEM_KEYS["tune"]:
+        if doc["tune"].get(key) != other["tune"].get(key):
+            raise SystemExit(f"--import-tune {where}: [tune] {key} = {other['tune'].get(key)!r}, --config has "
+                             f"{doc['tune'].get(key)!r}: not the same search problem; pool only runs of one objective")
+    for sec in PROBLEM_KEYS["sections"]:
+        if doc.get(sec) != other.get(sec):
+            raise SystemExit(f"--import-tune {where}: its [{sec}] differs from --config's: not the same search problem")
+
+
+def _check_of(metrics: dict) -> dict | None:
+    """A ``ctrljax tune`` run's final check in this script's form (``final_check``), None if it has none."""
+    chk = metrics.get("check")
+    if not chk:
+        return None
+    keep = ("objective", "ISE_normalised", "control_energy", "max_abs_u", "max_v_variation_rate", "all_ok")
+    return dict(t1=chk["t1"], set=chk["set"], change=chk["change"], metrics_grid=chk["before"]["metrics_grid"],
+                code=metrics.get("code"), **{side: {k: chk[side].get(k) for k in keep} for side in ("before", "after")})
+
+
+def imported_runs(doc: dict, config: str, folder: str) -> list:
+    """The runs of the finished ``ctrljax tune CONFIG --out FOLDER``: its gradient path and, where it ran
+    one, its CMA-ES baseline, in this script's run format (``--import-tune``)."""
+    import tomllib
+
+    other, d = T.parse_tune_config(config), Path(folder)
+    _same_problem(doc, other, f"{config} {folder}")
+    try:
+        metrics = json.loads((d / "metrics.json").read_text())
+        history = json.loads((d / "history.json").read_text())
+        tuned = tomllib.loads((d / "tuned.toml").read_text())["tuned"]
+    except (OSError, ValueError, KeyError) as err:
+        raise SystemExit(f"--import-tune {folder}: not a finished `ctrljax tune` output ({err}); give the --out of a completed run") from None
+    t = other["tune"]
+    seed = int(t.get("seed", 0))
+    _, curve = gradient_curves(history)
+    names = [tr.name for tr in T.build_setup(other).reparam.trainables]
+    grad = dict(method=method_name(t.get("start", "init"), t.get("optimizer", "adam")), seed=seed, curve=curve,
+                wall_s=metrics.get("wall_s_gradient"), sims=max(sm for sm, _ in curve), stop_reason=metrics.get("stop_reason"),
+                params={k: tuned[k] for k in names}, validation=_validation(metrics["validation"]),
+                imported_from=dict(config=config, folder=folder))
+    chk = _check_of(metrics)
+    if chk is not None:
+        grad["check"] = chk
+    runs = [grad]
+    cma_file = d / "cma_history.json"
+    if cma_file.exists():
+        cma = json.loads(cma_file.read_text())
+        runs.append(dict(method="cma-es", seed=seed, curve=[(r["n_sims"], r["val_objective"]) for r in cma["history"] if "val_objective" in r],
+                         wall_s=cma.get("wall_s"), sims=cma["n_sims"], params=cma["params"], validation=None,
+                         imported_from=dict(config=config, folder=folder)))
+    return runs
+
+
 def final_check(doc: dict, run: dict) -> dict:
     """``ctrljax tune``'s final check for one run's parameters: the validation scenarios again on
     ``[tune] check_t1`` and ``check_set`` (the ready configs: 20 s on the default model), the run's
@@ -269,6 +334,9 @@ def main(argv=None) -> int:
                          "that missed the control peak, before metrics_start_points)")
     ap.add_argument("--combine", nargs="+", metavar="JSON", default=None,
                     help="run nothing: pool the runs of these result files (same config, horizon and budgets) into --out")
+    ap.add_argument("--import-tune", nargs=2, action="append", metavar=("CONFIG", "DIR"), default=None,
+                    help="run nothing: add the gradient path and CMA-ES baseline of a finished `ctrljax tune CONFIG --out DIR` "
+                         "(the same search problem as --config) to --out; repeatable")
     a = ap.parse_args(argv)
     if a.recheck and not a.check:
         raise SystemExit("--recheck: redoes the checks of --check; give --check --recheck")
@@ -277,10 +345,13 @@ def main(argv=None) -> int:
         doc["tune"]["t1"] = a.t1
     out = Path(a.out)
     runs, t0, seeds, wall0 = [], time.perf_counter(), list(a.seeds), 0.0
-    codes = []   # --combine: the code of each pooled file (the runs' code, not this call's)
-    if a.combine:
+    codes = []   # --combine / --import-tune: the code of each pooled file (the runs' code, not this call's)
+    pooled = bool(a.combine or a.import_tune)   # runs nothing: pools earlier results
+    if a.combine or a.import_tune:
         runs, seeds = [], []
-        for path in a.combine:
+        if a.import_tune and not a.combine and out.exists():
+            a.combine = [str(out)]      # add to --out's own runs
+        for path in a.combine or []:
             old = _compatible(Path(path), "--combine", a, doc)
             pairs = {(r["method"], r["seed"]) for r in runs}
             twice = sorted(p for p in ((r["method"], r["seed"]) for r in old["runs"]) if p in pairs)
@@ -290,6 +361,16 @@ def main(argv=None) -> int:
             seeds = sorted(set(seeds) | set(old["seeds"]))
             wall0 += float(old.get("wall_s") or 0.0)
             codes.append(old.get("code"))
+        for config, folder in a.import_tune or []:
+            new = imported_runs(doc, config, folder)
+            pairs = {(r["method"], r["seed"]) for r in runs}
+            twice = sorted((r["method"], r["seed"]) for r in new if (r["method"], r["seed"]) in pairs)
+            if twice:
+                raise SystemExit(f"--import-tune {folder}: its runs {twice} are already pooled; import each once")
+            runs += new
+            seeds = sorted(set(seeds) | {r["seed"] for r in new})
+            wall0 += sum(float(r.get("wall_s") or 0.0) for r in new)
+            codes.append(json.loads((Path(folder) / "metrics.json").read_text()).get("code"))
     elif a.check:
         if not out.exists():
             raise SystemExit(f"--check: {out} does not exist; give the --out of an earlier run of this script")
@@ -314,12 +395,12 @@ def main(argv=None) -> int:
 
     def save():
         res = dict(config=a.config, t1=doc["tune"].get("t1"), seeds=seeds, budget=a.budget,
-                   gradient_budget=a.gradient_budget, machine=machine_info(), code=_pooled_code(codes) if a.combine else code_provenance(), wall_s=wall0 + (0.0 if a.combine else time.perf_counter() - t0),
+                   gradient_budget=a.gradient_budget, machine=machine_info(), code=_pooled_code(codes) if pooled else code_provenance(), wall_s=wall0 + (0.0 if pooled else time.perf_counter() - t0),
                    runs=runs, summary=summarise(runs, a.budgets, a.gradient_budget, a.budget))
         atomic_write_text(out, json.dumps(_jsonable(res), indent=1) + "\n")
         return res
 
-    for seed in ([] if a.combine else a.seeds):
+    for seed in ([] if pooled else a.seeds):
         for start, optimizer in [(st, op) for st in a.starts for op in a.optimizers]:
             runs.append(run_gradient(doc, seed, start, a.gradient_budget, optimizer))
             r = runs[-1]

@@ -645,3 +645,25 @@ def test_tune_check_script_refuses_a_folder_without_a_run(tmp_path):
                           str(tmp_path)], capture_output=True, text=True, cwd=root)
     assert out.returncode != 0
     assert "checkpoint.npz does not exist" in out.stderr and "ctrljax tune" in out.stderr, out.stderr[-500:]
+
+
+def test_tuning_budgets_imports_a_finished_tune_run_as_its_gradient_and_cma_runs(tmp_path):
+    """``benchmarks/tuning_budgets.py --import-tune``: a ``ctrljax tune`` output becomes the script's
+    runs, the gradient path as (search simulations, validation objective) of its history and the
+    baseline's validated best by simulations, with the same parameters and validation changes; a config
+    of another objective is refused, naming the section."""
+    from benchmarks import tuning_budgets as tb
+
+    doc = cfg(tune__iterations=2, tune__cma_evaluations=4, tune__cma_popsize=2, tune__validate_every=1)
+    res = T.tune(doc, tmp_path / "run", progress=False, figures=False)
+    grad, cma = tb.imported_runs(doc, doc, str(tmp_path / "run"))
+    assert grad["method"] == "gradient (init)" and cma["method"] == "cma-es" and grad["seed"] == cma["seed"] == 0
+    assert grad["curve"] == [(r["search_sims"], r["val_objective"]) for r in res.history if "val_objective" in r]
+    assert cma["curve"] == [(r["n_sims"], r["val_objective"]) for r in res.cma["history"] if "val_objective" in r]
+    assert cma["sims"] == res.cma["n_sims"] and cma["params"] == res.cma["params"]
+    np.testing.assert_allclose(np.ravel(grad["params"]["gamma"]), np.ravel(res.params["gamma"]), rtol=1e-15)
+    change = grad["validation"]["ISE_normalised"]["change_pct"]
+    v = res.metrics["validation"]
+    assert change == pytest.approx(100 * (v["after"]["ISE_normalised"] / v["before"]["ISE_normalised"] - 1), rel=1e-12)
+    with pytest.raises(SystemExit, match=r"\[objective\] differs"):
+        tb.imported_runs(cfg(objective__max_u=0.5), doc, str(tmp_path / "run"))
