@@ -34,7 +34,8 @@ Its max |u| is on the report's grid, which includes the control peak of the firs
 either: it adds the gradient path and the CMA-ES baseline of a finished ``ctrljax tune CONFIG --out DIR``
 to ``--out`` (with ``--combine`` files, or ``--out``'s own runs when it exists), as runs of this
 script: the gradient tuner's validated iterates by search simulations (its exploration included), the
-baseline's validated best by simulations, the run's final check where it has one. CONFIG must pose
+baseline's validated best by simulations, the run's final check where it has one (its validation
+report is on ``ctrljax tune``'s metrics grid, not the save grid of this script's: not carried). CONFIG must pose
 the same search problem as ``--config`` (example, model, horizon, tolerances, trainables, objective,
 scenarios); its start, optimiser, iterations and baseline size may differ.
 """
@@ -201,8 +202,8 @@ def imported_runs(doc: dict, config: str, folder: str) -> list:
     names = [tr.name for tr in T.build_setup(other).reparam.trainables]
     grad = dict(method=method_name(t.get("start", "init"), t.get("optimizer", "adam")), seed=seed, curve=curve,
                 wall_s=metrics.get("wall_s_gradient"), sims=max(sm for sm, _ in curve), stop_reason=metrics.get("stop_reason"),
-                params={k: tuned[k] for k in names}, validation=_validation(metrics["validation"]),
-                imported_from=dict(config=config, folder=folder))
+                # validation None: ctrljax tune's report is on its metrics grid, this script's on the save grid
+                params={k: tuned[k] for k in names}, validation=None, imported_from=dict(config=str(config), folder=folder))
     chk = _check_of(metrics)
     if chk is not None:
         grad["check"] = chk
@@ -212,7 +213,7 @@ def imported_runs(doc: dict, config: str, folder: str) -> list:
         cma = json.loads(cma_file.read_text())
         runs.append(dict(method="cma-es", seed=seed, curve=[(r["n_sims"], r["val_objective"]) for r in cma["history"] if "val_objective" in r],
                          wall_s=cma.get("wall_s"), sims=cma["n_sims"], params=cma["params"], validation=None,
-                         imported_from=dict(config=config, folder=folder)))
+                         imported_from=dict(config=str(config), folder=folder)))
     return runs
 
 

@@ -66,6 +66,8 @@ README.md is replaced by the table NAME built from:
   ``-summary`` lines: the same objective with a multistart and a CMA-ES baseline (``sweeps/tune_ex*_ise_multistart.toml``, stop 45);
   ``tune-ex1-20s-ise-tuners``, ``tune-ex2-20s-ise-tuners``: both gradient runs on that objective against its CMA-ES baseline;
   ``ise-cma-seeds-ex1``, ``ise-cma-seeds-ex2``: CMA-ES seeds 1, 2 on it (tuning-budgets-ise-ex*-20s.json) with seed 0, the baseline;
+  ``tuning-budgets-ise-ex*-20s-pooled``, ``tuning-verdict-ise-ex*-20s-pooled``: all of those runs pooled
+  (tuning-budgets-ise-ex*-20s-pooled.json: ``tuning_budgets.py --combine ... --import-tune ...``, then ``--check``);
 - ``checkpoint-memory``: benchmarks/results/checkpoint-memory.json (``python -m benchmarks.checkpoint_memory``), and
   checkpoint-memory-event.json (the same before commit 5702ddb, with the loop's stops as a diffrax.Event).
 
@@ -1242,12 +1244,16 @@ def tuning_budgets_table(doc) -> str:
             cells.append("–" if r["median"] is None else (f"{r['median']:.4f}" if r["n"] == 1 else
                                                           f"{r['median']:.4f} [{r['min']:.4f}, {r['max']:.4f}]"))
         runs = [r for r in doc["runs"] if r["method"] == m]
-        val = "; ".join(f"{r['validation']['ISE_normalised']['change_pct']:+.1f} %, {r['validation']['max_abs_u']['change_pct']:+.1f} %"
+        val = "; ".join("–" if r["validation"] is None else   # imported from ctrljax tune (tuning_budgets.py --import-tune)
+                        f"{r['validation']['ISE_normalised']['change_pct']:+.1f} %, {r['validation']['max_abs_u']['change_pct']:+.1f} %"
                         for r in runs)
         wall = ", ".join(f"{r['wall_s'] / 60:.0f} min" for r in runs)
         chk = ("; ".join(f"{r['check']['change']['ISE_normalised_pct']:+.1f} %, {r['check']['change']['max_abs_u_pct']:+.1f} %, "
                          f"{r['check']['after']['all_ok']}" for r in runs) + " | ") if checks else ""
         lines.append(f"| {m} | " + " | ".join(cells) + f" | {val} | {chk}{wall} |")
+    if any(r["validation"] is None for r in doc["runs"]):
+        lines += ["", "–: a run taken from a `ctrljax tune` output (`--import-tune`), whose validation report is on that command's "
+                      "grid, not this script's; its check is in the next column."]
     lines.append("")
     for m, v in summ["target"].items():
         if not v["cma_at_budget"]:   # a run of the gradient tuners alone (--budget 0)
@@ -1492,6 +1498,8 @@ BUILDERS = {
                         ("-summary", tune_summary_line(f"- `tune_{ex}_{run.replace('-', '_')}.toml` (20 s, {label})", f"tune-{ex}-20s-{run}")))},
     **{f"tune-{ex}-20s-ise-tuners": (f"tune-{ex}-20s-ise-multistart/metrics.json", ise_tuners_line(ex)) for ex in ("ex1", "ex2")},
     **{f"ise-cma-seeds-{ex}": (f"tuning-budgets-ise-{ex}-20s.json", ise_cma_seeds_line(ex)) for ex in ("ex1", "ex2")},
+    **{f"{kind}-ise-{ex}-20s-pooled": (f"tuning-budgets-ise-{ex}-20s-pooled.json", build)
+       for ex in ("ex1", "ex2") for kind, build in (("tuning-budgets", tuning_budgets_table), ("tuning-verdict", tuning_verdict_line))},
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     "u-peak": ("u-peak.json", u_peak_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),

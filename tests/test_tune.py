@@ -662,8 +662,6 @@ def test_tuning_budgets_imports_a_finished_tune_run_as_its_gradient_and_cma_runs
     assert cma["curve"] == [(r["n_sims"], r["val_objective"]) for r in res.cma["history"] if "val_objective" in r]
     assert cma["sims"] == res.cma["n_sims"] and cma["params"] == res.cma["params"]
     np.testing.assert_allclose(np.ravel(grad["params"]["gamma"]), np.ravel(res.params["gamma"]), rtol=1e-15)
-    change = grad["validation"]["ISE_normalised"]["change_pct"]
-    v = res.metrics["validation"]
-    assert change == pytest.approx(100 * (v["after"]["ISE_normalised"] / v["before"]["ISE_normalised"] - 1), rel=1e-12)
+    assert grad["validation"] is None and "check" not in grad   # another grid's report; no check_t1 here
     with pytest.raises(SystemExit, match=r"\[objective\] differs"):
         tb.imported_runs(cfg(objective__max_u=0.5), doc, str(tmp_path / "run"))
