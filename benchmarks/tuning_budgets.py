@@ -114,7 +114,8 @@ def run_cma(doc: dict, seed: int, budget: int, work: Path | None = None) -> dict
     if work is not None:
         folder = Path(work) / f"cma-seed{seed}"
         folder.mkdir(parents=True, exist_ok=True)
-    res = T.cma_baseline(prob, z0, settings, folder, evaluations=int(budget // b), resume=folder is not None)
+    # progress bars (stderr): a run at 20 s takes an hour or more
+    res = T.cma_baseline(prob, z0, settings, folder, progress=True, evaluations=int(budget // b), resume=folder is not None)
     wall = res["wall_s"]   # the baseline's own time, its generations before a resume included
     val = _before_after(prob, z0, np.asarray(res["best_z"]), dense=False)
     curve = [(r["n_sims"], r["val_objective"]) for r in res["history"] if "val_objective" in r]
@@ -138,7 +139,7 @@ def run_gradient(doc: dict, seed: int, start: str, budget: int, optimizer: str =
     t["iterations"] = int((budget - explore) // b)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        res = ctrljax.tune(d, Path(tmp) / "run", progress=False, figures=False, baseline=False)
+        res = ctrljax.tune(d, Path(tmp) / "run", progress=True, figures=False, baseline=False)
     wall = time.perf_counter() - t0
     _, val_curve = gradient_curves(res.history)
     keep = ("iteration", "objective", "val_objective", "grad_norm", "search_sims", "linesearch_trials", "step_length", "direction", "event")
