@@ -12,9 +12,17 @@ result) and the status, next to the paper's gains:
 - ``gains``: the step-1 gains gamma[1,1] x gamma[2,1] (the paper's 1.5, 2.5 times 1 ... 16) x the
   observer gain l (all entries, 25 and 100);
 - ``tau-m``: tau (the paper's 1) x m (all entries, the paper's 1; 0.1 is the lower bound of the ready
-  tuning configs' box) x gamma (all entries 0.75 or 1.5; the paper's are 1.5 and 2.5).
+  tuning configs' box) x gamma (all entries 0.75 or 1.5; the paper's are 1.5 and 2.5);
+- ``c_hat0``: the initial hysteresis-slope estimate c_hat(0) (both outputs; printed 0.05, the true c = 5),
+  whose smallness makes the control kick of the first microseconds, x tau (to 16, past the tuning box's
+  10) x m (to 0.05, below its 0.1).
 
 Writes ``benchmarks/results/ise-sensitivity.json`` (table "ISE sensitivity" in docs/tuning.md).
+
+``--check CONFIG`` runs no scan: it takes the scan's lowest-ISE gain set among those within +10 % max |u|
+of the paper's gains whose scanned values CONFIG's tuner can reach (inside its ``[trainable]`` box) and checks it as ``ctrljax tune`` checks tuned gains (``tuning_budgets.final_check``:
+CONFIG's held-out validation scenarios over its ``check_t1`` on the model of ``check_set``, against the
+paper's gains), a second measurement of the 1 s, one-scenario scan; written into the result file as ``check``.
 """
 
 from __future__ import annotations
@@ -36,6 +44,7 @@ OUT = ROOT / "benchmarks" / "results" / "ise-sensitivity.json"
 GRIDS = {
     "gains": {"gamma[1,1]": [1.5, 3.0, 6.0, 12.0, 24.0], "gamma[2,1]": [2.5, 5.0, 10.0, 20.0, 40.0], "l": [25.0, 100.0]},
     "tau-m": {"tau": [0.25, 0.5, 1.0, 2.0, 4.0, 8.0], "m": [0.1, 0.25, 1.0, 4.0], "gamma": [0.75, 1.5]},
+    "c_hat0": {"c_hat0": [0.05, 0.2, 0.5, 1.0, 2.0, 5.0], "tau": [1.0, 4.0, 8.0, 10.0, 16.0], "m": [0.05, 0.1, 0.25, 1.0]},
 }
 
 
@@ -77,11 +86,64 @@ def _paper(t1: float) -> dict:
                 max_abs_u=float(max(o["max_abs_u"] for o in outs)), num_steps=int(res.metrics["num_steps"]))
 
 
+def _axes(doc: dict) -> dict:
+    """Result-file coordinate name -> the scanned parameter's name (``gamma_1_1`` -> ``gamma[1,1]``)."""
+    return {n.replace("[", "_").replace(",", "_").replace("]", ""): n for g in doc["grids"].values() for n in g["axes"]}
+
+
+def lowest_within(doc: dict, limit: float = 1.1, inside=lambda run: True) -> dict:
+    """The scan's run that ended ok with the lowest ISE_normalised among those with max |u| at most
+    ``limit`` times the paper gains' and ``inside(run)``."""
+    ok = [r for g in doc["grids"].values() for r in g["runs"]
+          if r["status"] == "ok" and r["max_abs_u"] <= limit * doc["paper"]["max_abs_u"] and inside(r)]
+    if not ok:
+        raise SystemExit(f"ise_sensitivity --check: no scanned gain set within {limit:g} x the paper gains' max |u| and the config's box")
+    return min(ok, key=lambda r: r["ISE_normalised"])
+
+
+def check_point(config: str, out: Path) -> dict:
+    """``--check``: the lowest-ISE gain set within the limit and inside CONFIG's trainable box (a point the
+    config's tuner can reach), through ``tuning_budgets.final_check`` on CONFIG."""
+    from ctrljax import tuning as T
+    from ctrljax.io import atomic_write_text
+    from benchmarks.common import code_provenance
+    from benchmarks.tuning_budgets import final_check
+
+    doc = json.loads(out.read_text())
+    cfg = T.parse_tune_config(config)
+    setup = T.build_setup(cfg)
+    box = {t.name: (float(np.max(t.lower)), float(np.min(t.upper))) for t in setup.trainables}
+    axes = _axes(doc)
+
+    def settable(run):   # every scanned name of the run is trained by CONFIG, whole, at a value inside its box
+        named = [(axes[k], v) for k, v in run.items() if k in axes]
+        return all("[" not in n and n in box and box[n][0] <= v <= box[n][1] for n, v in named)
+
+    point = lowest_within(doc, inside=settable)
+    params = {t.name: np.asarray(t.init, dtype=float).tolist() for t in setup.trainables}
+    for key, value in point.items():
+        if key in axes:      # not status, ISE_normalised, max_abs_u, num_steps
+            params[axes[key]] = [float(value)] * len(params[axes[key]])
+    t0 = time.perf_counter()
+    chk = final_check(cfg, dict(seed=int(cfg["tune"].get("seed", 0)), params=params))
+    doc["check"] = dict(chk, config=config, point=point, box={k: list(v) for k, v in box.items()}, code=code_provenance(),
+                        wall_s=time.perf_counter() - t0)
+    atomic_write_text(out, json.dumps(doc, indent=1) + "\n")
+    return doc["check"]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--t1", type=float, default=1.0)
     ap.add_argument("--out", default=str(OUT))
+    ap.add_argument("--check", metavar="CONFIG", default=None,
+                    help="run no scan: check the lowest-ISE gain set within +10 %% max |u| on CONFIG's validation scenarios")
     a = ap.parse_args(argv)
+    if a.check:
+        c = check_point(a.check, Path(a.out))
+        print(f"{c['point']}: {c['t1']:g} s check ISE_normalised {c['change']['ISE_normalised_pct']:+.1f} %, "
+              f"max |u| {c['change']['max_abs_u_pct']:+.1f} %, all ok {c['after']['all_ok']}")
+        return 0
     from ctrljax.io import atomic_write_text
     from benchmarks.common import code_provenance, machine_info
     from ctrljax.params import Options

@@ -1381,9 +1381,28 @@ def _ise_grid(doc) -> str:
 def ise_sensitivity_line(doc) -> str:
     """The ISE scan's two extremes for the README (the table is in docs/tuning.md)."""
     ok, _, lo, lw, pct = _ise_extremes(doc)
-    return (f"Scanning the trainable constants ({len(ok)} gain sets, `python -m benchmarks.ise_sensitivity`), the lowest "
+    return (f"Scanning the trainable constants on ex1-feasible's nominal scenario over {doc['t1']:g} s ({len(ok)} gain sets, "
+            f"`python -m benchmarks.ise_sensitivity`), the lowest "
             f"ISE_normalised is {pct(lo, 'ISE_normalised'):+.1f} % at max \\|u\\| {pct(lo, 'max_abs_u'):+.0f} %, and "
             f"{pct(lw, 'ISE_normalised'):+.1f} % among those within +10 % max \\|u\\| ({_ise_grid(doc)}).")
+
+
+def ise_scan_check_line(doc) -> str:
+    """``ise_sensitivity.py --check``: the scan's lowest-ISE gain set within the limit, checked as tuned gains are."""
+    c = doc.get("check")
+    if not c:
+        raise ValueError("ise-sensitivity.json has no check; run python -m benchmarks.ise_sensitivity --check CONFIG")
+    point = ", ".join(f"{k} = {v:g}" for k, v in c["point"].items() if k not in ("status", "ISE_normalised", "max_abs_u", "num_steps"))
+    ch = c["change"]
+    box = "; ".join(f"{k} in [{lo:g}, {hi:g}]" for k, (lo, hi) in c["box"].items() if k in c["point"])
+    return (f"The scan's lowest ISE_normalised within +10 % max \\|u\\| and inside the config's box ({box}): {point}, the "
+            "other constants the paper's; checked as "
+            f"`ctrljax tune` checks tuned gains (`python -m benchmarks.ise_sensitivity --check {c['config']}`: its "
+            f"held-out validation scenarios over {c['t1']:g} s on the "
+            f"{'default model' if not c['set'] else ', '.join(c['set'])}, {c['wall_s'] / 60:.0f} min here): ISE_normalised "
+            f"{ch['ISE_normalised_pct']:+.1f} %, max \\|u\\| {ch['max_abs_u_pct']:+.1f} % (with the control kick), control energy "
+            f"{ch['control_energy_pct']:+.1f} %, every scenario ok: {c['after']['all_ok']}, max TV/s of v "
+            f"{c['after']['max_v_variation_rate']:.3g} (the paper's gains: {c['before']['max_v_variation_rate']:.3g}).")
 
 
 def ise_sensitivity_table(doc) -> str:
@@ -1503,6 +1522,7 @@ BUILDERS = {
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     "u-peak": ("u-peak.json", u_peak_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
+    "ise-scan-check": ("ise-sensitivity.json", ise_scan_check_line),
     "tuning-budgets-ex2-20s": ("tuning-budgets-ex2-20s.json", tuning_budgets_table),
     "tuning-budgets-ex1-20s": ("tuning-budgets-ex1-20s.json", tuning_budgets_table),
     "tuning-verdict-ex1-20s": ("tuning-budgets-ex1-20s.json", tuning_verdict_line),
