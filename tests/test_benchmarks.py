@@ -304,3 +304,23 @@ def test_unrolled_stages_are_the_wrapped_method(name):
     assert errs["unrolled"] <= 2 * max(errs["loop"], 1e-8)
     with pytest.raises(ValueError, match="explicit Runge-Kutta"):
         UnrolledERK(diffrax.Kvaerno5())
+
+
+def test_ise_scan_check_takes_the_lowest_ise_within_the_max_u_limit_and_the_box():
+    """``ise_sensitivity.py --check``'s choice: among runs that ended ok, at most 1.1 x the paper gains'
+    max |u| and accepted by ``inside`` (the config's box), the lowest ISE_normalised."""
+    from benchmarks import ise_sensitivity as S
+
+    runs = [dict(c_hat0=1.0, tau=16.0, status="ok", ISE_normalised=0.5, max_abs_u=1.0),    # the answer
+            dict(c_hat0=5.0, tau=30.0, status="ok", ISE_normalised=0.4, max_abs_u=1.0),    # outside the box
+            dict(c_hat0=0.05, tau=16.0, status="ok", ISE_normalised=0.3, max_abs_u=1.2),   # over the limit
+            dict(c_hat0=0.5, tau=16.0, status="funnel_violated", ISE_normalised=0.1, max_abs_u=0.5),
+            dict(c_hat0=0.5, tau=8.0, status="ok", ISE_normalised=0.7, max_abs_u=1.1)]     # at the limit, higher ISE
+    doc = dict(paper=dict(max_abs_u=1.0, ISE_normalised=1.0), grids={"c": dict(axes={"c_hat0": [], "tau": []}, runs=runs)})
+    axes = S._axes(doc)
+    assert axes == {"c_hat0": "c_hat0", "tau": "tau"}
+    assert S.lowest_within(doc, inside=lambda r: r["tau"] <= 20.0) is runs[0]
+    assert S.lowest_within(doc) is runs[1]
+    with pytest.raises(SystemExit, match="no scanned gain set"):
+        S.lowest_within(doc, inside=lambda r: False)
+    assert S._axes(dict(grids={"g": dict(axes={"gamma[1,1]": []})})) == {"gamma_1_1": "gamma[1,1]"}
