@@ -3,7 +3,7 @@
 
 The tuners of ``docs/tuning.md`` lower the validation ISE_normalised = sum_m int (e_m/mu)^2 by
 15-30 %, never by the issue's 50 %. This scans the trainable design constants one pair at a time
-with ``ctrljax sweep`` on ex1-feasible from the paper's initial state (default model, ``--t1`` s;
+with ``ctrljax sweep`` on ex1-feasible (``--example``) from the paper's initial state (default model, ``--t1`` s;
 the paper's gains are also run over 20 s, to show how much of a 20 s run's ISE the short horizon
 holds) and records, per run, the ISE_normalised (summed over the outputs), max |u| (on a 0.5 ms grid
 and, since ``Options.peak_points``, the control kick of the first microseconds: ``peak_points`` in the
@@ -53,9 +53,9 @@ def _n_save(t1: float) -> int:
     return int(round(t1 / 5e-4)) + 1
 
 
-def _doc(axes: dict, t1: float) -> dict:
+def _doc(axes: dict, t1: float, example: str = "ex1-feasible") -> dict:
     ax = {name: {"kind": "grid", "values": values} for name, values in axes.items()}
-    return {"sweep": {"description": "ISE sensitivity", "example": "ex1-feasible", "controller": "paper", "seed": 0,
+    return {"sweep": {"description": "ISE sensitivity", "example": example, "controller": "paper", "seed": 0,
                       "chunk": 25, "trajectories": False},
             "set": {"t1": t1, "n_save": _n_save(t1), "max_steps": 400000}, "axes": ax}
 
@@ -76,11 +76,11 @@ def _runs(doc: dict, tmp: Path, name: str) -> list:
     return rows
 
 
-def _paper(t1: float) -> dict:
+def _paper(t1: float, example: str = "ex1-feasible") -> dict:
     """The paper's gains, same model, grid and horizon (the reference of every ratio)."""
     import ctrljax
 
-    res = ctrljax.simulate("ex1-feasible", t1=t1, n_save=_n_save(t1))
+    res = ctrljax.simulate(example, t1=t1, n_save=_n_save(t1))
     outs = res.metrics["outputs"]
     return dict(status=res.status, ISE_normalised=float(sum(o["ISE_normalised"] for o in outs)),
                 max_abs_u=float(max(o["max_abs_u"] for o in outs)), num_steps=int(res.metrics["num_steps"]))
@@ -135,10 +135,15 @@ def check_point(config: str, out: Path) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--t1", type=float, default=1.0)
-    ap.add_argument("--out", default=str(OUT))
+    ap.add_argument("--example", default="ex1-feasible", help="the example scanned (its nominal scenario)")
+    ap.add_argument("--grids", nargs="+", choices=list(GRIDS), default=list(GRIDS),
+                    help="the grids to scan (the gains grid starts at ex1's paper gammas)")
+    ap.add_argument("--out", default=None, help="default: benchmarks/results/ise-sensitivity.json for ex1-feasible, "
+                                                "ise-sensitivity-EXAMPLE.json otherwise")
     ap.add_argument("--check", metavar="CONFIG", default=None,
                     help="run no scan: check the lowest-ISE gain set within +10 %% max |u| on CONFIG's validation scenarios")
     a = ap.parse_args(argv)
+    a.out = a.out or str(OUT if a.example == "ex1-feasible" else OUT.with_name(f"ise-sensitivity-{a.example}.json"))
     if a.check:
         c = check_point(a.check, Path(a.out))
         print(f"{c['point']}: {c['t1']:g} s check ISE_normalised {c['change']['ISE_normalised_pct']:+.1f} %, "
@@ -151,10 +156,11 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     # peak_points: where max |u| also looks (ctrljax.metrics; 0 or absent: the 0.5 ms grid alone)
     res = dict(doc=__doc__, t1=a.t1, machine=machine_info(), code=code_provenance(), peak_points=Options().peak_points,
-               paper=_paper(a.t1), paper_20s=_paper(20.0), grids={})
+               example=a.example, paper=_paper(a.t1, a.example), paper_20s=_paper(20.0, a.example), grids={})
     with tempfile.TemporaryDirectory() as tmp:
-        for name, axes in GRIDS.items():
-            res["grids"][name] = dict(axes=dict(axes), runs=_runs(_doc(axes, a.t1), Path(tmp), name))
+        for name in a.grids:
+            axes = GRIDS[name]
+            res["grids"][name] = dict(axes=dict(axes), runs=_runs(_doc(axes, a.t1, a.example), Path(tmp), name))
             print(f"{name}: {len(res['grids'][name]['runs'])} runs", flush=True)
     res["wall_s"] = time.perf_counter() - t0
     atomic_write_text(Path(a.out), json.dumps(res, indent=1) + "\n")

@@ -34,7 +34,8 @@ README.md is replaced by the table NAME built from:
   ``tuning-budgets-ex2-5s-starts``: benchmarks/results/tuning-budgets-ex1-5s.json, -multistart.json,
   tuning-budgets-ex2-5s.json and -starts.json (``python -m benchmarks.tuning_budgets``);
 - ``ise-sensitivity``, ``ise-sensitivity-line``: benchmarks/results/ise-sensitivity.json
-  (``python -m benchmarks.ise_sensitivity``);
+  (``python -m benchmarks.ise_sensitivity``); ``ise-scan-check``: its ``--check``; ``ise-sensitivity-ex2``,
+  ``ise-sensitivity-line-ex2``: ise-sensitivity-ex2.json (``--example ex2 --grids tau-m c_hat0``);
 - ``tuning-verdict-ex1-5s``, ``tuning-verdict-ex2-5s``: the verdicts of tuning-budgets-ex1-5s.json and
   tuning-budgets-ex2-5s.json, one line each; ``tuning-verdict-ex1-5s-starts``, ``tuning-verdict-ex2-5s-starts``:
   the exploring starts of tuning-budgets-ex1-5s-multistart.json and tuning-budgets-ex2-5s-starts.json
@@ -1369,6 +1370,12 @@ def _ise_extremes(doc):
     return ok, within, lowest(ok), lowest(within), lambda r, k: 100 * (r[k] / ref[k] - 1)
 
 
+def _ise_command(doc) -> str:
+    """The command that wrote an ISE scan file."""
+    ex = doc.get("example", "ex1-feasible")
+    return "python -m benchmarks.ise_sensitivity" + ("" if ex == "ex1-feasible" else f" --example {ex} --grids {' '.join(doc['grids'])}")
+
+
 def _ise_grid(doc) -> str:
     """Where the ISE scan's max |u| was taken: with the control kick since Options.peak_points, else the grid only."""
     if doc.get("peak_points"):
@@ -1381,8 +1388,8 @@ def _ise_grid(doc) -> str:
 def ise_sensitivity_line(doc) -> str:
     """The ISE scan's two extremes for the README (the table is in docs/tuning.md)."""
     ok, _, lo, lw, pct = _ise_extremes(doc)
-    return (f"Scanning the trainable constants on ex1-feasible's nominal scenario over {doc['t1']:g} s ({len(ok)} gain sets, "
-            f"`python -m benchmarks.ise_sensitivity`), the lowest "
+    return (f"Scanning the trainable constants on {doc.get('example', 'ex1-feasible')}'s nominal scenario over {doc['t1']:g} s ({len(ok)} gain sets, "
+            f"`{_ise_command(doc)}`), the lowest "
             f"ISE_normalised is {pct(lo, 'ISE_normalised'):+.1f} % at max \\|u\\| {pct(lo, 'max_abs_u'):+.0f} %, and "
             f"{pct(lw, 'ISE_normalised'):+.1f} % among those within +10 % max \\|u\\| ({_ise_grid(doc)}).")
 
@@ -1410,7 +1417,7 @@ def ise_sensitivity_table(doc) -> str:
     the paper's gains, one table per value of each grid's third axis."""
     ref = doc["paper"]
     ok, within, lo, lw, pct = _ise_extremes(doc)
-    lines = [f"ex1-feasible, default model, {doc['t1']:g} s, 0.5 ms grid{' and peak points' if doc.get('peak_points') else ''} (`python -m benchmarks.ise_sensitivity`, "
+    lines = [f"{doc.get('example', 'ex1-feasible')}, default model, {doc['t1']:g} s, 0.5 ms grid{' and peak points' if doc.get('peak_points') else ''} (`{_ise_command(doc)}`, "
              f"{doc['wall_s'] / 60:.0f} min here). At the paper's gains ISE_normalised (summed over the outputs) = "
              f"{ref['ISE_normalised']:.4g} ({100 * ref['ISE_normalised'] / doc['paper_20s']['ISE_normalised']:.1f} % of its "
              f"value over 20 s), max \\|u\\| = {ref['max_abs_u']:.4g}. Cells: change of ISE_normalised, in brackets of "
@@ -1523,6 +1530,8 @@ BUILDERS = {
     "u-peak": ("u-peak.json", u_peak_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
     "ise-scan-check": ("ise-sensitivity.json", ise_scan_check_line),
+    "ise-sensitivity-ex2": ("ise-sensitivity-ex2.json", ise_sensitivity_table),
+    "ise-sensitivity-line-ex2": ("ise-sensitivity-ex2.json", ise_sensitivity_line),
     "tuning-budgets-ex2-20s": ("tuning-budgets-ex2-20s.json", tuning_budgets_table),
     "tuning-budgets-ex1-20s": ("tuning-budgets-ex1-20s.json", tuning_budgets_table),
     "tuning-verdict-ex1-20s": ("tuning-budgets-ex1-20s.json", tuning_verdict_line),
