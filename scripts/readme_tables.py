@@ -66,6 +66,8 @@ README.md is replaced by the table NAME built from:
   ``tune-ex1-20s-ise-multistart``, ``tune-ex2-20s-ise-multistart`` and their ``-path``, ``-cost``, ``-cma``, ``-targets``,
   ``-summary`` lines: the same objective with a multistart and a CMA-ES baseline (``sweeps/tune_ex*_ise_multistart.toml``, stop 45);
   ``tune-ex1-20s-ise-tuners``, ``tune-ex2-20s-ise-tuners``: both gradient runs on that objective against its CMA-ES baseline;
+  ``tune-ex1-20s-ise-chat0`` and its ``-path``, ``-cost``, ``-targets``, ``-summary`` lines: the same objective with c_hat0
+  trainable (``sweeps/tune_ex1_ise_chat0.toml``, stop 46); ``tuning-paths-ise-ex1-20s-lbfgs``: L-BFGS on it (stop 46);
   ``ise-cma-seeds-ex1``, ``ise-cma-seeds-ex2``: CMA-ES seeds 1, 2 on it (tuning-budgets-ise-ex*-20s.json) with seed 0, the baseline;
   ``tuning-budgets-ise-ex*-20s-pooled``, ``tuning-verdict-ise-ex*-20s-pooled``: all of those runs pooled
   (tuning-budgets-ise-ex*-20s-pooled.json: ``tuning_budgets.py --combine ... --import-tune ...``, then ``--check``);
@@ -1515,9 +1517,10 @@ BUILDERS = {
                         ("-targets", tune_targets_line(f"tune-{ex}-20s-reverse")), ("-summary", tune_summary_line(f"- `{config}` (20 s)", f"tune-{ex}-20s-reverse")),
                         ("-checkpoints", tune_checkpoints_line(f"tune-{ex}-20s-reverse", config)))},
     **{f"tune-{ex}-20s-{run}{part}": (f"tune-{ex}-20s-{run}/metrics.json", fn)
-       for ex in ("ex1", "ex2")
-       for run, label, cma in (("ise", "ISE under the +10 % limit on the peak", False),
-                               ("ise-multistart", "the same with a multistart and CMA-ES", True))
+       for ex, run, label, cma in [(ex, *r) for ex in ("ex1", "ex2")
+                                   for r in (("ise", "ISE under the +10 % limit on the peak", False),
+                                             ("ise-multistart", "the same with a multistart and CMA-ES", True))]
+                                  + [("ex1", "ise-chat0", "the same with ĉ(0) trainable and τ to 20", False)]
        for part, fn in (("", tune_run_table), ("-path", tune_path_line(f"tune-{ex}-20s-{run}")),
                         ("-cost", tune_cost_line(f"tune-{ex}-20s-{run}")), *((("-cma", tune_comparison_line),) if cma else ()),
                         ("-targets", tune_targets_line(f"tune-{ex}-20s-{run}")),
@@ -1542,6 +1545,7 @@ BUILDERS = {
     "tuning-verdict-ex1-5s-starts": ("tuning-budgets-ex1-5s-multistart.json", _starts_against("tuning-budgets-ex1-5s.json")),
     "tuning-verdict-ex2-5s-starts": ("tuning-budgets-ex2-5s-starts.json", _starts_against("tuning-budgets-ex2-5s.json")),
     "tuning-paths-ex2-5s-lbfgs": ("tuning-budgets-ex2-5s-lbfgs.json", tuning_paths_line),
+    "tuning-paths-ise-ex1-20s-lbfgs": ("tuning-budgets-ise-ex1-20s-lbfgs.json", tuning_paths_line),
     "tuning-verdict-ex2-5s-lbfgs": ("tuning-budgets-ex2-5s-lbfgs.json", _starts_against("tuning-budgets-ex2-5s.json", "L-BFGS")),
     "ci-timing": ("ci-timing.json", ci_timing_line),
     "dask-scale": ("dask-scale.json", dask_scale_table),
