@@ -130,7 +130,7 @@ def run_gradient(doc: dict, seed: int, start: str, budget: int, optimizer: str =
     setup = T.build_setup(d)
     b = len(setup.train_labels)
     s = setup.settings
-    explore = {"init": 0, "multistart": s.starts * b, "cma": s.explore_evaluations * b}[start]
+    explore = {"init": 0, "multistart": s.starts * b, "cma": s.explore_evaluations * b, "values": b}[start]
     if explore >= budget:
         raise SystemExit(f"--gradient-budget {budget}: the {start} exploration alone costs {explore} simulations; "
                          f"raise the budget or lower starts / explore_evaluations in the config")

@@ -1132,6 +1132,10 @@ def _explore_clause(rec: dict) -> str:
                 f"z0 ± {rec['start_radius']:g}), {rec['search_sims']} simulations: point {rec['chosen_start']}, "
                 f"{rec['explore_objective']:.4g} against {f[0]:.4g} at the paper's gains (the other points {spread}"
                 f"{len(f) - 1 - len(rest)} not finite). ")
+    if rec["start"] == "values":
+        given = "; ".join(f"{k} = {', '.join(f'{v:.3g}' for v in rec['start_params'][k])}" for k in rec["given"])
+        return (f"Start: given values ({given}; the other trainables at the paper's), {rec['search_sims']} simulations, "
+                f"training objective {rec['explore_objective']:.4g}. ")
     return (f"Start: the best of {rec['explore_evaluations']} CMA-ES candidates, {rec['search_sims']} simulations, training "
             f"objective {rec['explore_objective']:.4g}. ")
 

@@ -665,3 +665,33 @@ def test_tuning_budgets_imports_a_finished_tune_run_as_its_gradient_and_cma_runs
     assert grad["validation"] is None and "check" not in grad   # another grid's report; no check_t1 here
     with pytest.raises(SystemExit, match=r"\[objective\] differs"):
         tb.imported_runs(cfg(objective__max_u=0.5), doc, str(tmp_path / "run"))
+
+
+def test_start_values_begins_at_the_given_values_with_the_initial_gains_as_the_reference(tmp_path):
+    """``[tune] start = "values"``: the gradient phase begins at each trainable's ``start`` (one counted
+    evaluation of the training batch), while the normalisation and the before/after report stay at the
+    initial parameters, as for every start; inconsistent configs are refused, naming the fix."""
+    doc = cfg(tune__iterations=1, tune__start="values", trainable__gamma={"lower": 0.1, "upper": 20.0, "start": 3.0})
+    res = T.tune(doc, tmp_path / "values", progress=False, figures=False)
+    rec = res.history[0]
+    assert (rec["phase"], rec["start"], rec["given"]) == ("explore", "values", ["gamma"])
+    np.testing.assert_allclose(rec["start_params"]["gamma"], 3.0, rtol=1e-12)
+    setup = T.build_setup(doc)
+    assert rec["search_sims"] == len(setup.train_labels)
+    # the recorded objective is the training batch's at the given values (the same compiled population solve)
+    prob = T.Problem(setup)
+    z0 = setup.reparam.init_z()
+    prob.set_norm(prob.initial_norm(z0))
+    z_start = setup.reparam.to_z(np.concatenate([np.full(len(t.index), 3.0) for t in setup.trainables]))
+    assert float(prob.population_objective(z_start[None, :], "train")[0]) == pytest.approx(rec["explore_objective"], rel=1e-12)
+    first = next(r for r in res.history if r.get("iteration") == 0 and "objective" in r)
+    ref = T.tune(cfg(tune__iterations=1), tmp_path / "init", progress=False, figures=False)
+    for side in ("before",):
+        assert res.metrics["validation"][side]["objective"] == pytest.approx(ref.metrics["validation"][side]["objective"], rel=1e-12)
+    assert res.metrics["validation"]["before"]["objective"] != pytest.approx(first["val_objective"], rel=1e-6)
+    with pytest.raises(ParameterError, match='set start = "values"'):
+        T.build_setup(cfg(trainable__gamma={"lower": 0.1, "upper": 20.0, "start": 3.0}))
+    with pytest.raises(ParameterError, match="no trainable has a start"):
+        T.build_setup(cfg(tune__start="values"))
+    with pytest.raises(ParameterError, match="not strictly inside"):
+        T.build_setup(cfg(tune__start="values", trainable__gamma={"lower": 0.1, "upper": 20.0, "start": 30.0}))

@@ -42,7 +42,7 @@ TRAINABLE = (
 # ----------------------------------------------------------------------------- configuration
 #: ``[tune] start`` (ctrljax.tuning.start): Adam from the initial parameters, from the best of a
 #: Sobol multi-start, or from the best point of a short CMA-ES exploration
-START_METHODS = ("init", "multistart", "cma")
+START_METHODS = ("init", "multistart", "cma", "values")
 
 #: ``[tune] optimizer`` (ctrljax.tuning.step): Adam (clipped, constant or cosine step), or L-BFGS
 #: with a backtracking (Armijo) line search whose every trial is a counted gradient on the training batch
@@ -71,7 +71,8 @@ class TuneSettings:
     cma_evaluations: int = 0        # candidate evaluations for the CMA-ES baseline (0: no baseline)
     cma_sigma0: float = 0.5
     cma_popsize: int = 6
-    # where the gradient phase starts (ctrljax.tuning.start): init | multistart | cma
+    # where the gradient phase starts (ctrljax.tuning.start): init | multistart | cma | values (each
+    # trainable's `start`, the reference of the objective and the reports staying at init)
     start: str = "init"
     starts: int = 16                # multistart: Sobol points in z0 +- start_radius (z0 included)
     start_radius: float = 1.5       # multistart: half-width of the Sobol cube in z (sigmoid/softplus units)
@@ -108,6 +109,7 @@ class Trainable:
     lower: np.ndarray       # per entry
     upper: np.ndarray       # per entry (inf: no upper bound)
     init: np.ndarray        # per entry
+    start: Optional[np.ndarray] = None   # per entry: where [tune] start = "values" begins (None: init)
 
 
 @dataclass
@@ -238,8 +240,8 @@ def build_setup(source) -> TuneSetup:
         if not isinstance(entry, Mapping):
             _err(f"trainable {name}={entry!r}: give a table, e.g. {name} = {{ lower = 0.1, upper = 20.0 }} ({{}} for the default bounds)")
         for key in entry:
-            if key not in ("lower", "upper", "init"):
-                _err(f"trainable {name}: unknown key {key!r}; use lower, upper, init")
+            if key not in ("lower", "upper", "init", "start"):
+                _err(f"trainable {name}: unknown key {key!r}; use lower, upper, init, start")
         base = cfg.params[name]
         mask = _live_mask(specs[name].shape, name, base.shape, orders)
         index = tuple(int(i) for i in np.flatnonzero(mask.reshape(-1)))
@@ -261,12 +263,26 @@ def build_setup(source) -> TuneSetup:
                 f"trainable {name}: init={init.tolist()} is not strictly inside [lower, upper] = "
                 f"[{lower.tolist()}, {upper.tolist()}]; widen the bounds or set init inside them"
             )
-        trainables.append(Trainable(name, index, base.shape, lower, upper, init))
+        start = _entries(entry["start"], name, "start", n) if "start" in entry else None
+        if start is not None and np.any((start <= lower) | (start >= upper)):
+            _err(f"trainable {name}: start={start.tolist()} is not strictly inside [lower, upper] = "
+                 f"[{lower.tolist()}, {upper.tolist()}]; widen the bounds or set start inside them")
+        if start is not None and settings.start != "values":
+            _err(f"trainable {name}: start={start.tolist()} is given but [tune] start = {settings.start!r}; set "
+                 f"start = \"values\" in [tune] to begin there, or drop the trainable's start")
+        trainables.append(Trainable(name, index, base.shape, lower, upper, init, start))
     # every iterate is checked too; positive l suffices only for n <= 2, so an init can fail here
     init = Reparam(trainables).with_values(np.concatenate([t.init for t in trainables]), cfg.params)
     problem = _hurwitz_problem(init, orders)
     if problem:
         _err(f"trainable l: init {problem}; give an init whose observer polynomial is Hurwitz (e.g. the example's l)")
+    if settings.start == "values":
+        if all(t.start is None for t in trainables):
+            _err("[tune] start = \"values\": no trainable has a start; give e.g. tau = { lower = 0.1, upper = 20.0, start = 16.0 }")
+        first = Reparam(trainables).with_values(np.concatenate([t.init if t.start is None else t.start for t in trainables]), cfg.params)
+        problem = _hurwitz_problem(first, orders)
+        if problem:
+            _err(f"trainable l: start {problem}; give a start whose observer polynomial is Hurwitz (e.g. the example's l)")
 
     # objective
     odoc = _table(doc, "objective", "tune config")
@@ -325,7 +341,7 @@ def _check_settings(s: TuneSettings):
              f"(L-BFGS with a backtracking line search, linesearch_steps trials per iteration)")
     if s.start not in START_METHODS:
         _err(f"[tune] start={s.start!r}: choose init (Adam from the initial parameters), multistart (best of `starts` "
-             f"Sobol points) or cma (best of `explore_evaluations` CMA-ES candidates)")
+             f"Sobol points), cma (best of `explore_evaluations` CMA-ES candidates) or values (each trainable's `start`)")
     if not (isinstance(s.check_t1, (int, float)) and not isinstance(s.check_t1, bool) and s.check_t1 >= 0):
         _err(f"[tune] check_t1={s.check_t1!r}: give a horizon in seconds >= 0 (0: no check), e.g. check_t1 = 20.0")
     if not (isinstance(s.check_set, list) and all(isinstance(x, str) for x in s.check_set)):

@@ -1,5 +1,5 @@
-"""Where the gradient phase starts: the initial parameters, the best of a Sobol multi-start, or the
-best point of a short CMA-ES exploration (``[tune] start``, issue 16).
+"""Where the gradient phase starts: the initial parameters, the best of a Sobol multi-start, the
+best point of a short CMA-ES exploration, or given values (``[tune] start``, issue 16).
 
 Adam from the paper's gains settles in the first basin it meets (docs/tuning.md). The two
 exploring starts spend part of the simulation budget on a global look first; the simulations they
@@ -36,7 +36,12 @@ def explore(prob: Problem, z0: np.ndarray, settings: TuneSettings, progress: boo
     if settings.start == "init":
         return np.asarray(z0), None
     before = prob.n_sims
-    if settings.start == "multistart":
+    if settings.start == "values":   # each trainable's `start` (its init where it has none): one evaluation
+        rp = prob.reparam
+        z_start = rp.to_z(np.concatenate([t.init if t.start is None else t.start for t in rp.trainables]))
+        best = float(prob.population_objective(z_start[None, :], "train")[0])
+        detail = dict(given=sorted(t.name for t in rp.trainables if t.start is not None))
+    elif settings.start == "multistart":
         zs = sobol_points(z0, settings.starts, settings.start_radius, settings.seed)
         # in groups of cma_popsize candidates: one vmapped batch each, the same compiled function as CMA-ES
         f = np.concatenate([prob.population_objective(zs[i:i + settings.cma_popsize], "train")
