@@ -684,11 +684,13 @@ def test_start_values_begins_at_the_given_values_with_the_initial_gains_as_the_r
     prob.set_norm(prob.initial_norm(z0))
     z_start = setup.reparam.to_z(np.concatenate([np.full(len(t.index), 3.0) for t in setup.trainables]))
     assert float(prob.population_objective(z_start[None, :], "train")[0]) == pytest.approx(rec["explore_objective"], rel=1e-12)
+    # the report's "before" is the initial gains' (the report function at z0), not the start's
+    from ctrljax.tuning.report import _before_after
+
+    before = res.metrics["validation"]["before"]["objective"]
+    assert before == pytest.approx(_before_after(prob, z0, z0)["validation"]["before"]["objective"], rel=1e-12)
     first = next(r for r in res.history if r.get("iteration") == 0 and "objective" in r)
-    ref = T.tune(cfg(tune__iterations=1), tmp_path / "init", progress=False, figures=False)
-    for side in ("before",):
-        assert res.metrics["validation"][side]["objective"] == pytest.approx(ref.metrics["validation"][side]["objective"], rel=1e-12)
-    assert res.metrics["validation"]["before"]["objective"] != pytest.approx(first["val_objective"], rel=1e-6)
+    assert before != pytest.approx(first["val_objective"], rel=1e-6)
     with pytest.raises(ParameterError, match='set start = "values"'):
         T.build_setup(cfg(trainable__gamma={"lower": 0.1, "upper": 20.0, "start": 3.0}))
     with pytest.raises(ParameterError, match="no trainable has a start"):
