@@ -159,6 +159,9 @@ def flat_values(reparam, params: dict) -> np.ndarray:
     return np.concatenate(flat)
 
 
+#: what a run's final check keeps of each side (``final_check``, and ``_check_of`` for imported runs)
+CHECK_KEEP = ("objective", "ISE_normalised", "control_energy", "max_abs_u", "max_v_variation_rate", "all_ok")
+
 #: the parts of a tuning config that define the function a tuner minimises (``--import-tune`` checks them)
 PROBLEM_KEYS = dict(tune=("example", "controller", "set", "t1", "n_save", "rtol", "atol", "max_steps", "solver", "adjoint"),
                     sections=("trainable", "objective", "scenarios"))
@@ -179,9 +182,8 @@ def _check_of(metrics: dict) -> dict | None:
     chk = metrics.get("check")
     if not chk:
         return None
-    keep = ("objective", "ISE_normalised", "control_energy", "max_abs_u", "max_v_variation_rate", "all_ok")
     return dict(t1=chk["t1"], set=chk["set"], change=chk["change"], metrics_grid=chk["before"]["metrics_grid"],
-                code=metrics.get("code"), **{side: {k: chk[side].get(k) for k in keep} for side in ("before", "after")})
+                code=metrics.get("code"), **{side: {k: chk[side].get(k) for k in CHECK_KEEP} for side in ("before", "after")})
 
 
 def imported_runs(doc: dict, config: str, folder: str) -> list:
@@ -229,9 +231,8 @@ def final_check(doc: dict, run: dict) -> dict:
         raise SystemExit("--check: the config has [tune] check_t1 = 0; give check_t1 > 0 (e.g. 20.0) to check on")
     setup, prob, z0 = _problem(doc, run["seed"])
     chk = long_check(setup, z0, setup.reparam.to_z(flat_values(setup.reparam, run["params"])), prob.norm)
-    keep = ("objective", "ISE_normalised", "control_energy", "max_abs_u", "max_v_variation_rate", "all_ok")
     return dict(t1=chk["t1"], set=chk["set"], change=chk["change"], metrics_grid=chk["before"]["metrics_grid"],
-                **{side: {k: chk[side][k] for k in keep} for side in ("before", "after")})
+                **{side: {k: chk[side][k] for k in CHECK_KEEP} for side in ("before", "after")})
 
 
 def summarise(runs: list, budgets: list, gradient_budget: int, budget: int) -> dict:
