@@ -1123,6 +1123,26 @@ def tune_path_line(folder: str):
     return build
 
 
+def tune_gains_line(folder: str, config: str):
+    """Where one ``ctrljax tune`` run in ``benchmarks/results/FOLDER`` ended (its tuned.toml), entry by entry, against
+    the paper's values (the trainables' init in ``sweeps/CONFIG``) and, with ``[tune] start = "values"``, its start."""
+    def build(doc) -> str:
+        from ctrljax.tuning import build_setup   # the paper's values of the example: the trainables' init
+
+        setup = build_setup(ROOT / "sweeps" / config)
+        tuned = tomllib.loads((RESULTS / folder / "tuned.toml").read_text())["tuned"]
+        first = _history(folder)[0]
+        given = first.get("start_params", {}) if first.get("start") == "values" else {}
+        parts = []
+        for t in setup.trainables:
+            end = np.ravel(np.asarray(tuned[t.name], dtype=float))[list(t.index)]
+            path = [t.init] + ([np.asarray(given[t.name])] if t.name in first.get("given", []) else []) + [end]
+            parts.append(f"{t.name} " + " → ".join(_pair(v) for v in path))
+        how = "the paper's value → the start → the end" if given else "the paper's value → the end"
+        return f"Trainable entries ({how}, `tuned.toml`): {'; '.join(parts)}."
+    return build
+
+
 def _explore_clause(rec: dict) -> str:
     """What a tune run's exploring start (its history's ``phase = explore`` record) spent and chose."""
     if rec["start"] == "multistart":
@@ -1419,6 +1439,18 @@ def ise_scan_check_line(doc) -> str:
             f"{c['after']['max_v_variation_rate']:.3g} (the paper's gains: {c['before']['max_v_variation_rate']:.3g}).")
 
 
+def ise_chat0_slice_line(doc) -> str:
+    """The ``c_hat0`` grid of the ISE scan along c_hat0, at the tau and m of the ``--check`` point."""
+    point = doc["check"]["point"]
+    ref = doc["paper"]
+    runs = [r for r in doc["grids"]["c_hat0"]["runs"] if r["tau"] == point["tau"] and r["m"] == point["m"]]
+    cells = [f"{r['c_hat0']:g}: " + (f"{100 * (r['ISE_normalised'] / ref['ISE_normalised'] - 1):+.0f} % "
+                                      f"({100 * (r['max_abs_u'] / ref['max_abs_u'] - 1):+.0f} %)" if r["status"] == "ok" else r["status"])
+             for r in sorted(runs, key=lambda r: r["c_hat0"])]
+    return (f"Along ĉ(0) at the checked point's tau = {point['tau']:g}, m = {point['m']:g} ({doc['t1']:g} s scan; change of "
+            f"ISE_normalised, in brackets of max \\|u\\| with the kick, against the paper's gains): c_hat0 = {'; '.join(cells)}.")
+
+
 def ise_sensitivity_table(doc) -> str:
     """``benchmarks/ise_sensitivity.py``: ISE_normalised and max |u| of each scanned gain set against
     the paper's gains, one table per value of each grid's third axis."""
@@ -1530,6 +1562,7 @@ BUILDERS = {
        for part, fn in (("", tune_run_table), ("-path", tune_path_line(f"tune-{ex}-20s-{run}")),
                         ("-cost", tune_cost_line(f"tune-{ex}-20s-{run}")), *((("-cma", tune_comparison_line),) if cma else ()),
                         ("-targets", tune_targets_line(f"tune-{ex}-20s-{run}")),
+                        ("-gains", tune_gains_line(f"tune-{ex}-20s-{run}", f"tune_{ex}_{run.replace('-', '_')}.toml")),
                         ("-summary", tune_summary_line(f"- `tune_{ex}_{run.replace('-', '_')}.toml` (20 s, {label})", f"tune-{ex}-20s-{run}")))},
     **{f"tune-{ex}-20s-ise-tuners": (f"tune-{ex}-20s-ise-multistart/metrics.json", ise_tuners_line(ex)) for ex in ("ex1", "ex2")},
     **{f"ise-cma-seeds-{ex}": (f"tuning-budgets-ise-{ex}-20s.json", ise_cma_seeds_line(ex)) for ex in ("ex1", "ex2")},
@@ -1539,6 +1572,7 @@ BUILDERS = {
     "u-peak": ("u-peak.json", u_peak_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
     "ise-scan-check": ("ise-sensitivity.json", ise_scan_check_line),
+    "ise-chat0-slice": ("ise-sensitivity.json", ise_chat0_slice_line),
     "ise-sensitivity-ex2": ("ise-sensitivity-ex2.json", ise_sensitivity_table),
     "ise-sensitivity-line-ex2": ("ise-sensitivity-ex2.json", ise_sensitivity_line),
     "tuning-budgets-ex2-20s": ("tuning-budgets-ex2-20s.json", tuning_budgets_table),
