@@ -1428,10 +1428,11 @@ def ise_scan_check_line(doc) -> str:
         raise ValueError("ise-sensitivity.json has no check; run python -m benchmarks.ise_sensitivity --check CONFIG")
     point = ", ".join(f"{k} = {v:g}" for k, v in c["point"].items() if k not in ("status", "ISE_normalised", "max_abs_u", "num_steps"))
     ch = c["change"]
+    ex = "" if doc.get("example", "ex1-feasible") == "ex1-feasible" else f" --example {doc['example']}"
     box = "; ".join(f"{k} in [{lo:g}, {hi:g}]" for k, (lo, hi) in c["box"].items() if k in c["point"])
     return (f"The scan's lowest ISE_normalised within +10 % max \\|u\\| and inside the config's box ({box}): {point}, the "
             "other constants the paper's; checked as "
-            f"`ctrljax tune` checks tuned gains (`python -m benchmarks.ise_sensitivity --check {c['config']}`: its "
+            f"`ctrljax tune` checks tuned gains (`python -m benchmarks.ise_sensitivity{ex} --check {c['config']}`: its "
             f"held-out validation scenarios over {c['t1']:g} s on the "
             f"{'default model' if not c['set'] else ', '.join(c['set'])}, {c['wall_s'] / 60:.0f} min here): ISE_normalised "
             f"{ch['ISE_normalised_pct']:+.1f} %, max \\|u\\| {ch['max_abs_u_pct']:+.1f} % (with the control kick), control energy "
@@ -1575,6 +1576,8 @@ BUILDERS = {
     "ise-chat0-slice": ("ise-sensitivity.json", ise_chat0_slice_line),
     "ise-sensitivity-ex2": ("ise-sensitivity-ex2.json", ise_sensitivity_table),
     "ise-sensitivity-line-ex2": ("ise-sensitivity-ex2.json", ise_sensitivity_line),
+    "ise-scan-check-ex2": ("ise-sensitivity-ex2.json", ise_scan_check_line),
+    "ise-chat0-slice-ex2": ("ise-sensitivity-ex2.json", ise_chat0_slice_line),
     "tuning-budgets-ex2-20s": ("tuning-budgets-ex2-20s.json", tuning_budgets_table),
     "tuning-budgets-ex1-20s": ("tuning-budgets-ex1-20s.json", tuning_budgets_table),
     "tuning-verdict-ex1-20s": ("tuning-budgets-ex1-20s.json", tuning_verdict_line),
