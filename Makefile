@@ -8,11 +8,13 @@ STAMP := $(VENV)/.installed
 
 venv: $(STAMP)
 
-# constraints.txt pins every dependency to the versions the README's numbers were measured with
+# constraints.txt pins every dependency to the versions the README's numbers were measured with.
+# uv (pinned in constraints.txt too) installs the same versions as pip in ~10 s instead of ~90 s here
+# (README "Dependencies"); where uv cannot be had, pip installs them.
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c constraints.txt -e '.[test]'
+	$(PY) -m pip install -q -c constraints.txt uv && $(PY) -m uv pip install -q --python $(PY) -c constraints.txt -e '.[test]' \
+	  || $(PY) -m pip install -q -c constraints.txt -e '.[test]'
 	touch $(STAMP)
 
 demo: $(STAMP)
