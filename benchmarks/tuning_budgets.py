@@ -37,7 +37,8 @@ script: the gradient tuner's validated iterates by search simulations (its explo
 baseline's validated best by simulations, the run's final check where it has one (its validation
 report is on ``ctrljax tune``'s metrics grid, not the save grid of this script's: not carried). CONFIG must pose
 the same search problem as ``--config`` (example, model, horizon, tolerances, trainables, objective,
-scenarios); its start, optimiser, iterations and baseline size may differ.
+scenarios); its start, optimiser, iterations and baseline size may differ (a baseline shorter than
+``--budget`` is left out, said on stdout: the file compares CMA-ES at ``--budget`` simulations).
 """
 
 from __future__ import annotations
@@ -220,6 +221,13 @@ def imported_runs(doc: dict, config: str, folder: str) -> list:
     return runs
 
 
+def reaching_budget(runs: list, budget: int) -> tuple:
+    """``runs`` split into those this file compares and the CMA-ES runs shorter than its CMA-ES ``budget``
+    (an imported baseline of 192 simulations is no CMA-ES run at 1,000); gradient runs are all kept."""
+    short = [r for r in runs if r["method"] == "cma-es" and r["sims"] < budget]
+    return [r for r in runs if r not in short], short
+
+
 def final_check(doc: dict, run: dict) -> dict:
     """``ctrljax tune``'s final check for one run's parameters: the validation scenarios again on
     ``[tune] check_t1`` and ``check_set`` (the ready configs: 20 s on the default model), the run's
@@ -365,7 +373,10 @@ def main(argv=None) -> int:
             wall0 += float(old.get("wall_s") or 0.0)
             codes.append(old.get("code"))
         for config, folder in a.import_tune or []:
-            new = imported_runs(doc, config, folder)
+            new, short = reaching_budget(imported_runs(doc, config, folder), a.budget)
+            for r in short:
+                print(f"--import-tune {folder}: its CMA-ES baseline ({r['sims']} simulations, seed {r['seed']}) is left out: "
+                      f"this file's CMA-ES runs go to --budget {a.budget}", flush=True)
             pairs = {(r["method"], r["seed"]) for r in runs}
             twice = sorted((r["method"], r["seed"]) for r in new if (r["method"], r["seed"]) in pairs)
             if twice:

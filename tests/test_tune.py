@@ -663,6 +663,9 @@ def test_tuning_budgets_imports_a_finished_tune_run_as_its_gradient_and_cma_runs
     assert cma["sims"] == res.cma["n_sims"] and cma["params"] == res.cma["params"]
     np.testing.assert_allclose(np.ravel(grad["params"]["gamma"]), np.ravel(res.params["gamma"]), rtol=1e-15)
     assert grad["validation"] is None and "check" not in grad   # another grid's report; no check_t1 here
+    # a file comparing CMA-ES at more simulations than the baseline ran leaves the baseline out, never a gradient run
+    assert tb.reaching_budget([grad, cma], cma["sims"]) == ([grad, cma], [])
+    assert tb.reaching_budget([grad, cma], cma["sims"] + 1) == ([grad], [cma])
     with pytest.raises(SystemExit, match=r"\[objective\] differs"):
         tb.imported_runs(cfg(objective__max_u=0.5), doc, str(tmp_path / "run"))
 
