@@ -977,6 +977,42 @@ def _targets(doc, chk, du, where) -> str:
             f"{verdict(smooth)} (all ok: {chk['after']['all_ok']}, max TV/s of v {chk['after']['max_v_variation_rate']:.3g}).")
 
 
+def item4_table(ex: str):
+    """Every gain set of ``ex`` checked over 20 s on the held-out validation scenarios (the final check of
+    ``ctrljax tune`` runs ``tune-EX-20s*``, of the ``tuning_budgets.py`` runs with a check, and of the ISE
+    scans' points), sorted by ISE_normalised, against issue 16's item-4 target: -50 % at max |u| +10 % at
+    most (the control peak included), every scenario ok and smooth (TV/s of v below 50)."""
+    def row(where, what, chk, du):
+        ch = chk["change"]
+        met = ch["ISE_normalised_pct"] <= -50.0 and du is not None and du <= 10.0 and bool(chk["after"]["all_ok"]) \
+            and chk["after"]["max_v_variation_rate"] < 50.0
+        return (ch["ISE_normalised_pct"], f"| {where} | {what} | {ch['ISE_normalised_pct']:+.1f} % | "
+                + (f"{du:+.1f} %" if du is not None else "– (grid misses the peak)")
+                + f" | {chk['after']['all_ok']}, {chk['after']['max_v_variation_rate']:.3g} | {'**met**' if met else 'missed'} |")
+
+    def build(doc) -> str:
+        rows = []
+        for d in sorted(RESULTS.glob(f"tune-{ex}-20s*/metrics.json")):
+            m = json.loads(d.read_text())
+            if "check" in m and float(m["check"]["t1"]) >= 20.0:
+                rows.append(row(f"`{d.parent.name}/`", "`ctrljax tune`", m["check"], _peak_change(m["check"], d.parent.name)))
+        for f in sorted(RESULTS.glob(f"tuning-budgets*-{ex}-20s*.json")):
+            b = json.loads(f.read_text())
+            for r in b["runs"]:
+                if "check" in r and "imported_from" not in r and float(r["check"]["t1"]) >= 20.0 and r["check"].get("metrics_grid"):
+                    du = r["check"]["change"]["max_abs_u_pct"] if _grid_sees_peak(r["check"]["metrics_grid"]) else None
+                    rows.append(row(f"`{f.name}` (`{Path(b['config']).name}`)", f"{r['method']}, seed {r['seed']}, {r['sims']} simulations", r["check"], du))
+        scan = RESULTS / ("ise-sensitivity.json" if ex == "ex1" else f"ise-sensitivity-{ex}.json")
+        if scan.exists() and "check" in json.loads(scan.read_text()):
+            c = json.loads(scan.read_text())["check"]
+            point = ", ".join(f"{k} = {v:g}" for k, v in c["point"].items() if k not in ("status", "ISE_normalised", "max_abs_u", "num_steps"))
+            rows.append(row(f"`{scan.name}`", f"scan point ({point}), not tuned", c, c["change"]["max_abs_u_pct"]))
+        lines = ["| result | gains | ISE_normalised | max \\|u\\| (with the kick) | all ok, max TV/s of v | −50 % at ≤ +10 % |",
+                 "|---|---|---|---|---|---|"] + [r for _, r in sorted(rows, key=lambda x: x[0])]
+        return "\n".join(lines)
+    return build
+
+
 def tune_summary_line(label: str, folder: str):
     """The ``ctrljax tune`` run in benchmarks/results/FOLDER in a sentence, after ``label``: how it
     stopped, the validation objective before/after and the final check's changes (max |u| of the
@@ -1570,6 +1606,7 @@ BUILDERS = {
     **{f"{kind}-ise-{ex}-20s-pooled": (f"tuning-budgets-ise-{ex}-20s-pooled.json", build)
        for ex in ("ex1", "ex2") for kind, build in (("tuning-budgets", tuning_budgets_table), ("tuning-verdict", tuning_verdict_line))},
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
+    **{f"item4-{ex}": (f"tune-{ex}-20s-ise/metrics.json", item4_table(ex)) for ex in ("ex1", "ex2")},
     "u-peak": ("u-peak.json", u_peak_table),
     "ise-sensitivity-line": ("ise-sensitivity.json", ise_sensitivity_line),
     "ise-scan-check": ("ise-sensitivity.json", ise_scan_check_line),
