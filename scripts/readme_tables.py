@@ -1013,6 +1013,25 @@ def item4_table(ex: str):
     return build
 
 
+def check_tolerance_table(doc) -> str:
+    """``benchmarks/check_tolerance.py``: one tuned run's 20 s check again at tighter tolerances and on the
+    rate form (2); the spread of its changes across the rows is the numerical error of the reported ones."""
+    lines = ["| check | ISE_normalised | max \\|u\\| (with the kick) | control energy | all ok (paper, tuned) | wall |",
+             "|---|---|---|---|---|---|"]
+    for r in doc["rows"]:
+        ch = r["change"]
+        lines.append(f"| {r['label']} | {ch['ISE_normalised_pct']:+.4f} % | {ch['max_abs_u_pct']:+.4f} % | "
+                     f"{ch['control_energy_pct']:+.4f} % | {r['before']['all_ok']}, {r['after']['all_ok']} | {r['wall_s'] / 60:.0f} min |")
+    spread = {k: max(r["change"][k] for r in doc["rows"]) - min(r["change"][k] for r in doc["rows"])
+              for k in ("ISE_normalised_pct", "max_abs_u_pct", "control_energy_pct")}
+    lines += ["", f"`python -m benchmarks.check_tolerance {doc['config']} {doc['folder']}"
+              + (" --rate" if any("rate" in r["label"] for r in doc["rows"]) else "") + f"` ({doc['rows'][0]['t1']:g} s, "
+              f"the validation scenarios of the config). Largest difference between the rows, in percentage points: "
+              f"ISE_normalised {spread['ISE_normalised_pct']:.1e}, max \\|u\\| {spread['max_abs_u_pct']:.1e}, "
+              f"control energy {spread['control_energy_pct']:.1e}."]
+    return "\n".join(lines)
+
+
 def tune_summary_line(label: str, folder: str):
     """The ``ctrljax tune`` run in benchmarks/results/FOLDER in a sentence, after ``label``: how it
     stopped, the validation objective before/after and the final check's changes (max |u| of the

@@ -172,16 +172,18 @@ def check_doc(setup: TuneSetup, **tune) -> dict:
     return doc
 
 
-def long_check(setup: TuneSetup, z0, z1, norm, dense: bool = True) -> dict:
+def long_check(setup: TuneSetup, z0, z1, norm, dense: bool = True, **tune) -> dict:
     """The validation report of ``_before_after`` again at ``[tune] check_t1`` on the model of
     ``check_set`` (the example's defaults when empty): the same validation scenarios and the same
     reparametrisation, so z0 and z1 are the paper's and the tuned gains there too. The dense grid
-    keeps the training report's spacing; the objective uses the training normalisers ``norm``."""
+    keeps the training report's spacing; the objective uses the training normalisers ``norm``.
+    ``tune`` replaces [tune] keys of the check (``check_doc``; e.g. tighter ``rtol``/``atol``,
+    ``benchmarks/check_tolerance.py``)."""
     s = setup.settings
-    prob = Problem(build_setup(check_doc(setup)))
+    prob = Problem(build_setup(check_doc(setup, **tune)))
     prob.set_norm(norm)
     out = _before_after(prob, z0, z1, dense)["validation"]
-    out.update(t1=float(s.check_t1), set=list(s.check_set), n_sims=prob.n_sims)
+    out.update(t1=float(s.check_t1), set=list(tune.get("set", s.check_set)), n_sims=prob.n_sims)
     return out
 
 
