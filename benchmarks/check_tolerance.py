@@ -8,10 +8,14 @@ each, and the headline of item 4 of issue 16 rests on them. This script computes
 
 - at tighter tolerances (``--rtol``, each with atol = rtol / 100; default 1e-11): the same discretisation
   converged further, and
-- on the rate form (2) of the hysteresis (``--rate``, at the tightest ``--rtol``): another formulation of
-  the same model, integrated without the closed form's memory point (README "The hysteresis formulation"),
+- on the rate form (2) of the hysteresis (``--rate``, at ``--rate-rtol``, default 1e-10, the rtol of the
+  convergence references, benchmarks/convergence.py): another formulation of the same model, integrated
+  without the closed form's memory point (README "The hysteresis formulation"), whose step count at these
+  tolerances is several times the closed form's,
 
-so that a difference between the rows measures the numerical error of the reported changes. The
+so that a difference between the rows measures the numerical error of the reported changes. The rows
+past the check's own run with ``--max-steps`` (default 3,000,000, as the convergence references); a row
+where a run did not end ok (its statuses are kept) is no reference. The
 objective column of ``ctrljax tune``'s check is not computed (it needs the training batch's normalisers);
 everything else is the check's own code (``ctrljax.tuning.report.long_check``). Writes
 ``benchmarks/results/check-tolerance-DIRNAME.json`` (line ``check-tolerance-DIRNAME`` in docs/tuning.md).
@@ -29,7 +33,7 @@ import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
 #: what each row keeps of the check's sides
-KEEP = ("ISE_normalised", "control_energy", "max_abs_u", "max_v_variation_rate", "all_ok")
+KEEP = ("ISE_normalised", "control_energy", "max_abs_u", "max_v_variation_rate", "all_ok", "status")
 
 
 def check_at(config: str, folder: str, **tune) -> dict:
@@ -57,10 +61,12 @@ def main(argv=None) -> int:
     ap.add_argument("config", help="the run's tuning config (sweeps/...toml)")
     ap.add_argument("folder", help="the run's --out (with tuned.toml)")
     ap.add_argument("--rtol", type=float, nargs="+", default=[1e-11], help="tighter tolerances (atol = rtol / 100)")
-    ap.add_argument("--rate", action="store_true", help="also on the rate form (2), at the tightest --rtol")
+    ap.add_argument("--rate", action="store_true", help="also on the rate form (2), at --rate-rtol")
+    ap.add_argument("--rate-rtol", type=float, default=1e-10, help="the rate form's rtol (atol = rtol / 100)")
+    ap.add_argument("--max-steps", type=int, default=3_000_000, help="max_steps of the rows past the check's own")
     ap.add_argument("--out", default=None, help="default: benchmarks/results/check-tolerance-FOLDERNAME.json")
     a = ap.parse_args(argv)
-    for r in a.rtol:
+    for r in [*a.rtol, a.rate_rtol]:
         if not 0 < r < 1e-9:
             raise SystemExit(f"--rtol {r:g}: give tolerances below the check's own 1e-9 (e.g. 1e-11)")
     from ctrljax.io import atomic_write_text
@@ -73,12 +79,12 @@ def main(argv=None) -> int:
     rows = [dict(label="the check (example defaults)", **check_at(a.config, str(folder)))]
     print(f"{rows[-1]['label']}: {rows[-1]['change']}", flush=True)
     for r in sorted(a.rtol, reverse=True):
-        rows.append(dict(label=f"closed form, rtol {r:g}", **check_at(a.config, str(folder), rtol=r, atol=r / 100)))
+        rows.append(dict(label=f"closed form, rtol {r:g}", **check_at(a.config, str(folder), rtol=r, atol=r / 100, max_steps=a.max_steps)))
         print(f"{rows[-1]['label']}: {rows[-1]['change']}", flush=True)
     if a.rate:
-        r = min(a.rtol)
+        r = a.rate_rtol
         rows.append(dict(label=f"rate form (2), rtol {r:g}", **check_at(a.config, str(folder), rtol=r, atol=r / 100,
-                                                                        set=["hysteresis=rate"])))
+                                                                        max_steps=a.max_steps, set=["hysteresis=rate"])))
         print(f"{rows[-1]['label']}: {rows[-1]['change']}", flush=True)
     doc = dict(doc=__doc__, config=a.config, folder=str(folder), rows=rows, machine=machine_info(), code=code_provenance())
     atomic_write_text(out, json.dumps(doc, indent=1) + "\n")

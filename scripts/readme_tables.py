@@ -1020,13 +1020,17 @@ def check_tolerance_table(doc) -> str:
              "|---|---|---|---|---|---|"]
     for r in doc["rows"]:
         ch = r["change"]
+        ok = r["before"]["all_ok"] and r["after"]["all_ok"]
         lines.append(f"| {r['label']} | {ch['ISE_normalised_pct']:+.4f} % | {ch['max_abs_u_pct']:+.4f} % | "
-                     f"{ch['control_energy_pct']:+.4f} % | {r['before']['all_ok']}, {r['after']['all_ok']} | {r['wall_s'] / 60:.0f} min |")
-    spread = {k: max(r["change"][k] for r in doc["rows"]) - min(r["change"][k] for r in doc["rows"])
+                     f"{ch['control_energy_pct']:+.4f} % | {r['before']['all_ok']}, {r['after']['all_ok']}"
+                     + ("" if ok else f" (no reference: {', '.join(sorted(set(r['before']['status'] + r['after']['status'])))})")
+                     + f" | {r['wall_s'] / 60:.0f} min |")
+    good = [r for r in doc["rows"] if r["before"]["all_ok"] and r["after"]["all_ok"]]
+    spread = {k: max(r["change"][k] for r in good) - min(r["change"][k] for r in good)
               for k in ("ISE_normalised_pct", "max_abs_u_pct", "control_energy_pct")}
     lines += ["", f"`python -m benchmarks.check_tolerance {doc['config']} {doc['folder']}"
               + (" --rate" if any("rate" in r["label"] for r in doc["rows"]) else "") + f"` ({doc['rows'][0]['t1']:g} s, "
-              f"the validation scenarios of the config). Largest difference between the rows, in percentage points: "
+              f"the validation scenarios of the config). Largest difference between the rows that ended ok, in percentage points: "
               f"ISE_normalised {spread['ISE_normalised_pct']:.1e}, max \\|u\\| {spread['max_abs_u_pct']:.1e}, "
               f"control energy {spread['control_energy_pct']:.1e}."]
     return "\n".join(lines)
