@@ -68,7 +68,8 @@ README.md is replaced by the table NAME built from:
   ``tune-ex1-20s-ise-tuners``, ``tune-ex2-20s-ise-tuners``: both gradient runs on that objective against its CMA-ES baseline;
   ``tune-ex1-20s-ise-chat0`` and its ``-path``, ``-cost``, ``-targets``, ``-summary`` lines: the same objective with c_hat0
   trainable (``sweeps/tune_ex1_ise_chat0.toml``, stop 46), and ``tune-ex1-20s-ise-chat0-from-scan`` with its lines: the
-  same from the scan's point (``sweeps/tune_ex1_ise_chat0_from_scan.toml``); ``tuning-paths-ise-ex1-20s-lbfgs``: L-BFGS on it (stop 46);
+  same from the scan's point (``sweeps/tune_ex1_ise_chat0_from_scan.toml``), and ``tune-ex2-20s-ise-chat0-from-scan`` with its lines
+  (``sweeps/tune_ex2_ise_chat0_from_scan.toml``, stop 47); ``tuning-paths-ise-ex1-20s-lbfgs``: L-BFGS on it (stop 46);
   ``ise-cma-seeds-ex1``, ``ise-cma-seeds-ex2``: CMA-ES seeds 1, 2 on it (tuning-budgets-ise-ex*-20s.json) with seed 0, the baseline;
   ``tuning-budgets-ise-ex*-20s-pooled``, ``tuning-verdict-ise-ex*-20s-pooled``: all of those runs pooled
   (tuning-budgets-ise-ex*-20s-pooled.json: ``tuning_budgets.py --combine ... --import-tune ...``, then ``--check``);
@@ -1618,7 +1619,8 @@ BUILDERS = {
                                    for r in (("ise", "ISE under the +10 % limit on the peak", False),
                                              ("ise-multistart", "the same with a multistart and CMA-ES", True))]
                                   + [("ex1", "ise-chat0", "the same with ĉ(0) trainable and τ to 20", False),
-                                     ("ex1", "ise-chat0-from-scan", "the same from the 1 s scan's point, start = values", False)]
+                                     ("ex1", "ise-chat0-from-scan", "the same from the 1 s scan's point, start = values", False),
+                                     ("ex2", "ise-chat0-from-scan", "ĉ(0) trainable, τ to 20, from the 1 s scan's point", False)]
        for part, fn in (("", tune_run_table), ("-path", tune_path_line(f"tune-{ex}-20s-{run}")),
                         ("-cost", tune_cost_line(f"tune-{ex}-20s-{run}")), *((("-cma", tune_comparison_line),) if cma else ()),
                         ("-targets", tune_targets_line(f"tune-{ex}-20s-{run}")),
