@@ -69,8 +69,9 @@ def method_name(start: str, optimizer: str = "adam") -> str:
     return f"gradient ({start})" if optimizer == "adam" else f"gradient ({start}, {optimizer})"
 
 
-#: tuners whose run does not depend on the seed (``[tune] start = "init"``: any optimizer from the paper's gains)
-SEED_FREE = tuple(method_name("init", op) for op in T.OPTIMIZERS)
+#: tuners whose run does not depend on the seed: any optimizer from the paper's gains (``[tune] start = "init"``)
+#: or from given values (``"values"``); the multistart's Sobol points and the CMA-ES exploration are drawn from it
+SEED_FREE = tuple(method_name(start, op) for start in ("init", "values") for op in T.OPTIMIZERS)
 
 
 def anytime(points, budget):
