@@ -1633,7 +1633,7 @@ BUILDERS = {
     **{f"{kind}-ise-{ex}-20s-1000-pooled": (f"tuning-budgets-ise-{ex}-20s-1000-pooled.json", build)
        for ex in ("ex1", "ex2") for kind, build in (("tuning-budgets", tuning_budgets_table), ("tuning-verdict", tuning_verdict_line))},
     **{f"{kind}-ise-{ex}-20s-chat0-pooled": (f"tuning-budgets-ise-{ex}-20s-chat0-pooled.json", build)
-       for ex in ("ex1",) for kind, build in (("tuning-budgets", tuning_budgets_table), ("tuning-verdict", tuning_verdict_line))},
+       for ex in ("ex1", "ex2") for kind, build in (("tuning-budgets", tuning_budgets_table), ("tuning-verdict", tuning_verdict_line))},
     "ise-sensitivity": ("ise-sensitivity.json", ise_sensitivity_table),
     **{f"check-tolerance-{run}": (f"check-tolerance-{run}.json", check_tolerance_table)
        for run in ("tune-ex1-20s-ise-chat0-from-scan",)},
