@@ -36,18 +36,23 @@ RESULTS = Path(__file__).resolve().parent / "results"
 KEEP = ("ISE_normalised", "control_energy", "max_abs_u", "max_v_variation_rate", "all_ok", "status")
 
 
-def check_at(config: str, folder: str, **tune) -> dict:
-    """The final check of the finished run in ``folder`` (of ``config``), with ``tune`` replacing
-    [tune] keys of the check's config (``rtol``, ``atol``, ``set``, ...)."""
+def tuned_run(config: str, folder: str) -> tuple:
+    """``(setup, z0, z1)`` of the finished run in ``folder`` (of ``config``): the paper's and the tuned gains."""
     from ctrljax import tuning as T
-    from ctrljax.tuning.objective import TERMS
-    from ctrljax.tuning.report import long_check
     from benchmarks.tuning_budgets import flat_values
 
     setup = T.build_setup(T.parse_tune_config(config))
     tuned = tomllib.loads((Path(folder) / "tuned.toml").read_text())["tuned"]
-    z0 = setup.reparam.init_z()
-    z1 = setup.reparam.to_z(flat_values(setup.reparam, tuned))
+    return setup, setup.reparam.init_z(), setup.reparam.to_z(flat_values(setup.reparam, tuned))
+
+
+def check_at(run: tuple, **tune) -> dict:
+    """The final check of a ``tuned_run``, with ``tune`` replacing [tune] keys of the check's config
+    (``rtol``, ``atol``, ``set``, ...)."""
+    from ctrljax.tuning.objective import TERMS
+    from ctrljax.tuning.report import long_check
+
+    setup, z0, z1 = run
     t0 = time.perf_counter()
     chk = long_check(setup, z0, z1, np.ones(len(TERMS)), **tune)   # unit normalisers: the objective is not reported
     return dict(tune=tune, t1=chk["t1"], set=chk["set"], metrics_grid=chk["before"]["metrics_grid"],
@@ -76,14 +81,15 @@ def main(argv=None) -> int:
     if not (folder / "tuned.toml").exists():
         raise SystemExit(f"{folder}: no tuned.toml; give the --out of a finished `ctrljax tune {a.config}`")
     out = Path(a.out) if a.out else RESULTS / f"check-tolerance-{folder.name}.json"
-    rows = [dict(label="the check (example defaults)", **check_at(a.config, str(folder)))]
+    run = tuned_run(a.config, str(folder))
+    rows = [dict(label="the check (example defaults)", **check_at(run))]
     print(f"{rows[-1]['label']}: {rows[-1]['change']}", flush=True)
     for r in sorted(a.rtol, reverse=True):
-        rows.append(dict(label=f"closed form, rtol {r:g}", **check_at(a.config, str(folder), rtol=r, atol=r / 100, max_steps=a.max_steps)))
+        rows.append(dict(label=f"closed form, rtol {r:g}", **check_at(run, rtol=r, atol=r / 100, max_steps=a.max_steps)))
         print(f"{rows[-1]['label']}: {rows[-1]['change']}", flush=True)
     if a.rate:
         r = a.rate_rtol
-        rows.append(dict(label=f"rate form (2), rtol {r:g}", **check_at(a.config, str(folder), rtol=r, atol=r / 100,
+        rows.append(dict(label=f"rate form (2), rtol {r:g}", **check_at(run, rtol=r, atol=r / 100,
                                                                         max_steps=a.max_steps, set=["hysteresis=rate"])))
         print(f"{rows[-1]['label']}: {rows[-1]['change']}", flush=True)
     doc = dict(doc=__doc__, config=a.config, folder=str(folder), rows=rows, machine=machine_info(), code=code_provenance())

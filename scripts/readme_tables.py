@@ -1004,10 +1004,9 @@ def item4_table(ex: str):
                     du = r["check"]["change"]["max_abs_u_pct"] if _grid_sees_peak(r["check"]["metrics_grid"]) else None
                     rows.append(row(f"`{f.name}` (`{Path(b['config']).name}`)", f"{r['method']}, seed {r['seed']}, {r['sims']} simulations", r["check"], du))
         scan = RESULTS / ("ise-sensitivity.json" if ex == "ex1" else f"ise-sensitivity-{ex}.json")
-        if scan.exists() and "check" in json.loads(scan.read_text()):
-            c = json.loads(scan.read_text())["check"]
-            point = ", ".join(f"{k} = {v:g}" for k, v in c["point"].items() if k not in ("status", "ISE_normalised", "max_abs_u", "num_steps"))
-            rows.append(row(f"`{scan.name}`", f"scan point ({point}), not tuned", c, c["change"]["max_abs_u_pct"]))
+        c = json.loads(scan.read_text()).get("check") if scan.exists() else None
+        if c:
+            rows.append(row(f"`{scan.name}`", f"scan point ({_scan_point(c)}), not tuned", c, c["change"]["max_abs_u_pct"]))
         lines = ["| result | gains | ISE_normalised | max \\|u\\| (with the kick) | all ok, max TV/s of v | −50 % at ≤ +10 % |",
                  "|---|---|---|---|---|---|"] + [r for _, r in sorted(rows, key=lambda x: x[0])]
         return "\n".join(lines)
@@ -1481,12 +1480,17 @@ def ise_sensitivity_line(doc) -> str:
             f"{pct(lw, 'ISE_normalised'):+.1f} % among those within +10 % max \\|u\\| ({_ise_grid(doc)}).")
 
 
+def _scan_point(check: dict) -> str:
+    """The gain set an ISE scan's ``--check`` ran (``ise_sensitivity.py``), as ``name = value`` pairs."""
+    return ", ".join(f"{k} = {v:g}" for k, v in check["point"].items() if k not in ("status", "ISE_normalised", "max_abs_u", "num_steps"))
+
+
 def ise_scan_check_line(doc) -> str:
     """``ise_sensitivity.py --check``: the scan's lowest-ISE gain set within the limit, checked as tuned gains are."""
     c = doc.get("check")
     if not c:
         raise ValueError("ise-sensitivity.json has no check; run python -m benchmarks.ise_sensitivity --check CONFIG")
-    point = ", ".join(f"{k} = {v:g}" for k, v in c["point"].items() if k not in ("status", "ISE_normalised", "max_abs_u", "num_steps"))
+    point = _scan_point(c)
     ch = c["change"]
     ex = "" if doc.get("example", "ex1-feasible") == "ex1-feasible" else f" --example {doc['example']}"
     box = "; ".join(f"{k} in [{lo:g}, {hi:g}]" for k, (lo, hi) in c["box"].items() if k in c["point"])
