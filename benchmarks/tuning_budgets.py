@@ -119,10 +119,24 @@ def run_cma(doc: dict, seed: int, budget: int, work: Path | None = None) -> dict
     # progress bars (stderr): a run at 20 s takes an hour or more
     res = T.cma_baseline(prob, z0, settings, folder, progress=True, evaluations=int(budget // b), resume=folder is not None)
     wall = res["wall_s"]   # the baseline's own time, its generations before a resume included
-    val = _before_after(prob, z0, np.asarray(res["best_z"]), dense=False)
+    point, z, params = cma_point(res)
+    val = _before_after(prob, z0, np.asarray(z), dense=False)
     curve = [(r["n_sims"], r["val_objective"]) for r in res["history"] if "val_objective" in r]
-    return dict(method="cma-es", seed=seed, curve=curve, wall_s=wall, sims=res["n_sims"], params=res["params"],
-                validation=_validation(val["validation"]))
+    out = dict(method="cma-es", seed=seed, curve=curve, wall_s=wall, sims=res["n_sims"], params=params, point=point,
+               train_best_params=res["params"], validation=_validation(val["validation"]))
+    if res.get("val_best_note"):
+        out["point_note"] = res["val_best_note"]
+    return out
+
+
+def cma_point(res: dict) -> tuple:
+    """The point a CMA-ES run reports: its best *validated* point (the curve's minimum, the rule by which
+    the gradient tuner keeps its parameters) where the baseline recorded it, else its best training point
+    (baselines run before it kept its validated points; on ex2 at 1,000 that point over-fits the training
+    scenarios). Returns (which, z, params)."""
+    if res.get("val_best_params") is not None:
+        return "validated best", res["val_best_z"], res["val_best_params"]
+    return "best training", res["best_z"], res["params"]
 
 
 def run_gradient(doc: dict, seed: int, start: str, budget: int, optimizer: str = "adam") -> dict:
@@ -216,8 +230,9 @@ def imported_runs(doc: dict, config: str, folder: str) -> list:
     cma_file = d / "cma_history.json"
     if cma_file.exists():
         cma = json.loads(cma_file.read_text())
+        point, _, params = cma_point(cma)
         runs.append(dict(method="cma-es", seed=seed, curve=[(r["n_sims"], r["val_objective"]) for r in cma["history"] if "val_objective" in r],
-                         wall_s=cma.get("wall_s"), sims=cma["n_sims"], params=cma["params"], validation=None,
+                         wall_s=cma.get("wall_s"), sims=cma["n_sims"], params=params, point=point, validation=None,
                          imported_from=dict(config=str(config), folder=folder)))
     return runs
 

@@ -472,6 +472,60 @@ def test_resume_continues_the_cma_baseline_from_its_last_generation(tmp_path):
                tmp_path / "part", resume=True, progress=False, figures=False)
 
 
+def test_cma_baseline_keeps_its_validated_best_point_and_knows_it_only_from_a_resume_of_an_older_checkpoint(tmp_path):
+    """The baseline records its best *validated* point next to its best training point: the lowest
+    validation objective of its history, whose parameters re-evaluate to it. A checkpoint written before
+    that record (no ``val_best_*``) resumes with the validated points known from its generation on;
+    if an earlier generation validated lower, the point is said unknown, not replaced by a later one."""
+    import pickle
+
+    doc = cfg(tune__iterations=1, tune__cma_evaluations=8, tune__cma_popsize=2, tune__validate_every=1)
+    setup = T.build_setup(doc)
+    prob = T.Problem(setup)
+    z0 = setup.reparam.init_z()
+    prob.set_norm(prob.initial_norm(z0))
+    full = T.cma_baseline(prob, z0, setup.settings, tmp_path / "full")
+    vals = [r["val_objective"] for r in full["history"]]
+    assert full["val_best_objective"] == min(vals) and full["val_best_from"] == 0
+    assert full["val_best_generation"] == int(np.argmin(vals))
+    again = float(prob.objective(np.asarray(full["val_best_z"]), "val")["J"])
+    np.testing.assert_allclose(again, full["val_best_objective"], rtol=1e-12)
+    assert full["val_best_params"] == prob.reparam.value_lists(np.asarray(full["val_best_z"]))
+    # an older checkpoint after generation 1: the same state without the validated-best record
+    part = tmp_path / "part"
+    part.mkdir()
+    calls = []
+
+    def stop_after_1(stage, rec):
+        calls.append(rec["generation"])
+        if rec["generation"] == 1:
+            raise KeyboardInterrupt
+
+    np.random.seed(0)
+    with pytest.raises(KeyboardInterrupt):
+        T.cma_baseline(prob, z0, setup.settings, part, callback=stop_after_1)
+    ckpt = part / T.CMA_CHECKPOINT
+    st = pickle.loads(ckpt.read_bytes())
+    assert st["val_best_generation"] == int(np.argmin(vals[:2]))
+    for k in ("val_best_f", "val_best_z", "val_best_generation", "val_best_from"):
+        del st[k]
+    ckpt.write_bytes(pickle.dumps(st))
+    res = T.cma_baseline(prob, z0, setup.settings, part, resume=True)
+    assert res["history"] == full["history"] and res["val_best_from"] == 2
+    unknown = min(vals[:2]) < min(vals[2:])   # the lowest validation before the record began
+    assert (res["val_best_params"] is None) == unknown and ("val_best_note" in res) == unknown
+    if not unknown:
+        assert res["val_best_params"] == full["val_best_params"]
+    # the rule itself, on a history whose lowest validation is before the record began
+    from ctrljax.tuning.baseline import _validated_best
+
+    hist = [dict(val_objective=0.5), dict(val_objective=0.9), dict(val_objective=0.7)]
+    gone = _validated_best(prob, hist, 0.7, z0, 2, val_from=1)
+    assert gone["val_best_objective"] == 0.5 and gone["val_best_params"] is None and "before 1" in gone["val_best_note"]
+    kept = _validated_best(prob, hist[1:], 0.7, z0, 2, val_from=1)
+    assert kept["val_best_objective"] == 0.7 and kept["val_best_params"] == prob.reparam.value_lists(z0)
+
+
 def test_lbfgs_descends_counts_every_line_search_trial_and_resumes(tmp_path):
     doc = cfg(tune__optimizer="lbfgs", tune__iterations=3)
     full = T.tune(doc, tmp_path / "full", progress=False, figures=False)
@@ -660,7 +714,8 @@ def test_tuning_budgets_imports_a_finished_tune_run_as_its_gradient_and_cma_runs
     assert grad["method"] == "gradient (init)" and cma["method"] == "cma-es" and grad["seed"] == cma["seed"] == 0
     assert grad["curve"] == [(r["search_sims"], r["val_objective"]) for r in res.history if "val_objective" in r]
     assert cma["curve"] == [(r["n_sims"], r["val_objective"]) for r in res.cma["history"] if "val_objective" in r]
-    assert cma["sims"] == res.cma["n_sims"] and cma["params"] == res.cma["params"]
+    # the baseline's reported point is its validated best (the curve's minimum), as the gradient tuner's
+    assert cma["sims"] == res.cma["n_sims"] and cma["point"] == "validated best" and cma["params"] == res.cma["val_best_params"]
     np.testing.assert_allclose(np.ravel(grad["params"]["gamma"]), np.ravel(res.params["gamma"]), rtol=1e-15)
     assert grad["validation"] is None and "check" not in grad   # another grid's report; no check_t1 here
     # a file comparing CMA-ES at more simulations than the baseline ran leaves the baseline out, never a gradient run

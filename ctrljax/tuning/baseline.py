@@ -39,6 +39,23 @@ def _load_checkpoint(path: Path, key: dict) -> dict:
     return state
 
 
+def _validated_best(prob: Problem, history: list, val_f: float, val_z, val_gen, val_from: int) -> dict:
+    """The best validated point (the rule by which the gradient tuner keeps its parameters), next to
+    the best training point that ``params`` holds. A baseline resumed from a checkpoint that predates
+    this record knows its validated points only from generation ``val_from`` on: when an earlier
+    generation validated lower, its point is unknown and ``val_best_params`` is None (said in
+    ``val_best_note``)."""
+    seen = [r["val_objective"] for r in history if "val_objective" in r]
+    out = dict(val_best_objective=min(seen) if seen else None, val_best_generation=val_gen, val_best_from=val_from,
+               val_best_z=None, val_best_params=None)
+    if val_z is not None and seen and val_f <= min(seen):
+        out.update(val_best_z=np.asarray(val_z).tolist(), val_best_params=prob.reparam.value_lists(val_z))
+    else:
+        out["val_best_note"] = (f"the lowest validation objective ({min(seen) if seen else None}) is from a generation before "
+                                f"{val_from}, validated before this baseline kept its validated points; its parameters are unknown")
+    return out
+
+
 def cma_baseline(prob: Problem, z0, settings: TuneSettings, out: Optional[Path] = None, progress: bool = False,
                  callback: Optional[Callable[[str, dict], None]] = None, evaluations: Optional[int] = None,
                  validate: bool = True, resume: bool = False) -> dict:
@@ -61,6 +78,9 @@ def cma_baseline(prob: Problem, z0, settings: TuneSettings, out: Optional[Path] 
         st = _load_checkpoint(ckpt, key)
         es, history, best_f, best_z = st["es"], st["history"], st["best_f"], np.asarray(st["best_z"])
         n_eval, gen, spent, wall0 = st["n_eval"], st["gen"], st["n_sims"], st["wall_s"]
+        # checkpoints written before the validated best was kept have none: it is kept from here on
+        val_f, val_z, val_gen = st.get("val_best_f", np.inf), st.get("val_best_z"), st.get("val_best_generation")
+        val_from = st.get("val_best_from", gen if "val_best_f" not in st else 0)
         np.random.set_state(st["np_random"])   # cma draws its samples from NumPy's global generator
     else:
         es = cma.CMAEvolutionStrategy(
@@ -69,6 +89,7 @@ def cma_baseline(prob: Problem, z0, settings: TuneSettings, out: Optional[Path] 
         )
         history, best_f, best_z = [], np.inf, np.asarray(z0)
         n_eval, gen, spent, wall0 = 0, 0, 0, 0.0
+        val_f, val_z, val_gen, val_from = np.inf, None, None, 0
     start_sims = prob.n_sims - spent
     t0 = time.perf_counter() - wall0
     total = int(math.ceil(budget / settings.cma_popsize))
@@ -88,12 +109,15 @@ def cma_baseline(prob: Problem, z0, settings: TuneSettings, out: Optional[Path] 
         if validate and (gen % settings.validate_every == 0 or n_eval >= budget):
             rec["val_objective"] = float(prob.objective(best_z, "val")["J"])
             prob.n_sims -= prob.batch_size("val")  # validation is not counted as search cost
+            if rec["val_objective"] < val_f:
+                val_f, val_z, val_gen = rec["val_objective"], np.asarray(best_z), gen
         history.append(rec)
         gen += 1
         if ckpt is not None:
             atomic_write_bytes(ckpt, pickle.dumps(dict(
                 key=key, es=es, np_random=np.random.get_state(), history=history, best_f=best_f, best_z=np.asarray(best_z),
-                n_eval=n_eval, gen=gen, n_sims=prob.n_sims - start_sims, wall_s=time.perf_counter() - t0)))
+                n_eval=n_eval, gen=gen, n_sims=prob.n_sims - start_sims, wall_s=time.perf_counter() - t0,
+                val_best_f=val_f, val_best_z=val_z, val_best_generation=val_gen, val_best_from=val_from)))
         if callback is not None:
             callback("cma", rec)
         if n_eval >= budget:
@@ -101,9 +125,13 @@ def cma_baseline(prob: Problem, z0, settings: TuneSettings, out: Optional[Path] 
     if validate and "val_objective" not in history[-1]:
         history[-1]["val_objective"] = float(prob.objective(best_z, "val")["J"])
         prob.n_sims -= prob.batch_size("val")
+        if history[-1]["val_objective"] < val_f:
+            val_f, val_z, val_gen = history[-1]["val_objective"], np.asarray(best_z), history[-1]["generation"]
     res = dict(history=history, best_objective=best_f, final_val_objective=history[-1].get("val_objective"),
                n_sims=prob.n_sims - start_sims, evaluations=n_eval, wall_s=time.perf_counter() - t0, best_z=np.asarray(best_z).tolist(),
                params=prob.reparam.value_lists(best_z))
+    if validate:
+        res.update(_validated_best(prob, history, val_f, val_z, val_gen, val_from))
     if out is not None:
         atomic_write_text(Path(out) / "cma_history.json", json.dumps(_jsonable(res), indent=1) + "\n")
     return res
