@@ -1002,7 +1002,8 @@ def item4_table(ex: str):
             for r in b["runs"]:
                 if "check" in r and "imported_from" not in r and float(r["check"]["t1"]) >= 20.0 and r["check"].get("metrics_grid"):
                     du = r["check"]["change"]["max_abs_u_pct"] if _grid_sees_peak(r["check"]["metrics_grid"]) else None
-                    rows.append(row(f"`{f.name}` (`{Path(b['config']).name}`)", f"{r['method']}, seed {r['seed']}, {r['sims']} simulations", r["check"], du))
+                    what = r["method"] + (f" ({_cma_point(r)} point)" if r["method"] == "cma-es" else "")
+                    rows.append(row(f"`{f.name}` (`{Path(b['config']).name}`)", f"{what}, seed {r['seed']}, {r['sims']} simulations", r["check"], du))
         scan = RESULTS / ("ise-sensitivity.json" if ex == "ex1" else f"ise-sensitivity-{ex}.json")
         c = json.loads(scan.read_text()).get("check") if scan.exists() else None
         if c:
@@ -1341,6 +1342,16 @@ def tuning_budgets_table(doc) -> str:
     if any(r["validation"] is None for r in doc["runs"]):
         lines += ["", "–: a run taken from a `ctrljax tune` output (`--import-tune`), whose validation report is on that command's "
                       "grid, not this script's; its check is in the next column."]
+    cma_runs = [r for r in doc["runs"] if r["method"] == "cma-es"]
+    if cma_runs:
+        points = {}
+        for r in sorted(cma_runs, key=lambda r: r["seed"]):
+            points.setdefault(_cma_point(r), []).append(str(r["seed"]))
+        which = ("; ".join(f"{pt} point for seed{'s' if len(sd) > 1 else ''} {', '.join(sd)}" for pt, sd in points.items())
+                 if len(points) > 1 else f"{next(iter(points))} point (every seed)")
+        lines += ["", f"CMA-ES's columns after the objective's are of its {which}. The objective columns take its best "
+                      "validated point (the gradient tuner's rule); a baseline run before that point was recorded reports "
+                      "its best training point instead."]
     lines.append("")
     for m, v in summ["target"].items():
         if not v["cma_at_budget"]:   # a run of the gradient tuners alone (--budget 0)
@@ -1350,6 +1361,12 @@ def tuning_budgets_table(doc) -> str:
                      f"**{'met' if v['all_seeds'] else 'missed'}**, met on {sum(v['beats_cma_per_seed'].values())} of "
                      f"{len(v['per_seed'])} seeds ({seeds})" + (f"; {v['note']}." if v.get("note") else "."))
     return "\n".join(lines)
+
+
+def _cma_point(run: dict) -> str:
+    """Which of a CMA-ES run's points its parameters are: ``validated best`` or ``best training`` (runs
+    recorded before ``benchmarks/tuning_budgets.py`` kept the validated best carry no ``point``)."""
+    return run.get("point", "best training")
 
 
 def tuning_verdict_line(doc) -> str:
