@@ -16,7 +16,7 @@ README.md is replaced by the table NAME built from:
 - ``robustness-unknown-hysteresis``, ``robustness-previous-default``, ``robustness-eps-half``:
   benchmarks/results/robustness-unknown-hysteresis.json, -hf-energy.json and -eps-half.json
   (``python sweeps/make_robustness_unknown_hysteresis.py --collect DIR`` after the sweep);
-- ``ci-timing``: benchmarks/results/ci-timing.json (``python scripts/ci_timing.py``);
+- ``ci-timing``, ``notebook-smoke``: benchmarks/results/ci-timing.json (``python scripts/ci_timing.py``);
 - ``dask-scale``: benchmarks/results/dask-scale.json (``python -m benchmarks.dask_scale``);
 - ``bench-targets``: the quick benchmark run ``BENCH_QUICK`` (``make bench-quick``);
 - ``op-counts``: benchmarks/results/op-counts.json (``python -m benchmarks.op_counts``);
@@ -456,6 +456,15 @@ def ci_timing_line(doc) -> str:
                  f"{share('trace_s')}, lowering {share('lower_s')}; the persistent cache's hits saved "
                  f"{tot.get('cache_saved_s', 0.0):,.0f} s ({tot.get('cache_saved_n', 0)} programs; `tests/compile_report.py`).")
     return line
+
+
+def notebook_smoke_line(doc) -> str:
+    """Each notebook's smoke run in the fresh-clone ``make test`` of ``scripts/ci_timing.py``."""
+    per = doc["make_test"]["compile_report"]["per_file"]
+    runs = {unit.split("[", 1)[1].rstrip("]"): c["wall_s"] for unit, c in per.items() if "test_notebook_executes_in_smoke_mode[" in unit}
+    return (f"Smoke runs (`CTRLJAX_SMOKE=1`) in the fresh-clone `make test` of commit `{doc['commit'][:7]}` ({doc['date']}, "
+            f"{doc['cpu_count']} cores, beside the other worker's tests): "
+            + ", ".join(f"{name} {_minutes(t)}" for name, t in sorted(runs.items())) + ".")
 
 
 def compile_cache_line(doc) -> str:
@@ -1680,6 +1689,7 @@ BUILDERS = {
     "tuning-paths-ise-ex1-20s-lbfgs": ("tuning-budgets-ise-ex1-20s-lbfgs.json", tuning_paths_line),
     "tuning-verdict-ex2-5s-lbfgs": ("tuning-budgets-ex2-5s-lbfgs.json", _starts_against("tuning-budgets-ex2-5s.json", "L-BFGS")),
     "ci-timing": ("ci-timing.json", ci_timing_line),
+    "notebook-smoke": ("ci-timing.json", notebook_smoke_line),
     "dask-scale": ("dask-scale.json", dask_scale_table),
     "compile-cache": ("compile-cache.json", compile_cache_line),
     "results-default": ("results-table.json", lambda d: results_table(d, "default")),
