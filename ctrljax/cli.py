@@ -192,6 +192,9 @@ def cmd_tune(args) -> int:
         c = res.metrics["comparison"]
         print(f"CMA-ES: final validation objective {c['cma_final_val_objective']:.4g} after {c['cma_sims']} simulations; "
               f"gradient reached it after {c['gradient_sims_to_reach_cma']} simulations")
+        if c.get("cma_best_val_objective") is not None and c["cma_best_val_objective"] < c["cma_final_val_objective"]:
+            print(f"CMA-ES: best validation objective {c['cma_best_val_objective']:.4g} (before its final point); "
+                  f"gradient reached it after {c['gradient_sims_to_reach_cma_best']} simulations")
     print(f"wrote {res.out_dir}/tuned.toml, history.json, history.csv, metrics.json, figures")
     return 0
 

@@ -345,6 +345,11 @@ def test_steps_decrease_objective_and_outputs(tmp_path):
     for name in ("tuned.toml", "history.json", "history.csv", "metrics.json", "checkpoint.npz", "cma_history.json"):
         assert (tmp_path / name).exists(), name
     assert res.cma is not None and res.cma["evaluations"] == 4
+    # the comparison also targets CMA-ES's best validated objective (the gradient tuner's own rule), at or below its final
+    comp, cma_vals = res.metrics["comparison"], [r["val_objective"] for r in res.cma["history"] if "val_objective" in r]
+    assert comp["cma_best_val_objective"] == min(cma_vals) <= comp["cma_final_val_objective"] == cma_vals[-1]
+    first = next((h["search_sims"] for h in res.history if h.get("val_objective", np.inf) <= min(cma_vals)), None)
+    assert comp["gradient_sims_to_reach_cma_best"] == first
     # metrics.json says which code wrote it (this checkout's commit)
     import subprocess
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,

@@ -190,7 +190,8 @@ def long_check(setup: TuneSetup, z0, z1, norm, dense: bool = True, **tune) -> di
 def compare_to_cma(history: list, cma_res: dict) -> dict:
     """Search simulations the gradient tuner needs to reach CMA-ES's validation objectives.
 
-    For CMA-ES's final validation objective and for each of its intermediate validation points:
+    For CMA-ES's final validation objective, its best validated one (``cma_best_val_objective``, which
+    over-fitting CMA-ES runs reach before their end) and each of its intermediate validation points:
     the simulations CMA-ES spent, and the search simulations (exploration + gradients) behind the
     first validated gradient iterate at or below that value (None: never reached)."""
 
@@ -203,6 +204,10 @@ def compare_to_cma(history: list, cma_res: dict) -> dict:
     target = cma_res["final_val_objective"]
     r = reach(target)
     g_val = min((rec["val_objective"] for rec in history if "val_objective" in rec), default=float("nan"))
+    # the same rule by which the gradient tuner keeps its parameters: CMA-ES's best validated point
+    # (``cma_baseline``'s ``val_best_objective``, at or below its final one; None for baselines before it)
+    best = cma_res.get("val_best_objective")
+    rb = None if best is None else reach(best)
     milestones = []
     for rec in cma_res["history"]:
         if "val_objective" in rec:
@@ -211,6 +216,8 @@ def compare_to_cma(history: list, cma_res: dict) -> dict:
                                    ratio=(rec["n_sims"] / rr) if rr else (float("inf") if rr == 0 else None)))
     return dict(
         cma_final_val_objective=target,
+        cma_best_val_objective=best,
+        gradient_sims_to_reach_cma_best=rb,
         cma_sims=cma_res["n_sims"],
         gradient_best_val_objective=g_val,
         gradient_gap_to_cma_pct=100.0 * (g_val / target - 1.0),
