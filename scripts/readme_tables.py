@@ -16,6 +16,8 @@ README.md is replaced by the table NAME built from:
 - ``robustness-unknown-hysteresis``, ``robustness-previous-default``, ``robustness-eps-half``:
   benchmarks/results/robustness-unknown-hysteresis.json, -hf-energy.json and -eps-half.json
   (``python sweeps/make_robustness_unknown_hysteresis.py --collect DIR`` after the sweep);
+- ``cma-partial-ise-ex{1,2}-20s-1000``: the CMA-ES seeds of benchmarks/work/tuning-budgets-ise-exN-20s-1000/
+  not yet in benchmarks/results/tuning-budgets-ise-exN-20s-1000.json (their checkpoints);
 - ``ci-timing``, ``notebook-smoke``: benchmarks/results/ci-timing.json (``python scripts/ci_timing.py``);
 - ``dask-scale``: benchmarks/results/dask-scale.json (``python -m benchmarks.dask_scale``);
 - ``bench-targets``: the quick benchmark run ``BENCH_QUICK`` (``make bench-quick``);
@@ -1378,6 +1380,30 @@ def _cma_point(run: dict) -> str:
     return run.get("point", "best training")
 
 
+def cma_partial_line(work: str):
+    """The CMA-ES seeds of ``work`` (``benchmarks/tuning_budgets.py --work``) that have a checkpoint
+    but are not in the result file yet: how far each has run (a seed stopped for a session's time)."""
+    def build(doc) -> str:
+        import pickle
+
+        done = {r["seed"]: r for r in doc["runs"] if r["method"] == "cma-es"}
+        parts = []
+        for ck in sorted((ROOT / work).glob("cma-seed*/cma_checkpoint.pkl")):
+            seed = int(ck.parent.name.removeprefix("cma-seed"))
+            if seed in done:
+                continue
+            st = pickle.loads(ck.read_bytes())   # written by ctrljax.tuning.cma_baseline
+            vals = [h["val_objective"] for h in st["history"] if "val_objective" in h]
+            b = st["n_sims"] // max(st["n_eval"], 1)   # training scenarios per candidate
+            parts.append(f"seed {seed} stopped at {st['n_sims']:,} of {st['key']['evaluations'] * b:,} simulations "
+                         f"({st['gen']} generations, {st['wall_s'] / 60:.0f} min of CMA-ES on this machine beside other runs), "
+                         f"best validation objective so far {min(vals):.4f}" if vals else f"seed {seed} stopped at {st['n_sims']:,} simulations")
+        if not parts:
+            return f"Every CMA-ES seed with a checkpoint in `{work}/` is in the file (seeds {', '.join(map(str, sorted(done)))})."
+        return f"Not in the file yet (`{work}/`, resumed by the same command with `--seeds S`): " + "; ".join(parts) + "."
+    return build
+
+
 def tuning_verdict_line(doc) -> str:
     """One line of ``benchmarks/tuning_budgets.py``'s verdict for the README: each gradient tuner at
     its budget against CMA-ES at its own, over the seeds."""
@@ -1689,6 +1715,8 @@ BUILDERS = {
     "tuning-paths-ise-ex1-20s-lbfgs": ("tuning-budgets-ise-ex1-20s-lbfgs.json", tuning_paths_line),
     "tuning-verdict-ex2-5s-lbfgs": ("tuning-budgets-ex2-5s-lbfgs.json", _starts_against("tuning-budgets-ex2-5s.json", "L-BFGS")),
     "ci-timing": ("ci-timing.json", ci_timing_line),
+    "cma-partial-ise-ex1-20s-1000": ("tuning-budgets-ise-ex1-20s-1000.json", cma_partial_line("benchmarks/work/tuning-budgets-ise-ex1-20s-1000")),
+    "cma-partial-ise-ex2-20s-1000": ("tuning-budgets-ise-ex2-20s-1000.json", cma_partial_line("benchmarks/work/tuning-budgets-ise-ex2-20s-1000")),
     "notebook-smoke": ("ci-timing.json", notebook_smoke_line),
     "dask-scale": ("dask-scale.json", dask_scale_table),
     "compile-cache": ("compile-cache.json", compile_cache_line),
