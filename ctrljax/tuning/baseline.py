@@ -92,6 +92,17 @@ def cma_baseline(prob: Problem, z0, settings: TuneSettings, out: Optional[Path] 
         val_f, val_z, val_gen, val_from = np.inf, None, None, 0
     start_sims = prob.n_sims - spent
     t0 = time.perf_counter() - wall0
+
+    def validate_best(generation: int) -> float:
+        """The validation objective of the best training point so far (not counted as search cost),
+        kept as the validated best when it is the lowest yet."""
+        nonlocal val_f, val_z, val_gen
+        v = float(prob.objective(best_z, "val")["J"])
+        prob.n_sims -= prob.batch_size("val")
+        if v < val_f:
+            val_f, val_z, val_gen = v, np.asarray(best_z), generation
+        return v
+
     total = int(math.ceil(budget / settings.cma_popsize))
     bar = _progress(range(gen, total), total - gen, progress, "cma-es")
     for _ in bar:   # a resumed baseline that had finished: gen == total, nothing left
@@ -107,10 +118,7 @@ def cma_baseline(prob: Problem, z0, settings: TuneSettings, out: Optional[Path] 
         rec = dict(generation=gen, evaluations=n_eval, n_sims=prob.n_sims - start_sims, best_objective=best_f,
                    generation_best=float(fs[i]))
         if validate and (gen % settings.validate_every == 0 or n_eval >= budget):
-            rec["val_objective"] = float(prob.objective(best_z, "val")["J"])
-            prob.n_sims -= prob.batch_size("val")  # validation is not counted as search cost
-            if rec["val_objective"] < val_f:
-                val_f, val_z, val_gen = rec["val_objective"], np.asarray(best_z), gen
+            rec["val_objective"] = validate_best(gen)
         history.append(rec)
         gen += 1
         if ckpt is not None:
@@ -123,10 +131,7 @@ def cma_baseline(prob: Problem, z0, settings: TuneSettings, out: Optional[Path] 
         if n_eval >= budget:
             break
     if validate and "val_objective" not in history[-1]:
-        history[-1]["val_objective"] = float(prob.objective(best_z, "val")["J"])
-        prob.n_sims -= prob.batch_size("val")
-        if history[-1]["val_objective"] < val_f:
-            val_f, val_z, val_gen = history[-1]["val_objective"], np.asarray(best_z), history[-1]["generation"]
+        history[-1]["val_objective"] = validate_best(history[-1]["generation"])
     res = dict(history=history, best_objective=best_f, final_val_objective=history[-1].get("val_objective"),
                n_sims=prob.n_sims - start_sims, evaluations=n_eval, wall_s=time.perf_counter() - t0, best_z=np.asarray(best_z).tolist(),
                params=prob.reparam.value_lists(best_z))
