@@ -271,6 +271,7 @@ def summarise(runs: list, budgets: list, gradient_budget: int, budget: int) -> d
             rows[str(bud)] = dict(median=float(np.median(v)) if v else None, min=min(v) if v else None,
                                   max=max(v) if v else None, n=len(v))
         table[m] = rows
+    runs = sorted(runs, key=lambda r: r["seed"])   # the verdicts list the seeds in order, whatever order the files pooled them
     cma = {r["seed"]: anytime(r["curve"], budget) for r in runs if r["method"] == "cma-es"}
     verdicts = {}
     for m in methods:
